@@ -1,0 +1,50 @@
+"""MJX ports of Gymnasium's Hopper-v5, Walker2d-v5 and Ant-v5 with a per-element physics timestep.
+
+    env = envs.make("hopper", mode="constrained")
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(key, 1024))
+    state = jax.jit(jax.vmap(env.step))(state, actions)   # actions[:, -1] picks each δ
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from envs.ant import Ant
+from envs.config import MODES, EnvConfig
+from envs.ctc import CTCEnv
+from envs.hopper import Hopper
+from envs.state import EnvState, EpisodeStats
+from envs.walker2d import Walker2d
+
+TASKS = {task.name: task for task in (Hopper, Walker2d, Ant)}
+
+
+def default_config(name: str) -> EnvConfig:
+  """Table 3's settings for ``name`` (Ant with Δ = 0.05 s)."""
+  if name not in TASKS:
+    raise ValueError(f"unknown environment {name!r}; known: {', '.join(TASKS)}")
+  return TASKS[name].default_config
+
+
+def make_config(name: str, **overrides) -> EnvConfig:
+  """Table 3's settings with ``overrides`` applied, validated (raises ValueError)."""
+  base = default_config(name)
+  fields = {f.name for f in dataclasses.fields(EnvConfig)}
+  unknown = sorted(set(overrides) - fields)
+  if unknown:
+    raise ValueError(f"unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(fields))}")
+  return dataclasses.replace(base, **overrides).validate()
+
+
+def make(name: str, mode: str = "constrained", **overrides) -> CTCEnv:
+  """The CTC environment ``name`` in ``mode`` (``mdp``, ``ctc`` or ``constrained``).
+
+  Every field of ``EnvConfig`` can be overridden (``sim_dt_min=...``, ``physics="exact"``, ...).
+  Bad settings raise ValueError here, before anything is compiled.
+  """
+  config = make_config(name, mode=mode, **overrides)
+  return CTCEnv(TASKS[name](config.physics), config)
+
+
+__all__ = ["CTCEnv", "EnvConfig", "EnvState", "EpisodeStats", "MODES", "TASKS", "make",
+           "make_config", "default_config"]
