@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
-from envs import physics
+from envs import mjx_contact, physics
 from envs.config import EnvConfig
 
 
@@ -42,6 +42,8 @@ class MujocoTask(abc.ABC):
   default_config: ClassVar[EnvConfig]
 
   def __init__(self, physics_profile: str = "exact"):
+    # Before anything is traced: contact frames as C MuJoCo builds them (README, "Deviations").
+    mjx_contact.use_c_mujoco_plane_capsule_frame()
     self.mj_model = mujoco.MjModel.from_xml_path(gymnasium_asset(self.xml_file))
     self.profile = physics.get(self.name, physics_profile)
     self.profile.apply(self.mj_model)

@@ -1,0 +1,86 @@
+"""On-device replay: one ring per environment, laid out as arrays of shape (slots, num_envs, ...).
+
+Why one ring per environment: every iteration brings exactly one decision per environment, so
+insertion is a per-column write and the environment axis can be sharded across devices exactly
+like the environment batch (no transition ever crosses devices on insertion). Each column has its
+own write pointer, so a masked (non-finite) transition is simply not written and its column's
+pointer does not advance: masked transitions can never be sampled.
+
+Sampling draws, per device shard, a column uniformly and then a filled slot of that column
+uniformly. Columns differ in fill only by their masked transitions (rare blow-ups), so this is
+uniform over stored transitions up to that difference.
+"""
+
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+
+@flax.struct.dataclass
+class Transition:
+  obs: jax.Array
+  action: jax.Array  # the full action in [-1, 1] (torques, then the time action u)
+  reward: jax.Array
+  next_obs: jax.Array  # EnvState.final_obs: the true s' (before any auto-reset)
+  terminal: jax.Array  # float32 1/0: no bootstrap (truncation is not stored: it bootstraps)
+  decision_dt: jax.Array  # n·δ of the decision (s), for the discount γ^(n·δ/Δ_ref)
+
+
+@flax.struct.dataclass
+class BufferState:
+  data: Transition  # leaves (slots, num_envs, ...)
+  ptr: jax.Array  # (num_envs,) int32: next slot to write per column
+  count: jax.Array  # (num_envs,) int32: valid transitions stored per column (<= slots)
+
+
+def init(slots: int, example: Transition) -> BufferState:
+  """An empty buffer; ``example`` is one batch of transitions, leaves (num_envs, ...)."""
+  num_envs = jax.tree.leaves(example)[0].shape[0]
+  data = jax.tree.map(lambda x: jnp.zeros((slots,) + x.shape, x.dtype), example)
+  zeros = jnp.zeros((num_envs,), jnp.int32)
+  return BufferState(data=data, ptr=zeros, count=zeros)
+
+
+def slots(state: BufferState) -> int:
+  return jax.tree.leaves(state.data)[0].shape[0]
+
+
+def insert(state: BufferState, batch: Transition, valid: jax.Array) -> BufferState:
+  """Writes transition e of ``batch`` into column e where ``valid[e]``; full rings overwrite their oldest."""
+  capacity = slots(state)
+
+  def write_column(column, ptr, x, ok):
+    return column.at[ptr].set(jnp.where(ok, x, column[ptr]))
+
+  def write_leaf(leaf, x):
+    return jax.vmap(write_column, in_axes=(1, 0, 0, 0), out_axes=1)(leaf, state.ptr, x, valid)
+
+  data = jax.tree.map(write_leaf, state.data, batch)
+  step = valid.astype(jnp.int32)
+  return BufferState(data=data, ptr=(state.ptr + step) % capacity,
+                     count=jnp.minimum(state.count + step, capacity))
+
+
+def sample(state: BufferState, key: jax.Array, batch_size: int, num_shards: int = 1) -> Transition:
+  """``batch_size`` transitions, leaves (batch_size, ...); shard d draws only from its own columns.
+
+  With ``num_shards`` = the number of devices, the gather is batched over the shard axis, so with
+  the environment axis sharded every device reads only its local columns.
+  """
+  num_envs = state.ptr.shape[0]
+  per_shard, cols = batch_size // num_shards, num_envs // num_shards
+  key_col, key_slot = jax.random.split(key)
+  col = jax.random.randint(key_col, (num_shards, per_shard), 0, cols)
+  count = state.count.reshape(num_shards, cols)
+  filled = jnp.maximum(jnp.take_along_axis(count, col, axis=1), 1)
+  slot = jnp.floor(jax.random.uniform(key_slot, (num_shards, per_shard)) * filled).astype(jnp.int32)
+  slot = jnp.minimum(slot, filled - 1)
+
+  def gather(leaf):
+    shards = leaf.reshape((leaf.shape[0], num_shards, cols) + leaf.shape[2:])
+    picked = jax.vmap(lambda x, s, c: x[s, c], in_axes=(1, 0, 0))(shards, slot, col)
+    return picked.reshape((batch_size,) + leaf.shape[2:])
+
+  return jax.tree.map(gather, state.data)

@@ -1,0 +1,55 @@
+"""Pure loss functions of SAC on the (constrained) CTC-MDP (paper Sec. 4.2, Eqs. 11-14).
+
+Penalty convention (SPEC, scale-free): penalty(δ) = n·δ/Δ − 1, i.e. the decision time relative to
+the target Δ. ``lam`` is 0 in ``ctc`` mode; ``mdp`` mode has no time action, discount exponent 1.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def time_penalty(decision_dt: jax.Array, target_decision_dt: float) -> jax.Array:
+  """Scale-free constraint term n·δ/Δ − 1 (positive when the decision is longer than Δ)."""
+  return decision_dt / target_decision_dt - 1.0
+
+
+def decision_discount(gamma: float, decision_dt: jax.Array, decision_dt_ref: float,
+                      learns_dt: bool) -> jax.Array:
+  """γ^(n·δ/Δ_ref): discount of one decision of ``decision_dt`` s (exactly γ in ``mdp`` mode)."""
+  if not learns_dt:
+    return jnp.full_like(decision_dt, gamma)
+  return gamma ** (decision_dt / decision_dt_ref)
+
+
+def critic_target(reward, terminal, discount, next_q_min, next_log_prob, next_penalty, alpha, lam):
+  """Eq. 11: R + γ^(n·δ/Δ_ref)·(1−terminal)·(min_i Q'_i(s',a') − α·logπ(a'|s') + λ·penalty(δ')).
+
+  ``terminal`` is the unhealthy/blow-up flag only; a truncated transition bootstraps.
+  """
+  soft_next = next_q_min - alpha * next_log_prob + lam * next_penalty
+  return jax.lax.stop_gradient(reward + discount * (1.0 - terminal) * soft_next)
+
+
+def critic_loss(q: jax.Array, target: jax.Array) -> jax.Array:
+  """Eq. 12: squared TD error, ``q`` of shape (num_critics, batch), summed over critics."""
+  return 0.5 * jnp.sum(jnp.mean((q - target[None]) ** 2, axis=-1))
+
+
+def actor_loss(q_min, log_prob, penalty, alpha, lam) -> jax.Array:
+  """Eq. 13 (as a loss): −E[min_i Q_i(s,a) + λ·penalty(δ) − α·logπ(a|s)], pathwise through δ."""
+  return jnp.mean(alpha * log_prob - q_min - lam * penalty)
+
+
+def temperature_loss(log_alpha, log_prob, target_entropy) -> jax.Array:
+  """SAC's automatic entropy tuning: α·stop_gradient(−logπ − H_target)."""
+  return jnp.exp(log_alpha) * jax.lax.stop_gradient(jnp.mean(-log_prob - target_entropy))
+
+
+def dual_loss(log_lambda, mean_penalty) -> jax.Array:
+  """Eq. 14 with the scale-free penalty: λ·stop_gradient(E[n·δ/Δ − 1]), λ = exp(log λ) ≥ 0.
+
+  Descent raises λ while the mean decision time is below Δ and lowers it (toward 0) above Δ.
+  """
+  return jnp.exp(log_lambda) * jax.lax.stop_gradient(mean_penalty)

@@ -1,0 +1,90 @@
+"""Actor and twin critics (flax.linen) and the tanh-squashed Gaussian over the full action (a, u).
+
+The time action u ∈ [-1, 1] is simply the last action dimension; the environment maps it to δ.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+class MLP(nn.Module):
+  hidden: Sequence[int]
+  out: int
+
+  @nn.compact
+  def __call__(self, x):
+    for size in self.hidden:
+      x = nn.relu(nn.Dense(size)(x))
+    return nn.Dense(self.out)(x)
+
+
+class Actor(nn.Module):
+  """obs -> (mean, log_std) of the pre-tanh Gaussian."""
+  hidden: Sequence[int]
+  action_size: int
+
+  @nn.compact
+  def __call__(self, obs):
+    mean, raw = jnp.split(MLP(self.hidden, 2 * self.action_size)(obs), 2, axis=-1)
+    # Smooth squash into [LOG_STD_MIN, LOG_STD_MAX] (no dead gradient at a hard clip).
+    log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1.0)
+    return mean, log_std
+
+
+class TwinCritic(nn.Module):
+  """(obs, action) -> Q of shape (num_critics, ...)."""
+  hidden: Sequence[int]
+  num_critics: int = 2
+
+  @nn.compact
+  def __call__(self, obs, action):
+    x = jnp.concatenate([obs, action], axis=-1)
+    return jnp.stack([MLP(self.hidden, 1)(x)[..., 0] for _ in range(self.num_critics)], axis=0)
+
+
+def sample_tanh_gaussian(key: jax.Array, mean: jax.Array, log_std: jax.Array):
+  """Reparameterised sample of tanh(N(mean, std)) and its log-density (with the tanh Jacobian)."""
+  eps = jax.random.normal(key, mean.shape, mean.dtype)
+  pre_tanh = mean + jnp.exp(log_std) * eps
+  gaussian_log_prob = -0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)
+  # log(1 - tanh(x)^2) = 2·(log 2 - x - softplus(-2x)), stable for large |x|.
+  log_det = 2.0 * (math.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
+  return jnp.tanh(pre_tanh), jnp.sum(gaussian_log_prob - log_det, axis=-1)
+
+
+def deterministic_action(mean: jax.Array) -> jax.Array:
+  return jnp.tanh(mean)
+
+
+@dataclasses.dataclass(frozen=True)
+class Networks:
+  """The pure apply functions and initialisers of actor and critic."""
+  actor: Actor
+  critic: TwinCritic
+
+  def init(self, key: jax.Array, observation_size: int, action_size: int):
+    key_actor, key_critic = jax.random.split(key)
+    obs = jnp.zeros((1, observation_size), jnp.float32)
+    act = jnp.zeros((1, action_size), jnp.float32)
+    return self.actor.init(key_actor, obs), self.critic.init(key_critic, obs, act)
+
+  @property
+  def actor_apply(self) -> Callable:
+    return self.actor.apply
+
+  @property
+  def critic_apply(self) -> Callable:
+    return self.critic.apply
+
+
+def make_networks(action_size: int, actor_hidden: Sequence[int], critic_hidden: Sequence[int]) -> Networks:
+  return Networks(actor=Actor(tuple(actor_hidden), action_size), critic=TwinCritic(tuple(critic_hidden)))

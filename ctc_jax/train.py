@@ -1,0 +1,345 @@
+"""``make_train(config, env) -> (init, train_chunk, train)``: the whole SAC loop in one graph.
+
+One iteration = one decision from every environment (vmapped ``env.step``), insertion into the
+on-device replay, then G gradient steps (critics, actor, temperature, dual, Polyak targets).
+``train_chunk`` scans a fixed number of iterations; ``train`` scans whole chunks. All three are
+pure functions of their inputs (keys live in the state), so ``jax.jit(jax.vmap(train))(keys)``
+trains several seeds at once and a restored ``TrainState`` resumes bit-for-bit.
+
+Dual estimator (``config.dual_estimator``), default ``policy``: the gradient of λ (Eq. 14) uses
+the mean penalty of δ' sampled from the current policy on the replay batch, exactly as the
+paper's Eq. 14 (E over s ~ D, δ ~ π_θ) and SAC's temperature loss. Why not the episode-level
+mean: finished episodes arrive late (an 8-50 s episode spans hundreds of iterations) and report a
+policy many updates old, so a dual fed by them lags the actor and oscillates; the policy sample
+moves with every actor step and is decision-weighted like the constraint (Eq. 7). The episode
+level mean decision time from the env bookkeeping (``EnvState.last_episode``) is still kept in
+the state as an EMA over finished episodes, ``TrainState.episode_decision_dt``, logged every
+chunk and usable as the dual's input with ``dual_estimator="episodes"``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from ctc_jax import buffer as replay
+from ctc_jax import losses
+from ctc_jax import normalizer as obs_norm
+from ctc_jax.config import TrainConfig
+from ctc_jax.networks import Networks, make_networks, sample_tanh_gaussian
+from ctc_jax.sharding import Placement
+
+
+@flax.struct.dataclass
+class Learner:
+  """Parameters and optimiser states of every trained quantity."""
+  actor_params: Any
+  critic_params: Any
+  target_critic_params: Any
+  actor_opt_state: Any
+  critic_opt_state: Any
+  alpha_opt_state: Any
+  dual_opt_state: Any
+  log_alpha: jax.Array
+  log_lambda: jax.Array  # unused (λ ≡ 0) outside the constrained mode
+
+
+@flax.struct.dataclass
+class TrainState:
+  """Everything ``train_chunk`` reads and writes: a single pytree (checkpoint it whole)."""
+  learner: Learner
+  normalizer: obs_norm.NormalizerState
+  buffer: replay.BufferState
+  env_state: Any  # batched EnvState, leaves (num_envs, ...)
+  key: jax.Array
+  iteration: jax.Array  # int32
+  env_steps: jax.Array  # int32: decisions taken, summed over environments
+  grad_steps: jax.Array  # int32
+  sim_seconds: jax.Array  # float32: physical time simulated, summed over environments
+  episode_decision_dt: jax.Array  # float32: EMA of finished episodes' mean decision time (s)
+
+
+class _Optimisers:
+  def __init__(self, config: TrainConfig):
+    self.actor = optax.adam(config.actor_lr)
+    self.critic = optax.adam(config.critic_lr)
+    self.alpha = optax.adam(config.alpha_lr)
+    self.dual = optax.adam(config.dual_lr)
+
+
+def _f32(x) -> jax.Array:
+  return jnp.asarray(x, jnp.float32)
+
+
+class _Trainer:
+  """Holds the static pieces (env, networks, optimisers, placement); its methods are pure."""
+
+  def __init__(self, config: TrainConfig, env, placement: Placement | None = None):
+    self.placement = placement or Placement()
+    self.config = config.validate(self.placement.num_devices)
+    if config.num_chunks < 1:
+      raise ValueError(f"total_env_steps={config.total_env_steps} is less than one chunk "
+                       f"(num_envs*iterations_per_chunk={config.num_envs * config.iterations_per_chunk})")
+    self.env = env
+    self.env_config = env.config
+    self.mode = env.config.mode
+    self.constrained = self.mode == "constrained"
+    self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
+    self.opt = _Optimisers(config)
+    self.target_entropy = config.resolved_target_entropy(env.action_size, env.config.learns_dt)
+
+  # -- helpers ----------------------------------------------------------------------------------
+
+  def normalize(self, normalizer, obs):
+    if not self.config.normalize_observations:
+      return obs.astype(jnp.float32)
+    return obs_norm.normalize(normalizer, obs)
+
+  def penalty(self, action: jax.Array) -> jax.Array:
+    """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
+    if not self.env_config.learns_dt:
+      return jnp.zeros(action.shape[:-1], jnp.float32)
+    decision_dt = self.env_config.frame_skip * self.env_config.sim_dt_from_action(action[..., -1])
+    return losses.time_penalty(decision_dt, self.env_config.target_decision_dt)
+
+  def lam(self, learner: Learner) -> jax.Array:
+    return jnp.exp(learner.log_lambda) if self.constrained else _f32(0.0)
+
+  def policy(self, actor_params, obs, key):
+    mean, log_std = self.networks.actor_apply(actor_params, obs)
+    return sample_tanh_gaussian(key, mean, log_std)
+
+  # -- init -------------------------------------------------------------------------------------
+
+  def init(self, key: jax.Array) -> TrainState:
+    cfg = self.config
+    key_net, key_env, key_loop = jax.random.split(key, 3)
+    actor_params, critic_params = self.networks.init(key_net, self.env.observation_size,
+                                                     self.env.action_size)
+    log_alpha = _f32(jnp.log(cfg.init_alpha))
+    log_lambda = _f32(jnp.log(cfg.init_lambda))
+    learner = Learner(
+        actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
+        actor_opt_state=self.opt.actor.init(actor_params),
+        critic_opt_state=self.opt.critic.init(critic_params),
+        alpha_opt_state=self.opt.alpha.init(log_alpha), dual_opt_state=self.opt.dual.init(log_lambda),
+        log_alpha=log_alpha, log_lambda=log_lambda)
+    env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, cfg.num_envs))
+    # Strip weak types an env's reset may leave, so init's state and a chunk's output state have
+    # the same types and train_chunk compiles once.
+    env_state = self.placement.split(jax.tree.map(lambda x: jnp.array(x, dtype=x.dtype), env_state))
+    example = self._transition(env_state, jnp.zeros((cfg.num_envs, self.env.action_size)), env_state)
+    buffer = self._place_buffer(replay.init(cfg.buffer_slots, example))
+    zero_i = jnp.zeros((), jnp.int32)
+    return TrainState(
+        learner=learner, normalizer=obs_norm.init(self.env.observation_size), buffer=buffer,
+        env_state=env_state, key=key_loop, iteration=zero_i, env_steps=zero_i, grad_steps=zero_i,
+        sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.env_config.decision_dt_ori))
+
+  def _place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
+    return buffer.replace(data=self.placement.split(buffer.data, axis=1),
+                          ptr=self.placement.split(buffer.ptr), count=self.placement.split(buffer.count))
+
+  # -- acting -----------------------------------------------------------------------------------
+
+  @staticmethod
+  def _transition(env_state, action, next_state) -> replay.Transition:
+    return replay.Transition(
+        obs=env_state.obs.astype(jnp.float32), action=action.astype(jnp.float32),
+        reward=next_state.reward.astype(jnp.float32),
+        next_obs=next_state.final_obs.astype(jnp.float32),
+        terminal=next_state.terminal.astype(jnp.float32),
+        decision_dt=next_state.decision_dt.astype(jnp.float32))
+
+  def collect(self, ts: TrainState, key: jax.Array):
+    """One decision from every environment; inserts the finite transitions (nonfinite masked)."""
+    cfg = self.config
+    key_policy, key_random = jax.random.split(key)
+    obs = ts.env_state.obs
+    normalizer = obs_norm.update(ts.normalizer, obs) if cfg.normalize_observations else ts.normalizer
+    policy_action, _ = self.policy(ts.learner.actor_params, self.normalize(normalizer, obs), key_policy)
+    random_action = jax.random.uniform(key_random, policy_action.shape, minval=-1.0, maxval=1.0)
+    action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)
+    action = self.placement.split(action)
+    next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
+    buffer = self._place_buffer(replay.insert(
+        ts.buffer, self._transition(ts.env_state, action, next_state), valid=~next_state.nonfinite))
+    episode_metrics = self._episode_metrics(next_state)
+    ema = self._update_episode_ema(ts.episode_decision_dt, episode_metrics)
+    ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
+                    env_steps=ts.env_steps + cfg.num_envs,
+                    sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
+                    episode_decision_dt=ema)
+    metrics = {"reward": jnp.mean(next_state.reward).astype(jnp.float32),
+               "decision_dt": jnp.mean(next_state.decision_dt).astype(jnp.float32), **episode_metrics}
+    return ts, metrics
+
+  @staticmethod
+  def _episode_metrics(next_state) -> dict[str, jax.Array]:
+    """Sums over the episodes that ended in this decision, from the env's own bookkeeping."""
+    done = next_state.done.astype(jnp.float32)
+    last = next_state.last_episode
+    return {"episodes": jnp.sum(done),
+            "episode_return_sum": jnp.sum(done * last.ret),
+            "episode_decisions_sum": jnp.sum(done * last.decisions),
+            "episode_seconds_sum": jnp.sum(done * last.seconds),
+            "episode_decision_dt_sum": jnp.sum(done * last.mean_decision_dt)}
+
+  def _update_episode_ema(self, ema, episode_metrics):
+    n = episode_metrics["episodes"]
+    batch_mean = episode_metrics["episode_decision_dt_sum"] / jnp.maximum(n, 1.0)
+    rate = self.config.episode_ema_rate
+    return jnp.where(n > 0, (1.0 - rate) * ema + rate * batch_mean, ema).astype(jnp.float32)
+
+  # -- learning ---------------------------------------------------------------------------------
+
+  def critic_update(self, learner: Learner, batch: replay.Transition, obs, next_obs, key):
+    """Eqs. 11-12 on one batch."""
+    cfg, env_cfg = self.config, self.env_config
+    alpha, lam = jnp.exp(learner.log_alpha), self.lam(learner)
+    next_action, next_log_prob = self.policy(learner.actor_params, next_obs, key)
+    next_q = self.networks.critic_apply(learner.target_critic_params, next_obs, next_action).min(0)
+    discount = losses.decision_discount(cfg.gamma, batch.decision_dt, env_cfg.decision_dt_ori,
+                                        env_cfg.learns_dt)
+    target = losses.critic_target(cfg.reward_scale * batch.reward, batch.terminal, discount, next_q,
+                                  next_log_prob, self.penalty(next_action), alpha, lam)
+
+    def loss_fn(critic_params):
+      return losses.critic_loss(self.networks.critic_apply(critic_params, obs, batch.action), target)
+
+    loss, grads = jax.value_and_grad(loss_fn)(learner.critic_params)
+    updates, opt_state = self.opt.critic.update(grads, learner.critic_opt_state)
+    learner = learner.replace(critic_params=optax.apply_updates(learner.critic_params, updates),
+                              critic_opt_state=opt_state)
+    return learner, loss
+
+  def actor_update(self, learner: Learner, obs, key):
+    """Eq. 13, pathwise through (a, δ); returns the batch's log-probs and penalties as aux."""
+    alpha, lam = jnp.exp(learner.log_alpha), self.lam(learner)
+
+    def loss_fn(actor_params):
+      action, log_prob = self.policy(actor_params, obs, key)
+      q_min = self.networks.critic_apply(learner.critic_params, obs, action).min(0)
+      penalty = self.penalty(action)
+      return losses.actor_loss(q_min, log_prob, penalty, alpha, lam), (log_prob, penalty)
+
+    (loss, (log_prob, penalty)), grads = jax.value_and_grad(loss_fn, has_aux=True)(learner.actor_params)
+    updates, opt_state = self.opt.actor.update(grads, learner.actor_opt_state)
+    learner = learner.replace(actor_params=optax.apply_updates(learner.actor_params, updates),
+                              actor_opt_state=opt_state)
+    return learner, loss, log_prob, penalty
+
+  def temperature_update(self, learner: Learner, log_prob):
+    loss, grad = jax.value_and_grad(losses.temperature_loss)(learner.log_alpha, log_prob,
+                                                            self.target_entropy)
+    updates, opt_state = self.opt.alpha.update(grad, learner.alpha_opt_state)
+    return learner.replace(log_alpha=optax.apply_updates(learner.log_alpha, updates),
+                           alpha_opt_state=opt_state), loss
+
+  def dual_update(self, learner: Learner, mean_penalty):
+    """Eq. 14 (skipped statically outside the constrained mode)."""
+    if not self.constrained:
+      return learner, _f32(0.0)
+    loss, grad = jax.value_and_grad(losses.dual_loss)(learner.log_lambda, mean_penalty)
+    updates, opt_state = self.opt.dual.update(grad, learner.dual_opt_state)
+    return learner.replace(log_lambda=optax.apply_updates(learner.log_lambda, updates),
+                           dual_opt_state=opt_state), loss
+
+  def polyak(self, learner: Learner) -> Learner:
+    tau = self.config.tau
+    target = jax.tree.map(lambda t, p: (1.0 - tau) * t + tau * p, learner.target_critic_params,
+                          learner.critic_params)
+    return learner.replace(target_critic_params=target)
+
+  def gradient_step(self, learner: Learner, normalizer, buffer, episode_decision_dt, key):
+    cfg = self.config
+    key_sample, key_next, key_actor = jax.random.split(key, 3)
+    batch = replay.sample(buffer, key_sample, cfg.batch_size, self.placement.num_devices)
+    batch = self.placement.split(batch)
+    obs, next_obs = self.normalize(normalizer, batch.obs), self.normalize(normalizer, batch.next_obs)
+    learner, critic_loss = self.critic_update(learner, batch, obs, next_obs, key_next)
+    learner, actor_loss, log_prob, penalty = self.actor_update(learner, obs, key_actor)
+    learner, alpha_loss = self.temperature_update(learner, log_prob)
+    if cfg.dual_estimator == "policy":
+      mean_penalty = jnp.mean(penalty)
+    else:
+      mean_penalty = losses.time_penalty(episode_decision_dt, self.env_config.target_decision_dt)
+    learner, dual_loss = self.dual_update(learner, mean_penalty)
+    learner = self.polyak(learner)
+    metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
+               "dual_loss": dual_loss, "entropy": -jnp.mean(log_prob),
+               "policy_penalty": jnp.mean(penalty)}
+    return learner, metrics
+
+  def update(self, ts: TrainState, key: jax.Array):
+    """G gradient steps once ``learning_starts`` env steps are in the buffer (else none)."""
+
+    def run(learner):
+      def body(learner, key_step):
+        return self.gradient_step(learner, ts.normalizer, ts.buffer, ts.episode_decision_dt, key_step)
+      learner, metrics = jax.lax.scan(body, learner, jax.random.split(key, self.config.updates_per_step))
+      return learner, jax.tree.map(jnp.mean, metrics)
+
+    def skip(learner):
+      shapes = jax.eval_shape(run, learner)[1]
+      return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+    ready = ts.env_steps >= self.config.learning_starts
+    learner, metrics = jax.lax.cond(ready, run, skip, ts.learner)
+    steps = jnp.where(ready, self.config.updates_per_step, 0).astype(jnp.int32)
+    return ts.replace(learner=learner, grad_steps=ts.grad_steps + steps), metrics
+
+  # -- loops ------------------------------------------------------------------------------------
+
+  def iteration(self, ts: TrainState, _):
+    key, key_collect, key_update = jax.random.split(ts.key, 3)
+    ts, collect_metrics = self.collect(ts.replace(key=key), key_collect)
+    ts, update_metrics = self.update(ts, key_update)
+    return ts.replace(iteration=ts.iteration + 1), {**collect_metrics, **update_metrics}
+
+  def train_chunk(self, ts: TrainState):
+    """``iterations_per_chunk`` iterations; returns the state and this chunk's metrics."""
+    ts, per_iter = jax.lax.scan(self.iteration, ts, None, length=self.config.iterations_per_chunk)
+    return ts, self._chunk_metrics(ts, per_iter)
+
+  def _chunk_metrics(self, ts: TrainState, per_iter) -> dict[str, jax.Array]:
+    """Means over the chunk; finished-episode stats are per episode (NaN if none finished)."""
+    episodes = jnp.sum(per_iter["episodes"])
+    per_episode = lambda name: jnp.where(episodes > 0, jnp.sum(per_iter[name]) / jnp.maximum(episodes, 1.0),
+                                         jnp.nan)
+    metrics = {name: jnp.mean(per_iter[name]) for name in
+               ("reward", "decision_dt", "critic_loss", "actor_loss", "alpha_loss", "dual_loss",
+                "entropy", "policy_penalty")}
+    metrics.update(
+        episodes=episodes,
+        episode_return=per_episode("episode_return_sum"),
+        episode_decisions=per_episode("episode_decisions_sum"),
+        episode_seconds=per_episode("episode_seconds_sum"),
+        episode_decision_dt=per_episode("episode_decision_dt_sum"),
+        episode_decision_dt_ema=ts.episode_decision_dt,
+        alpha=jnp.exp(ts.learner.log_alpha), lam=self.lam(ts.learner),
+        blowups=jnp.sum(ts.env_state.blowups), env_steps=ts.env_steps, grad_steps=ts.grad_steps,
+        sim_seconds=ts.sim_seconds)
+    return metrics
+
+  def train(self, key: jax.Array):
+    """The whole budget: ``num_chunks`` chunks; metrics stacked over chunks."""
+    ts = self.init(key)
+    return jax.lax.scan(lambda s, _: self.train_chunk(s), ts, None, length=self.config.num_chunks)
+
+
+def make_train(config: TrainConfig, env, devices=None) -> tuple[Callable, Callable, Callable]:
+  """(init, train_chunk, train) for ``env`` (its ``config.mode`` picks mdp / ctc / constrained).
+
+  ``init(key) -> TrainState``; ``train_chunk(state) -> (state, metrics)``;
+  ``train(key) -> (state, metrics stacked over chunks)``. All pure and unjitted: wrap them in
+  ``jax.jit`` (and ``jax.vmap`` over keys for several seeds). With more than one device visible
+  (or ``devices`` given), the env batch, replay columns and gradient batches are split over them;
+  sizes that do not divide raise ValueError here, before anything compiles.
+  """
+  trainer = _Trainer(config, env, Placement(devices))
+  return trainer.init, trainer.train_chunk, trainer.train

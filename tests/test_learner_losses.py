@@ -1,0 +1,97 @@
+"""Loss functions of ctc_jax.losses against hand-computed values (paper Eqs. 11-14)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from ctc_jax import losses
+from ctc_jax.config import TrainConfig
+from ctc_jax.train import _Trainer
+from probe_env import TrackingProbe
+
+
+def test_discount_is_gamma_to_the_decision_time_over_reference():
+  d = losses.decision_discount(0.81, jnp.array([0.004, 0.008, 0.016]), 0.008, learns_dt=True)
+  np.testing.assert_allclose(d, [0.9, 0.81, 0.81**2], rtol=1e-6)
+
+
+def test_mdp_discount_is_exactly_gamma():
+  d = losses.decision_discount(0.99, jnp.array([0.0080001, 0.5]), 0.008, learns_dt=False)
+  np.testing.assert_array_equal(d, [np.float32(0.99)] * 2)
+
+
+def test_critic_target_bootstraps_soft_value_with_penalty():
+  # y = 1 + 0.9 * (10 - 0.5*1 + 2*(-0.5)) = 1 + 0.9 * 8.5
+  y = losses.critic_target(reward=jnp.array([1.0]), terminal=jnp.array([0.0]),
+                           discount=jnp.array([0.9]), next_q_min=jnp.array([10.0]),
+                           next_log_prob=jnp.array([1.0]), next_penalty=jnp.array([-0.5]),
+                           alpha=0.5, lam=2.0)
+  np.testing.assert_allclose(y, [8.65], rtol=1e-6)
+
+
+def test_critic_target_does_not_bootstrap_terminal():
+  y = losses.critic_target(jnp.array([1.0, 1.0]), jnp.array([1.0, 0.0]), jnp.array([0.9, 0.9]),
+                           jnp.array([10.0, 10.0]), jnp.zeros(2), jnp.zeros(2), 0.5, 0.0)
+  np.testing.assert_allclose(y, [1.0, 10.0], rtol=1e-6)
+
+
+def _fake_next_state(terminal, truncation):
+  class S:
+    pass
+  s = S()
+  n = len(terminal)
+  s.obs = s.final_obs = jnp.zeros((n, 4))
+  s.reward, s.decision_dt = jnp.ones(n), jnp.full((n,), 0.1)
+  s.terminal, s.truncation = jnp.array(terminal), jnp.array(truncation)
+  return s
+
+
+def test_truncation_is_stored_as_bootstrapping_and_terminal_is_not():
+  nxt = _fake_next_state([False, True], [True, False])
+  t = _Trainer._transition(nxt, jnp.zeros((2, 2)), nxt)
+  np.testing.assert_array_equal(t.terminal, [0.0, 1.0])
+
+
+def test_critic_loss_is_half_squared_error_summed_over_twins():
+  q = jnp.array([[1.0, 2.0], [0.0, 2.0]])
+  assert float(losses.critic_loss(q, jnp.array([2.0, 2.0]))) == pytest.approx(0.5 * (0.5 + 2.0))
+
+
+def test_actor_loss_includes_lambda_times_penalty():
+  loss = losses.actor_loss(q_min=jnp.array([1.0, 3.0]), log_prob=jnp.array([2.0, 0.0]),
+                           penalty=jnp.array([0.5, -0.25]), alpha=0.5, lam=2.0)
+  # mean(0.5*lp - q - 2*pen) = mean([1 - 1 - 1, 0 - 3 + 0.5]) = mean([-1, -2.5])
+  assert float(loss) == pytest.approx(-1.75)
+  grad_pen = jax.grad(lambda p: losses.actor_loss(jnp.zeros(2), jnp.zeros(2), p, 0.5, 2.0))(jnp.zeros(2))
+  np.testing.assert_allclose(grad_pen, [-1.0, -1.0])  # descent lengthens decisions when λ > 0
+
+
+def test_trainer_penalty_maps_time_action_to_decision_time_over_target():
+  trainer = _Trainer(TrainConfig(num_envs=2, total_env_steps=2, iterations_per_chunk=1), TrackingProbe("constrained"))
+  # Probe: n=4, δ ∈ [0.005, 0.05], Δ = 0.1 -> u=-1: 0.02/0.1-1; u=0: 0.11/0.1-1; u=+1: 0.2/0.1-1.
+  pen = trainer.penalty(jnp.array([[0.0, -1.0], [0.0, 0.0], [0.0, 1.0]]))
+  np.testing.assert_allclose(pen, [-0.8, 0.1, 1.0], rtol=1e-5, atol=1e-6)
+
+
+def test_temperature_loss_gradient_lowers_alpha_when_entropy_exceeds_target():
+  g = jax.grad(losses.temperature_loss)(jnp.log(0.5), jnp.array([-3.0]), -5.0)  # entropy 3 > -5
+  assert float(g) == pytest.approx(0.5 * (3.0 + 5.0))
+
+
+@pytest.mark.parametrize("mean_penalty, rises", [(-0.2, True), (0.2, False)])
+def test_dual_gradient_sign(mean_penalty, rises):
+  g = jax.grad(losses.dual_loss)(jnp.log(2.0), mean_penalty)
+  assert float(g) == pytest.approx(2.0 * mean_penalty)
+  opt = optax.adam(0.05)
+  log_lam = jnp.log(jnp.float32(1.0))
+  state = opt.init(log_lam)
+  for _ in range(100):
+    updates, state = opt.update(jax.grad(losses.dual_loss)(log_lam, mean_penalty), state)
+    log_lam = optax.apply_updates(log_lam, updates)
+  lam = float(jnp.exp(log_lam))
+  if rises:
+    assert lam > 20.0  # below Δ: λ grows from 1 (Adam: ~0.05 per step in log λ)
+  else:
+    assert 0.0 < lam < 0.1  # above Δ: λ decays from 1 toward 0 and never goes negative

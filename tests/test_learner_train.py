@@ -1,0 +1,195 @@
+"""The compiled training loop: compile-once, determinism, seeds under vmap, evaluation,
+learning on the probe env (SAC improves; constrained holds Δ; ctc drifts toward δ_min),
+multi-device on forced CPU devices, and a smoke chunk on the real MJX hopper."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ctc_jax import TrainConfig, make_evaluate, make_train
+from probe_env import TrackingProbe
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 2, iterations_per_chunk=20, batch_size=16,
+                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
+                   critic_hidden=(16, 16), eval_envs=4)
+
+LOSSES = ("critic_loss", "actor_loss", "alpha_loss", "dual_loss")
+
+
+def test_train_chunk_compiles_once_across_chunks():
+  traces = []
+  init, train_chunk, _ = make_train(TINY, TrackingProbe("constrained"))
+
+  def counted(state):
+    traces.append(1)
+    return train_chunk(state)
+
+  chunk = jax.jit(counted)
+  state = init(jax.random.PRNGKey(0))
+  for _ in range(3):
+    state, metrics = chunk(state)
+  assert len(traces) == 1 and chunk._cache_size() == 1
+  assert int(metrics["env_steps"]) == 3 * 20 * 4
+  assert int(metrics["grad_steps"]) == (3 * 20 - 9) * 2  # updates start once 40 env steps are in
+
+
+def test_train_chunk_is_deterministic_given_the_state():
+  init, train_chunk, _ = make_train(TINY, TrackingProbe("constrained"))
+  chunk = jax.jit(train_chunk)
+  state, _ = chunk(init(jax.random.PRNGKey(1)))
+  a, ma = chunk(state)
+  b, mb = chunk(state)
+  for x, y in zip(jax.tree.leaves((a, ma)), jax.tree.leaves((b, mb))):
+    np.testing.assert_array_equal(x, y)
+
+
+def test_vmap_over_two_seeds_gives_two_different_finite_runs():
+  _, _, train = make_train(TINY, TrackingProbe("constrained"))
+  state, metrics = jax.jit(jax.vmap(train))(jax.random.split(jax.random.PRNGKey(2), 2))
+  assert metrics["critic_loss"].shape == (2, TINY.num_chunks)
+  for name in LOSSES + ("reward", "alpha", "lam"):
+    assert np.all(np.isfinite(metrics[name])), name
+  actor_a, actor_b = (jax.tree.map(lambda x: x[i], state.learner.actor_params) for i in range(2))
+  assert not np.allclose(jax.tree.leaves(actor_a)[0], jax.tree.leaves(actor_b)[0])
+  assert metrics["reward"][0, -1] != metrics["reward"][1, -1]
+
+
+@pytest.mark.parametrize("mode", ["mdp", "ctc"])
+def test_other_modes_run_with_lambda_fixed_at_zero(mode):
+  init, train_chunk, _ = make_train(TINY, TrackingProbe(mode))
+  state, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(3)))
+  state, metrics = jax.jit(train_chunk)(state)
+  assert float(metrics["lam"]) == 0.0 and float(metrics["dual_loss"]) == 0.0
+  assert np.isfinite(float(metrics["critic_loss"]))
+  if mode == "mdp":
+    assert float(metrics["decision_dt"]) == pytest.approx(0.1)
+
+
+def test_evaluate_runs_one_full_episode_per_env():
+  env = TrackingProbe("constrained")
+  init, _, _ = make_train(TINY, env)
+  metrics = jax.jit(make_evaluate(TINY, env))(init(jax.random.PRNGKey(4)), jax.random.PRNGKey(5))
+  assert float(metrics["eval_finished"]) == 1.0
+  assert float(metrics["eval_seconds"]) <= env.config.episode_seconds + 1e-3
+  assert float(metrics["eval_decision_dt"]) == pytest.approx(
+      float(metrics["eval_seconds"]) / float(metrics["eval_decisions"]), rel=0.3)
+
+
+def test_invalid_sizes_raise_before_compiling():
+  with pytest.raises(ValueError, match="less than one chunk"):
+    make_train(dataclasses.replace(TINY, total_env_steps=10), TrackingProbe())
+  with pytest.raises(ValueError, match="dual_estimator"):
+    make_train(dataclasses.replace(TINY, dual_estimator="host"), TrackingProbe())
+
+
+# -- learning on the probe ---------------------------------------------------------------------
+
+LEARN = TrainConfig(num_envs=16, total_env_steps=16 * 500 * 4, iterations_per_chunk=500,
+                    batch_size=128, updates_per_step=1, buffer_size=50_000, learning_starts=1000,
+                    actor_hidden=(64, 64), critic_hidden=(64, 64), target_entropy=0.0,
+                    actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, dual_lr=1e-2, eval_envs=8)
+
+
+@pytest.fixture(scope="module")
+def learned():
+  """Trains constrained and ctc on the probe (same seed); returns chunk metrics and evals."""
+  runs = {}
+  for mode in ("constrained", "ctc"):
+    env = TrackingProbe(mode)
+    init, _, train = make_train(LEARN, env)
+    evaluate = jax.jit(make_evaluate(LEARN, env))
+    key = jax.random.PRNGKey(0)
+    before = evaluate(init(key), jax.random.PRNGKey(1))
+    state, metrics = jax.jit(train)(key)
+    runs[mode] = (jax.device_get(metrics), before, evaluate(state, jax.random.PRNGKey(1)))
+  return runs
+
+
+def test_sac_improves_return_on_probe(learned):
+  metrics, before, after = learned["constrained"]
+  # Random policy loses the target (~ -15); tracking pays up to H/Δ_ref = 40.
+  assert float(after["eval_return"]) > float(before["eval_return"]) + 20.0
+  assert metrics["reward"][-1] > metrics["reward"][0] + 0.3
+
+
+def test_constrained_mean_decision_time_ends_within_15_percent_of_target(learned):
+  metrics, _, _ = learned["constrained"]
+  target = 0.1
+  assert abs(metrics["decision_dt"][-1] - target) < 0.15 * target
+  assert abs(metrics["episode_decision_dt_ema"][-1] - target) < 0.25 * target
+  assert metrics["lam"][-1] > 0.05  # the constraint is active: the probe rewards finer δ
+
+
+def test_unconstrained_ctc_drifts_toward_sim_dt_min(learned):
+  ctc, _, _ = learned["ctc"]
+  constrained, _, _ = learned["constrained"]
+  assert ctc["decision_dt"][-1] < 0.8 * 0.1
+  assert ctc["decision_dt"][-1] < ctc["decision_dt"][0] - 0.015
+  assert ctc["episode_decisions"][-1] > 1.2 * constrained["episode_decisions"][-1]
+
+
+# -- devices and the real env -----------------------------------------------------------------
+
+MULTI_DEVICE_SCRIPT = textwrap.dedent("""
+    import dataclasses, json, sys
+    import jax, numpy as np
+    sys.path.insert(0, "tests")
+    from probe_env import TrackingProbe
+    from ctc_jax import TrainConfig, make_train, make_evaluate
+    cfg = TrainConfig(num_envs=4, total_env_steps=4 * 20, iterations_per_chunk=20, batch_size=16,
+                      updates_per_step=2, buffer_size=400, learning_starts=40,
+                      actor_hidden=(16, 16), critic_hidden=(16, 16), eval_envs=4)
+    env = TrackingProbe("constrained")
+    init, train_chunk, _ = make_train(cfg, env)
+    state, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(0)))
+    ev = jax.jit(make_evaluate(cfg, env))(state, jax.random.PRNGKey(1))
+    try:
+        make_train(dataclasses.replace(cfg, num_envs=3, total_env_steps=60), env)
+        raised = ""
+    except ValueError as e:
+        raised = str(e)
+    print(json.dumps({
+        "devices": jax.device_count(),
+        "obs_devices": len(state.env_state.obs.sharding.device_set),
+        "buffer_devices": len(state.buffer.data.obs.sharding.device_set),
+        "obs_shape": list(state.env_state.obs.shape),
+        "finite": bool(all(np.isfinite(float(metrics[k])) for k in
+                           ("critic_loss", "actor_loss", "reward", "lam"))
+                       and np.isfinite(float(ev["eval_return"]))),
+        "raised": raised}))
+""")
+
+
+def test_two_forced_cpu_devices_shard_and_stay_finite():
+  env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+         "JAX_PLATFORMS": "cpu"}
+  out = subprocess.run([sys.executable, "-c", MULTI_DEVICE_SCRIPT], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=300)
+  assert out.returncode == 0, out.stderr[-3000:]
+  result = json.loads(out.stdout.strip().splitlines()[-1])
+  assert result["devices"] == 2 and result["obs_devices"] == 2 and result["buffer_devices"] == 2
+  assert result["obs_shape"] == [4, 4] and result["finite"]
+  assert "does not divide over 2 devices" in result["raised"]
+
+
+def test_one_chunk_on_mjx_hopper_is_finite():
+  import envs
+  env = envs.make("hopper", mode="constrained")
+  cfg = dataclasses.replace(TINY, iterations_per_chunk=4, total_env_steps=16, learning_starts=8,
+                            batch_size=8)
+  init, train_chunk, _ = make_train(cfg, env)
+  state, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(0)))
+  for name in LOSSES + ("reward", "decision_dt", "lam", "alpha"):
+    assert np.isfinite(float(metrics[name])), name
+  assert int(metrics["env_steps"]) == 16 and int(metrics["grad_steps"]) == 3 * 2
+  assert env.config.decision_dt_min <= float(metrics["decision_dt"]) <= env.config.decision_dt_max

@@ -1,0 +1,130 @@
+"""Parity of the MJX ports with Gymnasium's own environments at δ = δ_ori (``mdp`` mode).
+
+(a) one decision restarted from every state of Gymnasium trajectories (no chaos can build up);
+(b) rollouts from the same (qpos, qvel) with the same random actions, capped where the CPU
+    simulator disagrees with itself after a 1e-10 nudge of its start.
+Both in float64 (agreement to ~1e-9) and float32 (looser, stated tolerances).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import FLOAT, GYM_IDS, X64, compiled
+from gym_reference import Trajectory, rollout
+
+# Largest |error| allowed per quantity: {precision: (observation, reward)}.
+ONE_DECISION_TOL = {True: (1e-9, 1e-9), False: (2e-4, 2e-4)}
+ROLLOUT_TOL = {True: (1e-8, 1e-8), False: (5e-3, 5e-3)}
+# Ant's observation carries contact forces clipped to [-1, 1] and qvel up to ~10; float32 MJX runs
+# its 100 Newton iterations to float32 round-off, which is ~1e-6 relative on forces of ~1e2 N.
+F32_ANT_FACTOR = 5.0
+
+
+def _episodes(gym_id: str, states: int, action_scale: float = 1.0) -> list[Trajectory]:
+  """Random-action episodes (ended at Gymnasium's termination) until ``states`` decisions."""
+  trajs, total, seed = [], 0, 0
+  while total < states:
+    traj = rollout(gym_id, steps=states - total, seed=seed, action_scale=action_scale)
+    trajs.append(traj)
+    total += len(traj.rewards)
+    seed += 1
+  return trajs
+
+
+def _restart(c, qpos, qvel, warmstart, position):
+  keys = jax.random.split(jax.random.PRNGKey(0), len(qpos))
+  state = c.reset_to(jnp.asarray(qpos, FLOAT), jnp.asarray(qvel, FLOAT), keys)
+  # The rest of the simulator state a Gymnasium step carries: solver warm start, and (Ant)
+  # the torso position the step's velocity is measured from.
+  return state.replace(
+      data=state.data.replace(qacc_warmstart=jnp.asarray(warmstart, FLOAT)),
+      info={"position": jnp.asarray(position, FLOAT)})
+
+
+def _actions(actions):
+  return jnp.asarray(actions, FLOAT)
+
+
+def _tolerance(table, env_name, x64):
+  obs_tol, rew_tol = table[x64]
+  if env_name == "ant" and not x64:
+    obs_tol, rew_tol = obs_tol * F32_ANT_FACTOR, rew_tol * F32_ANT_FACTOR
+  return obs_tol, rew_tol
+
+
+def test_one_decision_from_each_gymnasium_state_matches(env_name):
+  c, x64 = compiled(env_name, "mdp"), X64
+  trajs = _episodes(GYM_IDS[env_name], states=120)
+  cat = lambda f: np.concatenate([f(t) for t in trajs])
+  state = _restart(c, cat(lambda t: t.qpos[:-1]), cat(lambda t: t.qvel[:-1]),
+                   cat(lambda t: t.warmstart[:-1]), cat(lambda t: t.position[:-1]))
+  out = c.step(state, _actions(cat(lambda t: t.actions)))
+
+  obs_tol, rew_tol = _tolerance(ONE_DECISION_TOL, env_name, x64)
+  obs_err = np.abs(np.asarray(out.final_obs) - cat(lambda t: t.obs[1:])).max()
+  rew_err = np.abs(np.asarray(out.reward) - cat(lambda t: t.rewards)).max()
+  assert obs_err < obs_tol, f"observation differs by {obs_err:.3g}"
+  assert rew_err < rew_tol, f"reward differs by {rew_err:.3g}"
+  np.testing.assert_array_equal(np.asarray(out.terminal), cat(lambda t: t.terminated))
+  assert not np.asarray(out.truncation).any()
+
+
+def _self_consistent_horizon(gym_id, start, actions, limit, tol=1e-6):
+  """Decisions for which Gymnasium agrees with itself (obs within ``tol``) after a 1e-10 nudge."""
+  base = rollout(gym_id, len(actions), start=start, actions=actions)
+  nudged = rollout(gym_id, len(actions), start=(start[0] + 1e-10, start[1]), actions=actions)
+  n = min(len(base.rewards), len(nudged.rewards))
+  err = np.abs(base.obs[1:n + 1] - nudged.obs[1:n + 1]).max(axis=1)
+  bad = np.nonzero(err > tol)[0]
+  return min(limit, n, bad[0] if len(bad) else n), base
+
+
+# (seed, action scale) of the rollouts: small random torques keep Hopper and Walker up for long
+# enough (Walker still falls, at decision 93, so termination is compared too).
+ROLLOUT_SETTINGS = {"hopper": (0, 0.1), "walker2d": (0, 0.1), "ant": (0, 0.1)}
+
+
+def test_rollout_from_same_start_and_actions_matches(env_name):
+  x64 = X64
+  gym_id = GYM_IDS[env_name]
+  seed, scale = ROLLOUT_SETTINGS[env_name]
+  first = rollout(gym_id, steps=0, seed=seed)
+  start = (first.qpos[0], first.qvel[0])
+  actions = scale * np.random.default_rng(seed).uniform(-1, 1, size=(200, first.actions.shape[1]))
+  horizon, ref = _self_consistent_horizon(gym_id, start, actions, limit=200)
+  assert horizon >= 50, f"Gymnasium itself is chaotic after {horizon} decisions; pick other actions"
+
+  c = compiled(env_name, "mdp")
+  state = _restart(c, start[0][None], start[1][None], ref.warmstart[:1], ref.position[:1])
+  step = lambda s, a: (c.step(s, a[None]),) * 2
+  obs, rewards, terminal = [], [], []
+  for t in range(horizon):
+    state, _ = step(state, _actions(actions[t]))
+    obs.append(np.asarray(state.final_obs[0]))
+    rewards.append(float(state.reward[0]))
+    terminal.append(bool(state.terminal[0]))
+
+  obs_tol, rew_tol = _tolerance(ROLLOUT_TOL, env_name, x64)
+  obs_err = np.abs(np.asarray(obs) - ref.obs[1:horizon + 1]).max()
+  rew_err = np.abs(np.asarray(rewards) - ref.rewards[:horizon]).max()
+  assert obs_err < obs_tol, f"after {horizon} decisions the observation differs by {obs_err:.3g}"
+  assert rew_err < rew_tol, f"after {horizon} decisions the reward differs by {rew_err:.3g}"
+  np.testing.assert_array_equal(terminal, ref.terminated[:horizon])
+
+
+@pytest.mark.skipif(X64, reason="already running in float64")
+def test_parity_holds_in_float64():
+  """Runs this module again with JAX_ENABLE_X64=1 (float64 MJX, tolerances ~1e-9)."""
+  env = {**os.environ, "JAX_ENABLE_X64": "1"}
+  proc = subprocess.run([sys.executable, "-m", "pytest", __file__, "-q", "-p", "no:cacheprovider"],
+                        env=env, capture_output=True, text=True, cwd=os.path.dirname(__file__))
+  assert proc.returncode == 0, proc.stdout[-6000:] + proc.stderr[-3000:]
+  assert "passed" in proc.stdout and "failed" not in proc.stdout
