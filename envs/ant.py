@@ -10,6 +10,11 @@ from envs.base import MujocoTask
 from envs.config import EnvConfig
 
 
+def _cfrc_ext(data: mjx.Data) -> jax.Array:
+  # MJX 3.17 keeps cfrc_ext among its implementation-specific fields (the top-level alias warns).
+  return data._impl.cfrc_ext
+
+
 class Ant(MujocoTask):
   name = "ant"
   xml_file = "ant.xml"
@@ -43,7 +48,7 @@ class Ant(MujocoTask):
     return jnp.concatenate([qpos[2:], qvel, jnp.zeros(((nbody - 1) * 6,), qpos.dtype)])
 
   def observe(self, data: mjx.Data):
-    forces = self._contact_forces(data.cfrc_ext)[1:].ravel()
+    forces = self._contact_forces(_cfrc_ext(data))[1:].ravel()
     return jnp.concatenate([data.qpos[2:], data.qvel, forces])
 
   def position(self, data: mjx.Data):
@@ -62,5 +67,5 @@ class Ant(MujocoTask):
     forward = self.forward_reward_weight * velocity[0]
     survive = healthy * self.healthy_reward
     ctrl_cost = self.ctrl_cost_weight * jnp.sum(jnp.square(ctrl))
-    contact_cost = self.contact_cost_weight * jnp.sum(jnp.square(self._contact_forces(data.cfrc_ext)))
+    contact_cost = self.contact_cost_weight * jnp.sum(jnp.square(self._contact_forces(_cfrc_ext(data))))
     return forward + survive - ctrl_cost - contact_cost, {"x_velocity": velocity[0]}

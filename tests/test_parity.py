@@ -77,10 +77,17 @@ def test_one_decision_from_each_gymnasium_state_matches(env_name):
   assert not np.asarray(out.truncation).any()
 
 
-def _self_consistent_horizon(gym_id, start, actions, limit, tol=1e-6):
-  """Decisions for which Gymnasium agrees with itself (obs within ``tol``) after a 1e-10 nudge."""
+# Rollouts stop where the CPU simulator disagrees with itself: after a 1e-10 nudge of the start
+# qpos its observation moves by > 1e-3. Float32 round-off acts like a fresh ~1e-7 nudge in every
+# frame; a single 1e-7 nudge already moves Gymnasium's Ant by > 1e-3 at decision 43, so float32
+# Ant is compared over its first 30 decisions (Hopper and Walker2d are not chaotic here).
+F32_ROLLOUT_CAP = {"ant": 30}
+
+
+def _self_consistent_horizon(gym_id, start, actions, limit, nudge=1e-10, tol=1e-3):
+  """Decisions for which Gymnasium agrees with itself (obs within ``tol``) after ``nudge``."""
   base = rollout(gym_id, len(actions), start=start, actions=actions)
-  nudged = rollout(gym_id, len(actions), start=(start[0] + 1e-10, start[1]), actions=actions)
+  nudged = rollout(gym_id, len(actions), start=(start[0] + nudge, start[1]), actions=actions)
   n = min(len(base.rewards), len(nudged.rewards))
   err = np.abs(base.obs[1:n + 1] - nudged.obs[1:n + 1]).max(axis=1)
   bad = np.nonzero(err > tol)[0]
@@ -100,7 +107,9 @@ def test_rollout_from_same_start_and_actions_matches(env_name):
   start = (first.qpos[0], first.qvel[0])
   actions = scale * np.random.default_rng(seed).uniform(-1, 1, size=(200, first.actions.shape[1]))
   horizon, ref = _self_consistent_horizon(gym_id, start, actions, limit=200)
-  assert horizon >= 50, f"Gymnasium itself is chaotic after {horizon} decisions; pick other actions"
+  assert horizon >= 50, f"Gymnasium itself is chaotic after {horizon} decisions"
+  if not x64:
+    horizon = min(horizon, F32_ROLLOUT_CAP.get(env_name, horizon))
 
   c = compiled(env_name, "mdp")
   state = _restart(c, start[0][None], start[1][None], ref.warmstart[:1], ref.position[:1])
