@@ -1,0 +1,217 @@
+"""Environment throughput: decisions/s and physics steps/s per env, physics profile and batch size.
+
+Three variants are measured side by side on the same machine, model, batch and number of physics
+steps (frame_skip per decision):
+
+  fixed        ``jax.vmap(env.step)`` in ``mdp`` mode: every element at δ_ori (one shared model);
+  per_element  ``jax.vmap(env.step)`` in ``ctc`` mode: each element draws its own δ every decision
+               (the model's ``opt.timestep`` is a batched traced value);
+  ceiling      a bare ``jax.vmap`` of ``frame_skip`` ``mjx.step`` calls on the same model, with
+               the same random controls: no reward, observation, bookkeeping or auto-reset.
+
+Actions are uniform in [-1, 1], drawn inside the compiled loop. Every case is compiled ahead of
+time (in a thread pool, so compilations overlap on a many-core host), then timed one at a time.
+
+    python experiments/bench_env.py                          # CPU default: batches 1..256
+    python experiments/bench_env.py --batch-sizes 256 4096 16384 --out experiments/results/bench_env_gpu.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import envs  # noqa: E402
+from envs import physics  # noqa: E402
+
+VARIANTS = ("fixed", "per_element", "ceiling")
+
+
+@dataclasses.dataclass
+class Case:
+  env_name: str
+  profile: str
+  batch: int
+  variant: str
+  decisions: int  # decisions per timed call
+  init: object = None  # compiled: key -> state
+  run: object = None  # compiled: (state, key) -> state
+  seconds_per_call: float = float("nan")
+
+  @property
+  def label(self) -> str:
+    return f"{self.env_name}/{self.profile}/B={self.batch}/{self.variant}"
+
+
+def _env_for(case: Case):
+  mode = "mdp" if case.variant in ("fixed", "ceiling") else "ctc"
+  return envs.make(case.env_name, mode=mode, physics=case.profile)
+
+
+def _random_actions(key, batch, size):
+  return jax.random.uniform(key, (batch, size), minval=-1.0, maxval=1.0)
+
+
+def build(case: Case) -> Case:
+  """Lowers and compiles the case's init and timed loop (thread-safe: no shared mutable state)."""
+  env = _env_for(case)
+  keys_shape = jax.ShapeDtypeStruct((case.batch, 2), jnp.uint32)
+  key_shape = jax.ShapeDtypeStruct((2,), jnp.uint32)
+
+  if case.variant == "ceiling":
+    model, frame_skip, nu = env.task.model, env.config.frame_skip, env.task.action_size
+
+    def init(keys):
+      return jax.vmap(env.reset)(keys).data
+
+    def physics_only(data, ctrl):
+      data = data.replace(ctrl=ctrl.astype(data.qpos.dtype))
+      return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None, length=frame_skip)[0]
+
+    def run(data, key):
+      def decision(data, key_t):
+        return jax.vmap(physics_only)(data, _random_actions(key_t, case.batch, nu)), None
+      return jax.lax.scan(decision, data, jax.random.split(key, case.decisions))[0]
+  else:
+    def init(keys):
+      return jax.vmap(env.reset)(keys)
+
+    def run(state, key):
+      def decision(state, key_t):
+        return jax.vmap(env.step)(state, _random_actions(key_t, case.batch, env.action_size)), None
+      return jax.lax.scan(decision, state, jax.random.split(key, case.decisions))[0]
+
+  case.init = jax.jit(init).lower(keys_shape).compile()
+  state_shape = jax.eval_shape(init, keys_shape)
+  case.run = jax.jit(run).lower(state_shape, key_shape).compile()
+  return case
+
+
+def time_case(case: Case, min_seconds: float) -> Case:
+  key = jax.random.PRNGKey(0)
+  state = case.init(jax.random.split(key, case.batch))
+  state = jax.block_until_ready(case.run(state, key))  # warm-up (first execution)
+  calls, start = 0, time.perf_counter()
+  while True:
+    key = jax.random.fold_in(key, calls)
+    state = jax.block_until_ready(case.run(state, key))
+    calls += 1
+    elapsed = time.perf_counter() - start
+    if elapsed >= min_seconds and calls >= 2:
+      break
+  case.seconds_per_call = elapsed / calls
+  blowups = getattr(state, "blowups", None)
+  if blowups is not None and int(jnp.sum(blowups)):
+    print(f"  note: {case.label}: {int(jnp.sum(blowups))} blow-up resets while timing", flush=True)
+  del state
+  return case
+
+
+def result_row(case: Case) -> dict:
+  cfg = envs.default_config(case.env_name)
+  decisions_per_s = case.batch * case.decisions / case.seconds_per_call
+  return dict(env=case.env_name, physics=case.profile, batch=case.batch, variant=case.variant,
+              decisions_per_s=decisions_per_s, physics_steps_per_s=decisions_per_s * cfg.frame_skip,
+              ms_per_decision=1e3 * case.seconds_per_call / case.decisions)
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+  """Per (env, profile, batch): per-element overhead over fixed, and fixed as a share of the ceiling."""
+  by_key = {}
+  for r in rows:
+    by_key.setdefault((r["env"], r["physics"], r["batch"]), {})[r["variant"]] = r["decisions_per_s"]
+  out = []
+  for (env_name, profile, batch), v in by_key.items():
+    if {"fixed", "per_element", "ceiling"} <= v.keys():
+      out.append(dict(env=env_name, physics=profile, batch=batch,
+                      per_element_overhead=v["fixed"] / v["per_element"] - 1.0,
+                      fixed_share_of_ceiling=v["fixed"] / v["ceiling"],
+                      per_element_share_of_ceiling=v["per_element"] / v["ceiling"]))
+  return out
+
+
+def print_tables(rows, summary, device):
+  print(f"\n# env throughput on {device} (decisions/s; physics steps/s = decisions/s x frame_skip)")
+  print(f"{'env':9} {'physics':8} {'batch':>6} {'fixed':>12} {'per-element':>12} {'ceiling':>12} "
+        f"{'phys steps/s (fixed)':>21}")
+  table = {}
+  for r in rows:
+    table.setdefault((r["env"], r["physics"], r["batch"]), {})[r["variant"]] = r
+  for (env_name, profile, batch), v in table.items():
+    cell = lambda name: f"{v[name]['decisions_per_s']:12,.0f}" if name in v else f"{'-':>12}"
+    steps = f"{v['fixed']['physics_steps_per_s']:21,.0f}" if "fixed" in v else f"{'-':>21}"
+    print(f"{env_name:9} {profile:8} {batch:6d} {cell('fixed')} {cell('per_element')} {cell('ceiling')} {steps}")
+  if summary:
+    print(f"\n{'env':9} {'physics':8} {'batch':>6} {'per-element cost':>17} {'fixed/ceiling':>14} "
+          f"{'per-elem/ceiling':>17}")
+    for s in summary:
+      print(f"{s['env']:9} {s['physics']:8} {s['batch']:6d} {100 * s['per_element_overhead']:16.1f}% "
+            f"{100 * s['fixed_share_of_ceiling']:13.1f}% {100 * s['per_element_share_of_ceiling']:16.1f}%")
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--envs", nargs="+", default=list(envs.TASKS), choices=list(envs.TASKS))
+  p.add_argument("--physics", nargs="+", default=None,
+                 help="physics profiles (default: every profile the env has)")
+  p.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 4, 16, 64, 256])
+  p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+  p.add_argument("--decisions", type=int, default=20, help="decisions per timed call")
+  p.add_argument("--min-seconds", type=float, default=1.0, help="time each case at least this long")
+  p.add_argument("--compile-workers", type=int, default=min(16, os.cpu_count() or 1))
+  p.add_argument("--out", default=None, help="JSON path (default experiments/results/bench_env_<platform>.json)")
+  args = p.parse_args(argv)
+  for b in args.batch_sizes:
+    if b < 1:
+      p.error(f"batch sizes must be >= 1, got {b}")
+  for env_name in args.envs:
+    for profile in args.physics or []:
+      physics.get(env_name, profile)  # unknown profile: clear error before compiling
+
+  device = jax.devices()[0]
+  device_name = f"{device.platform}:{getattr(device, 'device_kind', '?')}"
+  if device.platform == "cpu":
+    device_name += f" ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
+  cases = [Case(e, prof, b, v, args.decisions)
+           for e in args.envs for prof in (args.physics or sorted(physics.PROFILES[e]))
+           for b in args.batch_sizes for v in args.variants]
+  print(f"{len(cases)} cases on {device_name}; compiling with {args.compile_workers} workers", flush=True)
+
+  start = time.perf_counter()
+  with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:
+    for done in concurrent.futures.as_completed([pool.submit(build, c) for c in cases]):
+      done.result()
+  compile_seconds = time.perf_counter() - start
+  print(f"compiled in {compile_seconds:.0f} s", flush=True)
+
+  rows = []
+  for case in cases:
+    row = result_row(time_case(case, args.min_seconds))
+    case.init = case.run = None  # free the executables' buffers as we go
+    rows.append(row)
+    print(f"  {case.label:40} {row['decisions_per_s']:14,.0f} decisions/s", flush=True)
+  summary = summarise(rows)
+  print_tables(rows, summary, device_name)
+
+  out = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                 f"bench_env_{device.platform}.json")
+  os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+  with open(out, "w") as f:
+    json.dump(dict(device=device_name, jax=jax.__version__, decisions_per_call=args.decisions,
+                   compile_seconds=compile_seconds, rows=rows, summary=summary), f, indent=1)
+  print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+  main()

@@ -1,0 +1,100 @@
+"""Reading the CSV curves of ``train_modes.py`` and drawing them (shared by fig2.py and fig4.py)."""
+
+from __future__ import annotations
+
+import csv
+import glob
+import os
+
+import numpy as np
+
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+MODE_STYLE = {"mdp": ("tab:gray", "MDP (fixed δ)"), "ctc": ("tab:orange", "CTC (λ = 0)"),
+              "constrained": ("tab:blue", "constrained CTC")}
+
+
+def load(path: str) -> dict[str, dict[str, np.ndarray]]:
+  """{mode: {column: array (seeds, chunks)}} from one curves CSV."""
+  rows = list(csv.DictReader(open(path)))
+  out = {}
+  for mode in dict.fromkeys(r["mode"] for r in rows):
+    mine = [r for r in rows if r["mode"] == mode]
+    seeds = sorted({int(r["seed"]) for r in mine})
+    chunks = sorted({int(r["chunk"]) for r in mine})
+    table = {}
+    for col in mine[0]:
+      if col == "mode":
+        continue
+      grid = np.full((len(seeds), len(chunks)), np.nan)
+      for r in mine:
+        value = r[col]
+        grid[seeds.index(int(r["seed"])), chunks.index(int(r["chunk"]))] = float(value) if value else np.nan
+      table[col] = grid
+    out[mode] = table
+  return out
+
+
+def find(env: str, tag: str) -> str:
+  path = os.path.join(RESULTS, f"curves_{env}_{tag}.csv")
+  if not os.path.exists(path):
+    raise FileNotFoundError(f"{path} is missing; run experiments/train_modes.py --env {env} --tag {tag}")
+  return path
+
+
+def tags_available() -> list[str]:
+  return sorted({os.path.basename(p)[len("curves_"):-4].split("_", 1)[1]
+                 for p in glob.glob(os.path.join(RESULTS, "curves_*.csv"))})
+
+
+def band(ax, x, y, mode):
+  """Mean over seeds with a min-max band; NaN chunks (no finished episode) are skipped."""
+  color, label = MODE_STYLE.get(mode, (None, mode))
+  x = np.nanmean(x, 0)
+  keep = ~np.all(np.isnan(y), 0)
+  if not keep.any():
+    return
+  with np.errstate(all="ignore"):
+    mean, lo, hi = np.nanmean(y[:, keep], 0), np.nanmin(y[:, keep], 0), np.nanmax(y[:, keep], 0)
+  ax.plot(x[keep], mean, color=color, label=label)
+  ax.fill_between(x[keep], lo, hi, color=color, alpha=0.2, linewidth=0)
+
+
+def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, path: str) -> str:
+  """Two rows (episode return, decisions per episode) by one column per env."""
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  fig, axes = plt.subplots(2, len(envs_), figsize=(max(4.2 * len(envs_), 7.0), 6.5), squeeze=False)
+  for j, env in enumerate(envs_):
+    data = load(find(env, tag))
+    for mode, cols in data.items():
+      y_return = cols["eval_return"] if np.isfinite(cols["eval_return"]).any() else cols["episode_return"]
+      band(axes[0, j], cols[x_col], y_return, mode)
+      band(axes[1, j], cols[x_col], cols["eval_decisions"], mode)
+    axes[0, j].set_title(env)
+    axes[0, j].set_ylabel("episode return (deterministic eval)")
+    axes[1, j].set_ylabel("decision steps per episode (eval)")
+    axes[1, j].set_xlabel(x_label)
+  axes[0, 0].legend(fontsize=8)
+  fig.suptitle(f"{title} [{tag}]", fontsize=10)
+  fig.tight_layout()
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+  return path
+
+
+def cli(name: str, x_col: str, x_label: str, title: str, argv=None) -> str:
+  """The command line of fig2.py / fig4.py: draws ``results/<name>_<tag>.png``."""
+  import argparse
+  import sys
+  p = argparse.ArgumentParser(description=title)
+  p.add_argument("--tag", default="gpu", help="which runs: results/curves_<env>_<tag>.csv")
+  p.add_argument("--envs", nargs="+", default=["hopper", "walker2d", "ant"])
+  a = p.parse_args(argv)
+  have = [e for e in a.envs if os.path.exists(os.path.join(RESULTS, f"curves_{e}_{a.tag}.csv"))]
+  if not have:
+    sys.exit(f"no curves for tag {a.tag!r}; tags with curves: {tags_available()}")
+  path = figure(have, a.tag, x_col, x_label, title, os.path.join(RESULTS, f"{name}_{a.tag}.png"))
+  print(path)
+  return path

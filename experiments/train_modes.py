@@ -1,0 +1,138 @@
+"""Trains one env in several modes with several seeds at once (vmapped) and writes the raw curves.
+
+The runs behind Figs. 2-5: every mode gets the same budget of total decisions. For each mode one
+``jax.jit(jax.vmap(train_chunk))`` advances all seeds together; between chunks the host evaluates
+(deterministic policy) and appends one CSV row per seed, so an interrupted run keeps its curves.
+
+    python experiments/train_modes.py --env hopper --seeds 3 --total-decisions 1000000
+    python experiments/train_modes.py --env hopper --seeds 2 --total-decisions 60000 --num-envs 16 \
+        --tag cpu_small        # the reduced CPU scale
+
+Writes, under ``--out`` (default experiments/results/):
+  curves_<env>_<tag>.csv             one row per (mode, seed, chunk)
+  policy_<env>_<mode>_<tag>.msgpack  final normaliser + actor of every seed (for Figs. 3 and 5)
+  run_<env>_<tag>.json               settings, machine, compile and wall times per mode
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import envs  # noqa: E402
+from ctc_jax import TrainConfig, make_evaluate, make_train  # noqa: E402
+
+COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "wall_seconds",
+           "episode_return", "episode_decisions", "episode_seconds", "episode_decision_dt", "lam",
+           "alpha", "entropy", "blowups", "eval_return", "eval_decisions", "eval_seconds",
+           "eval_decision_dt")
+
+
+def parse(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--env", default="hopper", choices=list(envs.TASKS))
+  p.add_argument("--modes", nargs="+", default=list(envs.MODES), choices=list(envs.MODES))
+  p.add_argument("--seeds", type=int, default=3)
+  p.add_argument("--total-decisions", type=int, default=1_000_000, help="per mode and seed")
+  p.add_argument("--num-envs", type=int, default=256)
+  p.add_argument("--iterations-per-chunk", type=int, default=None,
+                 help="default: about 50 chunks over the budget")
+  p.add_argument("--updates-per-step", type=int, default=None,
+                 help="gradient steps per iteration (default: num_envs/8, update-to-data 1/8)")
+  p.add_argument("--batch-size", type=int, default=256)
+  p.add_argument("--learning-starts", type=int, default=10_000)
+  p.add_argument("--eval-every", type=int, default=5, help="chunks between evaluations")
+  p.add_argument("--eval-envs", type=int, default=16)
+  p.add_argument("--physics", default="exact")
+  p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+  p.add_argument("--tag", default="gpu")
+  p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
+  args = p.parse_args(argv)
+  if args.seeds < 1:
+    p.error("--seeds must be >= 1")
+  return args
+
+
+def train_config(args) -> TrainConfig:
+  iterations = max(1, args.total_decisions // args.num_envs)
+  per_chunk = args.iterations_per_chunk or max(1, iterations // 50)
+  updates = args.updates_per_step or max(1, args.num_envs // 8)
+  return TrainConfig(
+      num_envs=args.num_envs, total_env_steps=args.total_decisions, iterations_per_chunk=per_chunk,
+      batch_size=args.batch_size, updates_per_step=updates,
+      buffer_size=min(1_000_000, max(args.total_decisions, args.num_envs)),
+      learning_starts=args.learning_starts, actor_hidden=tuple(args.hidden),
+      critic_hidden=tuple(args.hidden), eval_envs=args.eval_envs).validate(jax.device_count())
+
+
+def run_mode(args, mode: str, config: TrainConfig, writer, csv_file) -> dict:
+  env = envs.make(args.env, mode=mode, physics=args.physics)
+  init, train_chunk, _ = make_train(config, env)
+  evaluate = jax.jit(jax.vmap(make_evaluate(config, env)))
+  chunk = jax.jit(jax.vmap(train_chunk))
+  keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
+
+  start = time.perf_counter()
+  state = jax.jit(jax.vmap(init))(keys)
+  chunk_compiled = chunk.lower(state).compile()
+  compile_seconds = time.perf_counter() - start
+  print(f"[{args.env}/{mode}] compiled in {compile_seconds:.0f} s; {config.num_chunks} chunks of "
+        f"{config.iterations_per_chunk} iterations x {config.num_envs} envs x {args.seeds} seeds", flush=True)
+
+  start = time.perf_counter()
+  for c in range(config.num_chunks):
+    state, metrics = chunk_compiled(state)
+    evals = {}
+    if (c + 1) % args.eval_every == 0 or c + 1 == config.num_chunks:
+      evals = evaluate(state, jax.random.split(jax.random.PRNGKey(10_000 + c), args.seeds))
+    metrics = jax.device_get({**metrics, **evals})
+    wall = time.perf_counter() - start
+    for s in range(args.seeds):
+      row = {k: float(np.asarray(v)[s]) for k, v in metrics.items() if k in COLUMNS}
+      writer.writerow({"mode": mode, "seed": s, "chunk": c, "wall_seconds": round(wall, 3), **row})
+    csv_file.flush()
+    m = lambda k: float(np.nanmean(np.asarray(metrics[k]))) if k in metrics else float("nan")
+    print(f"[{args.env}/{mode}] chunk {c + 1}/{config.num_chunks} steps {int(m('env_steps')):,} "
+          f"ret {m('episode_return'):8.1f} eval {m('eval_return'):8.1f} dt {m('episode_decision_dt'):.4f} "
+          f"lam {m('lam'):.3f} ({wall:.0f} s)", flush=True)
+
+  policy = {"normalizer": state.normalizer, "actor_params": state.learner.actor_params}
+  path = os.path.join(args.out, f"policy_{args.env}_{mode}_{args.tag}.msgpack")
+  with open(path, "wb") as f:
+    f.write(flax.serialization.to_bytes(jax.device_get(policy)))
+  return {"compile_seconds": compile_seconds, "train_seconds": time.perf_counter() - start}
+
+
+def main(argv=None):
+  args = parse(argv)
+  config = train_config(args)
+  for mode in args.modes:  # refuse bad settings before anything compiles
+    envs.make_config(args.env, mode=mode, physics=args.physics)
+  os.makedirs(args.out, exist_ok=True)
+  device = jax.devices()[0]
+  info = {"env": args.env, "device": f"{device.platform}:{device.device_kind}", "jax": jax.__version__,
+          "args": vars(args), "train_config": dataclasses.asdict(config), "modes": {}}
+  curves = os.path.join(args.out, f"curves_{args.env}_{args.tag}.csv")
+  with open(curves, "w", newline="") as f:
+    writer = csv.DictWriter(f, COLUMNS)
+    writer.writeheader()
+    for mode in args.modes:
+      info["modes"][mode] = run_mode(args, mode, config, writer, f)
+      with open(os.path.join(args.out, f"run_{args.env}_{args.tag}.json"), "w") as g:
+        json.dump(info, g, indent=1)
+  print(f"wrote {curves}")
+
+
+if __name__ == "__main__":
+  main()
