@@ -1,0 +1,461 @@
+"""Training throughput: our SAC trainer against Brax's SAC and against the env alone (issue 4, part 1).
+
+For each env (``--envs``) and number of parallel environments N (``--num-envs``), on one device:
+
+  ceiling      the env alone: a jitted ``lax.scan`` of ``jax.vmap(env.step)`` (``mdp`` mode) with
+               uniform random actions drawn inside the loop; no policy, replay or learning.
+  collect      our trainer's ``train_chunk`` with its update skipped (``env_steps`` below
+               ``learning_starts``, so ``update``'s ``lax.cond`` takes the no-op branch): policy
+               forward, observation normaliser, env step and replay insertion. Env steps/s and its
+               share of the ceiling.
+  ours         our trainer's ``train_chunk`` doing G gradient steps per iteration
+               (``ctc_jax.make_train(TrainConfig(...), envs.make(env, mode="mdp"))``).
+  brax         ``brax.training.agents.sac.train`` on the same ``mdp``-mode env (experiments/
+               brax_adapter.py), the same N, batch size, networks and update-to-data ratio.
+
+The work per iteration is fixed: one decision from each of the N envs, then G gradient steps of
+``--batch-size`` transitions, G = round(``--utd`` · N) (default UTD 1/16: G = N/16) unless
+``--updates-per-step`` fixes G for every N. UTD = G/N gradient steps per env step is then the same
+for both trainers at each N. Both trainers use 2×256 ReLU actor and twin critics, Adam 3e-4,
+γ = 0.99, τ = 0.005, observation normalisation and a replay of ``--buffer-size`` transitions.
+
+Timing: every compiled program runs once untimed (compile, then one warm-up execution), then is
+called repeatedly until ``--min-seconds`` of steady state (at least 2 calls) are timed. Ours is
+compiled ahead of time (``jax.jit(...).lower().compile()``, compile seconds reported apart). Brax
+runs ``1 + T`` epochs of ``--iters`` training steps each (T = the number of chunks timed for ours,
+capped by ``--brax-max-epochs``); the first epoch (which includes Brax's compile) is dropped and
+the steady state is the later epochs' own ``training/sps`` (wall time of the epoch, eval excluded).
+
+One compiled ``train_chunk`` serves both ``collect`` and ``ours``: the config sets
+``learning_starts`` = 2^30, collection is timed from a fresh state, then the state's ``env_steps``
+counter is raised by 2^30 so the same program takes the update branch from then on. Rates are
+counter differences (``TrainState.env_steps`` / ``grad_steps``) over wall time.
+
+Each measurement runs in its own try/except: an error is recorded in the JSON (written after every
+measurement) and the run goes on. Brax 0.14.2 needs ``jax.device_put_replicated``, which jax 0.10
+removed; it is restored in this process only and the change is printed and recorded. Brax 0.14.2's
+``wrap_env=False`` fails (UnboundLocalError: ``rng``), so Brax gets ``wrap_env_fn`` = an identity
+(``brax_adapter.no_wrap``) instead; no Brax code is changed. Rates are means over the timed window;
+``*_best`` fields (and the table's "fastest call" line) use the fastest timed call/epoch, which is
+less sensitive to other jobs on a shared machine. The Brax mapping is spelled out in BRAX_MAPPING
+(also written to the JSON).
+
+    python experiments/bench_train.py                                  # GPU: N = 256 1024 4096
+    python experiments/bench_train.py --envs hopper --num-envs 16 64   # CPU (default there too)
+    python experiments/bench_train.py --envs ant --num-envs 4096 --min-seconds 10 --out /tmp/a.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import gc
+import json
+import math
+import os
+import platform
+import sys
+import time
+import traceback
+
+import jax
+import jax.numpy as jnp
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
+import envs  # noqa: E402
+from ctc_jax import TrainConfig, make_train  # noqa: E402
+import brax_adapter  # noqa: E402
+
+LEARNING_STARTS_NEVER = 2**30  # learning_starts of the compiled chunk; see the module docstring
+MEASUREMENTS = ("ceiling", "ours", "brax")  # "ours" times collect-only and training
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+  batch_size: int
+  utd: float
+  updates_per_step: int | None  # fixed G for every N (overrides utd)
+  buffer_size: int
+  iters: int  # iterations (decisions per env) per timed call / Brax epoch
+  min_seconds: float
+  max_calls: int
+  brax_max_epochs: int
+  brax_min_replay: int | None  # None: batch_size
+  hidden: tuple[int, ...] = (256, 256)
+  learning_rate: float = 3e-4
+  gamma: float = 0.99
+  tau: float = 0.005
+  seed: int = 0
+  donate: bool = True
+  physics: str | None = None
+
+  def updates(self, num_envs: int) -> int:
+    if self.updates_per_step:
+      return int(self.updates_per_step)
+    return max(1, int(round(self.utd * num_envs)))
+
+
+BRAX_MAPPING = [
+    "One Brax training_step = one actor_step (one decision from each of the N envs, action_repeat=1) "
+    "followed by grad_updates_per_step SGD steps of batch_size transitions each = one iteration of "
+    "our train_chunk (N decisions, then updates_per_step = G gradient steps of batch_size). So "
+    "grad_updates_per_step = updates_per_step = G and UTD = G/N gradient steps per env step for both.",
+    "One SGD step is the same set of updates in both: alpha (temperature), twin critics, actor, Polyak "
+    "target update (ours: critic, actor, alpha; the dual update is static-skipped in mdp mode).",
+    "Networks: Brax make_sac_networks(hidden_layer_sizes=(256, 256)), ReLU, tanh-normal policy, twin Q "
+    "(n_critics=2), no layer norm; ours actor_hidden = critic_hidden = (256, 256), ReLU, tanh-Gaussian, "
+    "twin Q. (Brax parameterises the policy scale by softplus, ours by a tanh-squashed log-std.)",
+    "Optimisers: Adam 3e-4 for actor and critics (Brax's single learning_rate) and 3e-4 for log-alpha "
+    "(hard-coded in Brax); discounting = gamma = 0.99; tau = 0.005; reward_scaling = 1.",
+    "normalize_observations=True in both (running mean/std updated with every collected batch).",
+    "Replay: same capacity in transitions (max_replay_size = buffer_size). Brax: one FIFO queue that "
+    "jnp.rolls once full, sampling batch_size*G transitions once per training step; ours: one ring per "
+    "env, G samples of batch_size per iteration. 'buffer_full' in the JSON says whether it had filled.",
+    "Env: the same envs.make(env, mode='mdp') CTCEnv, vmapped over N, through BraxEnv "
+    "(experiments/brax_adapter.py), with no Brax training wrappers because our env already handles the "
+    "time limit and auto-resets: wrap_env=True with an identity wrap_env_fn (brax_adapter.no_wrap), since "
+    "Brax 0.14.2's wrap_env=False path leaves its `rng` unbound (UnboundLocalError in sac/train.py). "
+    "Brax semantics apply (discount = 1 - done, truncation masked out of its critic "
+    "loss, next_observation after auto-reset); that changes what is learned, not the work per step.",
+    "Evaluation: Brax always runs its Evaluator after each epoch; it gets eval_env = NullEnv (no "
+    "physics), num_eval_envs=1, episode_length=1 (with no wrappers, episode_length is used only by "
+    "the evaluator), so eval neither compiles a second physics nor costs time; Brax's training/sps "
+    "excludes eval time anyway.",
+    "Prefill: Brax min_replay_size = batch_size (ceil(batch_size/N) policy steps, untimed, before epoch "
+    "1). Ours: the collect-only timing fills the replay before the training timing.",
+    "Devices: one device for both (max_devices_per_host=1: Brax pmaps over 1 device; ours "
+    "make_train(..., devices=[jax.devices()[0]])).",
+    "Donation: Brax donates its state to the pmapped epoch; ours is jitted with donate_argnums=0 "
+    "(--no-donate to turn it off; train.py does not donate).",
+    "Actions: Brax samples its policy from the first step; ours samples uniformly during collect-only "
+    "(the policy forward is computed anyway: jnp.where picks) and from the policy during training.",
+    "Timing: Brax's per-epoch training/sps (wall time of the pmapped epoch incl. block_until_ready, "
+    "eval excluded) over epochs 2..1+T, epoch 1 (compile) dropped; ours: an AOT-compiled chunk, first "
+    "execution dropped, then >= --min-seconds of calls. Brax gradient steps/s = env steps/s * G / N.",
+]
+
+
+def _block(tree):
+  return jax.block_until_ready(tree)
+
+
+def _time_calls(call, state, s: Settings, counters=lambda state: ()):
+  """One untimed warm-up call, then calls until >= s.min_seconds (and >= 2 calls) are timed.
+
+  Returns (state, elapsed seconds, per-call seconds, counters after warm-up, counters at the end).
+  """
+  state = _block(call(state))
+  before = counters(state)
+  per_call, start = [], time.perf_counter()
+  while True:
+    t = time.perf_counter()
+    state = _block(call(state))
+    per_call.append(time.perf_counter() - t)
+    elapsed = time.perf_counter() - start
+    if (elapsed >= s.min_seconds and len(per_call) >= 2) or len(per_call) >= s.max_calls:
+      return state, elapsed, per_call, before, counters(state)
+
+
+def _rates(env_steps_per_call: int, grad_steps_per_call: int | None, elapsed: float, per_call: list) -> dict:
+  """Mean rates over the timed window, and the rates of the fastest call (``*_best``: less
+  sensitive to other jobs sharing the machine)."""
+  calls = len(per_call)
+  out = dict(env_steps_per_s=env_steps_per_call * calls / elapsed,
+             env_steps_per_s_best=env_steps_per_call / min(per_call))
+  if grad_steps_per_call is not None:
+    out.update(grad_steps_per_s=grad_steps_per_call * calls / elapsed,
+               grad_steps_per_s_best=grad_steps_per_call / min(per_call))
+  out.update(seconds=elapsed, calls=calls, per_call_s=per_call)
+  return out
+
+
+def measure_ceiling(env, n: int, s: Settings) -> dict:
+  act = env.action_size
+
+  def run(state, key):
+    def decision(state, key_t):
+      action = jax.random.uniform(key_t, (n, act), minval=-1.0, maxval=1.0)
+      return jax.vmap(env.step)(state, action), None
+    return jax.lax.scan(decision, state, jax.random.split(key, s.iters))[0]
+
+  key = jax.random.PRNGKey(s.seed)
+  state = jax.jit(jax.vmap(env.reset))(jax.random.split(key, n))
+  t0 = time.perf_counter()
+  compiled = jax.jit(run, donate_argnums=(0,) if s.donate else ()).lower(state, key).compile()
+  compile_s = time.perf_counter() - t0
+  counter = [0]
+
+  def call(state):
+    counter[0] += 1
+    return compiled(state, jax.random.fold_in(key, counter[0]))
+
+  state, elapsed, per_call, _, _ = _time_calls(call, state, s)
+  return dict(_rates(n * s.iters, None, elapsed, per_call), compile_s=compile_s,
+              blowups=int(jnp.sum(state.blowups)))
+
+
+def measure_ours(env, n: int, s: Settings, row: dict) -> int:
+  """Sets row["collect"] (update skipped) and row["ours"] (training); returns the timed calls."""
+  g = s.updates(n)
+  config = TrainConfig(
+      num_envs=n, total_env_steps=n * s.iters, iterations_per_chunk=s.iters, batch_size=s.batch_size,
+      updates_per_step=g, buffer_size=s.buffer_size, learning_starts=LEARNING_STARTS_NEVER,
+      actor_lr=s.learning_rate, critic_lr=s.learning_rate, alpha_lr=3e-4, gamma=s.gamma, tau=s.tau,
+      actor_hidden=s.hidden, critic_hidden=s.hidden, normalize_observations=True, eval_envs=1,
+      seed=s.seed)
+  init, train_chunk, _ = make_train(config, env, devices=[jax.devices()[0]])
+  ts = _block(jax.jit(init)(jax.random.PRNGKey(s.seed)))
+  t0 = time.perf_counter()
+  compiled = jax.jit(train_chunk, donate_argnums=(0,) if s.donate else ()).lower(ts).compile()
+  compile_s = time.perf_counter() - t0
+  last = {}
+
+  def call(ts):
+    ts, metrics = compiled(ts)
+    last["metrics"] = metrics
+    return ts
+
+  def timed(ts):
+    counters = lambda ts: (int(ts.env_steps), int(ts.grad_steps))
+    ts, elapsed, per_call, (env0, grad0), (env1, grad1) = _time_calls(call, ts, s, counters)
+    calls = len(per_call)
+    if (env1 - env0) % calls or (grad1 - grad0) % calls:
+      raise RuntimeError(f"uneven steps over {calls} calls: {env1 - env0} env, {grad1 - grad0} grad")
+    return ts, dict(_rates((env1 - env0) // calls, (grad1 - grad0) // calls, elapsed, per_call),
+                    compile_s=compile_s)
+
+  ts, row["collect"] = timed(ts)
+  if row["collect"]["grad_steps_per_s"] != 0:
+    raise RuntimeError("collect-only timing did gradient steps (learning_starts not respected)")
+  collected_iters = int(ts.iteration)
+  ts = ts.replace(env_steps=ts.env_steps + jnp.int32(LEARNING_STARTS_NEVER))
+  ts, train = timed(ts)
+  if train["grad_steps_per_s"] <= 0:
+    raise RuntimeError("training timing did no gradient steps")
+  critic_loss = float(last["metrics"]["critic_loss"])
+  train.update(critic_loss=critic_loss, finite=bool(math.isfinite(critic_loss)),
+               buffer_full=int(ts.iteration) > config.buffer_slots,
+               buffer_full_before_training_timing=collected_iters > config.buffer_slots,
+               blowups=int(jnp.sum(ts.env_state.blowups)))
+  row["ours"] = train
+  return train["calls"]
+
+
+def measure_brax(env, n: int, s: Settings, timed_epochs: int) -> dict:
+  from brax.training.agents.sac import networks as sac_networks
+  from brax.training.agents.sac import train as sac_train
+
+  g = s.updates(n)
+  epochs = 1 + max(1, min(timed_epochs, s.brax_max_epochs))
+  min_replay = s.brax_min_replay if s.brax_min_replay is not None else s.batch_size
+  prefill_steps = -(-min_replay // n)
+  num_timesteps = (prefill_steps + epochs * s.iters) * n
+  records = []
+
+  def progress(step, metrics):
+    rec = {"t": time.perf_counter(), "step": int(step)}
+    for k in ("training/sps", "training/walltime", "training/critic_loss"):
+      if k in metrics:
+        rec[k] = float(metrics[k])
+    records.append(rec)
+
+  t0 = time.perf_counter()
+  sac_train.train(
+      environment=brax_adapter.BraxEnv(env), num_timesteps=num_timesteps, episode_length=1,
+      wrap_env=True, wrap_env_fn=brax_adapter.no_wrap, action_repeat=1, num_envs=n, num_eval_envs=1,
+      learning_rate=s.learning_rate, discounting=s.gamma, seed=s.seed, batch_size=s.batch_size,
+      num_evals=epochs + 1, normalize_observations=True, max_devices_per_host=1, reward_scaling=1.0,
+      tau=s.tau, min_replay_size=min_replay, max_replay_size=s.buffer_size, grad_updates_per_step=g,
+      network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=s.hidden),
+      progress_fn=progress, eval_env=brax_adapter.NullEnv(env.observation_size, env.action_size))
+  total_s = time.perf_counter() - t0
+
+  sps = [r["training/sps"] for r in records if "training/sps" in r]
+  if len(sps) != epochs:
+    raise RuntimeError(f"expected {epochs} epochs from progress_fn, got {len(sps)}")
+  steps_per_epoch = s.iters * n
+  epoch_s = [steps_per_epoch / v for v in sps]
+  steady_s = sum(epoch_s[1:])
+  env_sps = steps_per_epoch * (epochs - 1) / steady_s
+  critic_loss = [r.get("training/critic_loss") for r in records if "training/sps" in r][-1]
+  best_sps = steps_per_epoch / min(epoch_s[1:])
+  return dict(env_steps_per_s=env_sps, env_steps_per_s_best=best_sps, grad_steps_per_s=env_sps * g / n,
+              grad_steps_per_s_best=best_sps * g / n, seconds=steady_s,
+              epochs_timed=epochs - 1, epoch_seconds=epoch_s, first_epoch_s=epoch_s[0],
+              total_wall_s=total_s, num_timesteps=num_timesteps, min_replay_size=min_replay,
+              buffer_full=num_timesteps > s.buffer_size, critic_loss=critic_loss,
+              finite=critic_loss is not None and math.isfinite(critic_loss))
+
+
+def _error(exc: BaseException) -> dict:
+  return {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=20)}
+
+
+def _fmt(x, pct=False):
+  if x is None:
+    return "—"
+  if pct:
+    return f"{100 * x:.0f}%"
+  return f"{x:,.0f}" if x >= 100 else f"{x:.3g}"
+
+
+def summarise(row: dict) -> dict:
+  """Ratios from the mean rates, and (``*_best``) from the fastest call/epoch of each."""
+  ratios = {}
+  for suffix in ("", "_best"):
+    get = lambda name, key="env_steps_per_s": (row.get(name) or {}).get(key + suffix)
+    if get("ours") and get("brax"):
+      ratios["ours_over_brax" + suffix] = get("ours") / get("brax")
+    if get("collect") and get("ceiling"):
+      ratios["collect_share_of_ceiling" + suffix] = get("collect") / get("ceiling")
+    if get("ours") and get("ceiling"):
+      ratios["train_share_of_ceiling" + suffix] = get("ours") / get("ceiling")
+  return ratios
+
+
+def print_table(result: dict):
+  s = result["settings"]
+  print(f"\n# training throughput on {result['device_kind']} ({result['platform']}), "
+        f"batch {s['batch_size']}, UTD {s['utd_rule']}, replay {s['buffer_size']:,}, "
+        f"{s['iters']} iterations per timed call")
+  print(f"{'env':6} {'N':>5} {'G':>4} {'ceiling':>10} {'collect':>10} {'%ceil':>6} {'ours env/s':>11} "
+        f"{'ours grad/s':>11} {'brax env/s':>11} {'brax grad/s':>11} {'ours/brax':>9}")
+  for r in result["rows"]:
+    if "num_envs" not in r:
+      print(f"{r['env']:6} error: {r.get('error', {}).get('error', '')[:300]}")
+      continue
+    q = r.get("ratios", {})
+    for suffix, label in (("", ""), ("_best", "  fastest call")):
+      val = lambda name, key="env_steps_per_s": (r.get(name) or {}).get(key + suffix)
+      ratio = q.get("ours_over_brax" + suffix)
+      first = (f"{r['env']:6} {r['num_envs']:>5} {r['updates_per_step']:>4}" if not suffix
+               else f"{label:>17}")
+      print(f"{first} {_fmt(val('ceiling')):>10} {_fmt(val('collect')):>10} "
+            f"{_fmt(q.get('collect_share_of_ceiling' + suffix), True):>6} "
+            f"{_fmt(val('ours')):>11} {_fmt(val('ours', 'grad_steps_per_s')):>11} "
+            f"{_fmt(val('brax')):>11} {_fmt(val('brax', 'grad_steps_per_s')):>11} "
+            f"{(f'{ratio:.2f}x' if ratio else '—'):>9}")
+    for name in ("ceiling", "collect", "ours", "brax"):
+      if r.get(name) and "error" in r[name]:
+        print(f"    {name}: {r[name]['error'][:300]}")
+  print("env/s = decisions (env steps, summed over the N envs) per second; grad/s = gradient steps "
+        "per second (G per iteration of N env steps); %ceil = collect-only env/s as a share of the "
+        "env-alone ceiling; ours/brax = ratio of env/s (= ratio of grad/s: same G/N). First line: "
+        "means over the timed window; 'fastest call': each one's fastest timed call/epoch (less "
+        "sensitive to other jobs on a shared machine).")
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--envs", nargs="+", default=["hopper", "ant"])
+  p.add_argument("--num-envs", type=int, nargs="+", default=None,
+                 help="default: 256 1024 4096 on GPU/TPU, 16 64 on CPU")
+  p.add_argument("--cpu-small", action="store_true",
+                 help="CPU-sized defaults on any platform: N = 16 64, 10 iterations, 2 s, replay 100k")
+  p.add_argument("--batch-size", type=int, default=256)
+  p.add_argument("--utd", type=float, default=1 / 16,
+                 help="gradient steps per env step; G = max(1, round(utd*N)) (default 1/16)")
+  p.add_argument("--updates-per-step", type=int, default=None, help="fixed G for every N (overrides --utd)")
+  p.add_argument("--buffer-size", type=int, default=None, help="replay transitions (default 1M; 100k on CPU)")
+  p.add_argument("--iters", type=int, default=None,
+                 help="iterations per timed call and per Brax epoch (default 20; 10 on CPU)")
+  p.add_argument("--min-seconds", type=float, default=None,
+                 help="steady-state seconds timed per measurement (default 3; 2 on CPU)")
+  p.add_argument("--max-calls", type=int, default=1000)
+  p.add_argument("--brax-max-epochs", type=int, default=10, help="cap on Brax's timed epochs")
+  p.add_argument("--brax-min-replay", type=int, default=None, help="Brax min_replay_size (default batch size)")
+  p.add_argument("--measure", nargs="+", choices=MEASUREMENTS, default=list(MEASUREMENTS))
+  p.add_argument("--physics", default=None, help="physics profile of envs.make (default: the env's)")
+  p.add_argument("--no-donate", action="store_true", help="do not donate state buffers to our jits")
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--out", default=None, help="JSON path (default experiments/results/bench_train_<platform>.json)")
+  args = p.parse_args(argv)
+
+  plat = jax.default_backend()
+  small = args.cpu_small or plat == "cpu"
+  num_envs = args.num_envs or ([16, 64] if small else [256, 1024, 4096])
+  s = Settings(batch_size=args.batch_size, utd=args.utd, updates_per_step=args.updates_per_step,
+               buffer_size=args.buffer_size or (100_000 if small else 1_000_000),
+               iters=args.iters or (10 if small else 20),
+               min_seconds=args.min_seconds if args.min_seconds is not None else (2.0 if small else 3.0),
+               max_calls=args.max_calls, brax_max_epochs=args.brax_max_epochs,
+               brax_min_replay=args.brax_min_replay, seed=args.seed, donate=not args.no_donate,
+               physics=args.physics)
+  out = args.out or os.path.join(HERE, "results", f"bench_train_{plat}.json")
+  device = jax.devices()[0]
+  patch = (brax_adapter.restore_device_put_replicated()
+           + "; Brax gets wrap_env_fn=brax_adapter.no_wrap (identity) because its wrap_env=False path "
+           "raises UnboundLocalError (rng) in brax 0.14.2; no Brax code changed"
+           if "brax" in args.measure else "brax not run")
+  import brax
+  import mujoco
+
+  utd_rule = (f"G = {s.updates_per_step} for every N" if s.updates_per_step
+              else f"{s.utd:g} (G = max(1, round({s.utd:g}*N)) gradient steps per iteration of N env steps)")
+  result = dict(
+      device=str(device), device_kind=device.device_kind, platform=plat, host=platform.node(),
+      cpu_count=os.cpu_count(), versions=dict(jax=jax.__version__, brax=brax.__version__,
+                                               mujoco=mujoco.__version__, python=platform.python_version()),
+      command=" ".join([os.path.basename(sys.argv[0])] + (argv if argv is not None else sys.argv[1:])),
+      settings={**dataclasses.asdict(s), "utd_rule": utd_rule, "num_envs": num_envs, "envs": args.envs,
+                "mode": "mdp", "learning_starts_trick": LEARNING_STARTS_NEVER},
+      brax_patch=patch, brax_mapping=BRAX_MAPPING, rows=[])
+  print(f"device: {device} ({device.device_kind}); jax {jax.__version__}, brax {brax.__version__}")
+  print(f"brax patch: {patch}")
+  print(f"batch {s.batch_size}, UTD {utd_rule}, replay {s.buffer_size:,}, {s.iters} iterations per call, "
+        f">= {s.min_seconds} s timed per measurement", flush=True)
+
+  def save():
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "w") as f:
+      json.dump(result, f, indent=1)
+
+  for env_name in args.envs:
+    overrides = {"physics": s.physics} if s.physics else {}
+    try:
+      env = envs.make(env_name, mode="mdp", **overrides)
+    except Exception as exc:  # noqa: BLE001
+      result["rows"].append(dict(env=env_name, error=_error(exc)))
+      save()
+      continue
+    for n in num_envs:
+      row = dict(env=env_name, num_envs=n, updates_per_step=s.updates(n), batch_size=s.batch_size,
+                 utd=s.updates(n) / n)
+      result["rows"].append(row)
+      timed_calls = 2
+      for name in args.measure:
+        t0 = time.perf_counter()
+        print(f"[{env_name} N={n} G={s.updates(n)}] {name} ...", flush=True)
+        try:
+          if name == "ceiling":
+            row["ceiling"] = measure_ceiling(env, n, s)
+          elif name == "ours":
+            timed_calls = measure_ours(env, n, s, row)
+          else:
+            row["brax"] = measure_brax(env, n, s, timed_calls)
+        except Exception as exc:  # noqa: BLE001
+          for k in (("collect", "ours") if name == "ours" else (name,)):
+            row.setdefault(k, _error(exc))
+        wall = time.perf_counter() - t0
+        keys = ("collect", "ours") if name == "ours" else (name,)
+        for k in keys:
+          if isinstance(row.get(k), dict):
+            row[k]["measurement_wall_s"] = wall
+            summary = row[k].get("error") or (
+                f"{row[k]['env_steps_per_s']:,.0f} env steps/s"
+                + (f", {row[k]['grad_steps_per_s']:,.0f} grad steps/s" if "grad_steps_per_s" in row[k] else ""))
+            print(f"  {k}: {summary}  ({wall:.0f} s incl. compile)", flush=True)
+        row["ratios"] = summarise(row)
+        save()
+        gc.collect()
+      jax.clear_caches()
+  print_table(result)
+  print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+  main()
