@@ -1,0 +1,229 @@
+"""Orbax checkpoints of the whole ``TrainState`` with the resolved config stored beside it.
+
+One checkpoint step = the env-step counter of the state. Each step directory holds two items,
+written together by orbax's ``CheckpointManager`` (to a temporary directory that is renamed only
+once complete, so an interrupted save never touches an earlier checkpoint):
+
+- ``state``: every leaf of the ``TrainState`` (parameters, optimiser states, replay buffer,
+  normaliser, PRNG keys, counters, the batched env state);
+- ``config``: the resolved configuration as JSON (env name, ``EnvConfig``, ``TrainConfig``).
+
+``restore`` refuses a checkpoint whose stored config differs from the current one in anything
+but ``RESUMABLE_FIELDS``, naming every differing field old -> new. Because all randomness lives in
+the state, a restored state runs the next chunk bit-for-bit like the uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+from ctc_jax.config import TrainConfig
+
+FORMAT = 1
+"""Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
+
+RESUMABLE_FIELDS = frozenset({
+    # The budget and the chunking only decide how far and in which slices the host runs the
+    # same sequence of iterations (keys live in the state), and evaluation never touches the
+    # train state: none of them shapes the state or changes what an iteration computes.
+    "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
+})
+
+_STATE, _CONFIG = "state", "config"
+
+
+def resolved_config(config: TrainConfig, env) -> dict[str, Any]:
+  """The JSON-able description of a run that a checkpoint must match (see ``check_compatible``)."""
+  return _json_roundtrip({"format": FORMAT, "env": env.name,
+                          "env_config": dataclasses.asdict(env.config),
+                          "train": dataclasses.asdict(config)})
+
+
+def _json_roundtrip(tree: dict[str, Any]) -> dict[str, Any]:
+  # Tuples become lists exactly as they will after a save and load, so equal configs compare equal.
+  return json.loads(json.dumps(tree))
+
+
+def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
+  if not isinstance(tree, dict):
+    return {prefix: tree}
+  flat = {}
+  for key, value in tree.items():
+    flat.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
+  return flat
+
+
+_MISSING = "<missing>"
+
+
+def incompatibilities(stored: dict[str, Any], current: dict[str, Any]) -> list[str]:
+  """``field: old -> new`` for every field that differs, except ``RESUMABLE_FIELDS``."""
+  old, new = _flatten(_json_roundtrip(stored)), _flatten(_json_roundtrip(current))
+  return [f"{name}: {old.get(name, _MISSING)!r} -> {new.get(name, _MISSING)!r}"
+          for name in sorted(set(old) | set(new))
+          if name not in RESUMABLE_FIELDS and old.get(name, _MISSING) != new.get(name, _MISSING)]
+
+
+def check_compatible(stored: dict[str, Any], current: dict[str, Any], where: str = "checkpoint"):
+  """Raises ValueError naming each field (old -> new) in which ``current`` cannot resume ``stored``."""
+  diffs = incompatibilities(stored, current)
+  if diffs:
+    raise ValueError(f"{where} was written with an incompatible config ({len(diffs)} field(s) "
+                     f"differ, old -> new): " + "; ".join(diffs))
+
+
+def _path_name(path) -> str:
+  parts = []
+  for entry in path:
+    for attr in ("name", "key", "idx"):
+      if hasattr(entry, attr):
+        parts.append(str(getattr(entry, attr)))
+        break
+    else:
+      parts.append(str(entry))
+  return ".".join(parts)
+
+
+def _leaf_names(tree) -> list[str]:
+  return [_path_name(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+def _named_leaves(tree) -> dict[str, Any]:
+  """The leaves of ``tree`` by their path (``learner.actor_params.params.MLP_0...``).
+
+  Stored flat, so a checkpoint depends only on the names and shapes of the state's leaves, not on
+  the Python classes holding them; zero-size leaves (e.g. ``mjx.Data.act`` of a model without
+  actuator state) carry no data, cannot be written by orbax and are rebuilt on restore.
+  """
+  named = dict(zip(_leaf_names(tree), jax.tree.leaves(tree)))
+  if len(named) != len(jax.tree.leaves(tree)):
+    raise ValueError("train state leaves do not have unique path names")
+  return {name: leaf for name, leaf in named.items() if np.prod(np.shape(leaf)) > 0}
+
+
+def _layout(tree) -> dict[str, list]:
+  return {name: [list(np.shape(leaf)), str(np.dtype(leaf.dtype))]
+          for name, leaf in zip(_leaf_names(tree), jax.tree.leaves(tree))}
+
+
+def _check_layout(stored: dict[str, list], current: dict[str, list], where) -> None:
+  """Same config but another train-state layout means the code changed under the checkpoint."""
+  diffs = [f"{name}: {stored.get(name, _MISSING)} -> {current.get(name, _MISSING)}"
+           for name in sorted(set(stored) | set(current))
+           if stored.get(name, _MISSING) != current.get(name, _MISSING)]
+  if diffs:
+    shown = "; ".join(diffs[:6]) + (f"; ... ({len(diffs) - 6} more)" if len(diffs) > 6 else "")
+    raise ValueError(f"checkpoint {where} holds a train state of another layout (written by other "
+                     f"code?), leaf [shape, dtype] old -> new: {shown}")
+
+
+def _empty_like(target: Any) -> jax.Array:
+  empty = jnp.zeros(np.shape(target), target.dtype)
+  if isinstance(target, jax.Array) and target.committed:
+    return jax.device_put(empty, target.sharding)
+  return empty
+
+
+def _committed_like(restored: jax.Array, target: Any) -> jax.Array:
+  """Orbax hands back arrays committed to their device; jit outputs on one device are not, and
+  jit keys its cache on that, so an uncommitted target gets an uncommitted copy (no retrace)."""
+  if isinstance(target, jax.Array) and not target.committed:
+    return jnp.asarray(np.asarray(restored))
+  return restored
+
+
+class Checkpointer:
+  """Latest-``keep`` checkpoints of a run under ``directory`` (step = ``state.env_steps``).
+
+  Saves are asynchronous (the next chunk runs while the previous state is written); ``close``
+  or ``wait`` blocks until every started save is on disk.
+  """
+
+  def __init__(self, directory: str | pathlib.Path, config: dict[str, Any], keep: int = 3):
+    if keep < 1:
+      raise ValueError(f"keep must be >= 1, got {keep}")
+    self.directory = pathlib.Path(directory).absolute()
+    self.config = _json_roundtrip(config)
+    options = ocp.CheckpointManagerOptions(
+        preservation_policy=ocp.checkpoint_managers.LatestN(keep), create=True,
+        cleanup_tmp_directories=True)
+    self.manager = ocp.CheckpointManager(self.directory, item_names=(_STATE, _CONFIG),
+                                         options=options)
+
+  def latest_step(self) -> Optional[int]:
+    return self.manager.latest_step()
+
+  def all_steps(self) -> list[int]:
+    return list(self.manager.all_steps())
+
+  def save(self, state, wait: bool = False) -> int:
+    """Starts saving ``state`` (a no-op if its step is already saved); returns the step."""
+    step = int(jax.device_get(state.env_steps))
+    if step not in self.manager.all_steps():
+      self.manager.save(step, args=ocp.args.Composite(
+          state=ocp.args.StandardSave(_named_leaves(state)),
+          config=ocp.args.JsonSave({"config": self.config, "layout": _layout(state)})), force=True)
+    if wait:
+      self.wait()
+    return step
+
+  def wait(self) -> None:
+    self.manager.wait_until_finished()
+
+  def _stored(self, step: Optional[int]) -> dict[str, Any]:
+    step = self._step(step)
+    return self.manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))[_CONFIG]
+
+  def stored_config(self, step: Optional[int] = None) -> dict[str, Any]:
+    """The resolved config checkpoint ``step`` (default: latest) was written with."""
+    return self._stored(step)["config"]
+
+  def check(self, step: Optional[int] = None) -> int:
+    """Raises ValueError unless checkpoint ``step`` (default: latest) can resume this config."""
+    step = self._step(step)
+    check_compatible(self.stored_config(step), self.config,
+                     where=f"checkpoint {self.directory / str(step)}")
+    return step
+
+  def restore(self, target, step: Optional[int] = None):
+    """The state of checkpoint ``step`` (default: latest), laid out like ``target``.
+
+    ``target`` is a ``TrainState`` of arrays or of ``jax.ShapeDtypeStruct`` (with shardings,
+    e.g. the state ``init`` returns): its structure, shapes, dtypes and placement are used.
+    """
+    step = self.check(step)
+    _check_layout(self._stored(step)["layout"], _layout(target), self.directory / str(step))
+    named = _named_leaves(target)
+    abstract = {name: ocp.utils.to_shape_dtype_struct(leaf) for name, leaf in named.items()}
+    restored = self.manager.restore(step, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(abstract)))[_STATE]
+    leaves = [_committed_like(restored[name], leaf) if name in restored else _empty_like(leaf)
+              for name, leaf in zip(_leaf_names(target), jax.tree.leaves(target))]
+    return jax.tree.unflatten(jax.tree.structure(target), leaves)
+
+  def _step(self, step: Optional[int]) -> int:
+    step = self.latest_step() if step is None else step
+    if step is None:
+      raise ValueError(f"no checkpoint found in {self.directory}")
+    if step not in self.manager.all_steps():
+      raise ValueError(f"no checkpoint for step {step} in {self.directory}; "
+                       f"have {sorted(self.manager.all_steps())}")
+    return step
+
+  def close(self) -> None:
+    """Waits for pending saves and releases the manager."""
+    self.manager.close()
+
+  def __enter__(self) -> "Checkpointer":
+    return self
+
+  def __exit__(self, *exc) -> None:
+    self.close()

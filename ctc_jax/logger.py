@@ -1,0 +1,116 @@
+"""Run logging: ``metrics.jsonl`` (one JSON object per line), TensorBoard scalars, ``config.json``.
+
+Every line of ``metrics.jsonl`` is flushed when written, so a killed run loses nothing it logged.
+A record is ``{"kind": "train" | "eval" | "event", "env_steps": ..., "time": ..., <metrics>}``;
+non-finite numbers are written as ``null`` (strict JSON). A resumed run appends to the same file.
+When a run resumes from a checkpoint older than its last logged chunk, the chunks after it are
+logged again; since resumption is bit-for-bit those lines repeat the earlier ones, and readers
+(``read_metrics``) keep the last line per (kind, env_steps).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import time
+from typing import Any, Iterable, Mapping, Optional
+
+import numpy as np
+
+METRICS_FILE = "metrics.jsonl"
+CONFIG_FILE = "config.json"
+TENSORBOARD_DIR = "tensorboard"
+
+
+def _scalar(value: Any) -> Any:
+  """A JSON-able Python scalar (None for NaN/inf) from a number, numpy or jax scalar."""
+  if isinstance(value, (str, bool)) or value is None:
+    return value
+  value = np.asarray(value)
+  if value.size != 1:
+    raise ValueError(f"metrics must be scalars, got shape {value.shape}")
+  value = value.item()
+  if isinstance(value, float) and not math.isfinite(value):
+    return None
+  return value
+
+
+def write_json(path: pathlib.Path, tree: Mapping[str, Any]) -> None:
+  """Writes ``tree`` to ``path`` atomically (temporary file, then rename)."""
+  tmp = path.with_name(path.name + ".tmp")
+  tmp.write_text(json.dumps(tree, indent=2, sort_keys=False, default=str) + "\n")
+  tmp.replace(path)
+
+
+class RunLogger:
+  """Writes one run directory's metrics; ``resume_step`` appends to an existing run."""
+
+  def __init__(self, run_dir: str | pathlib.Path, config: Mapping[str, Any],
+               resume_step: Optional[int] = None, tensorboard: bool = True):
+    self.run_dir = pathlib.Path(run_dir)
+    self.run_dir.mkdir(parents=True, exist_ok=True)
+    write_json(self.run_dir / CONFIG_FILE, config)
+    path = self.run_dir / METRICS_FILE
+    self._fix_torn_last_line(path)
+    self._file = open(path, "a", encoding="utf-8")
+    self._tb = None
+    if tensorboard:
+      from tensorboardX import SummaryWriter
+      # purge_step hides events a crashed run logged past the checkpoint it resumes from.
+      self._tb = SummaryWriter(str(self.run_dir / TENSORBOARD_DIR), purge_step=resume_step)
+    if resume_step is not None:
+      self.log("event", resume_step, {"event": "resume"})
+
+  @staticmethod
+  def _fix_torn_last_line(path: pathlib.Path) -> None:
+    # A run killed mid-write can leave a partial last line; start appends on a fresh line.
+    if path.exists() and path.stat().st_size:
+      with open(path, "rb+") as f:
+        f.seek(-1, 2)
+        if f.read(1) != b"\n":
+          f.write(b"\n")
+
+  def log(self, kind: str, env_steps: int, metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """Appends one record (flushed) and its numeric entries as TensorBoard scalars ``kind/name``."""
+    record = {"kind": kind, "env_steps": int(env_steps), "time": time.time()}
+    record.update({name: _scalar(value) for name, value in metrics.items()})
+    self._file.write(json.dumps(record) + "\n")
+    self._file.flush()
+    if self._tb is not None and kind != "event":
+      for name, value in record.items():
+        if name not in ("kind", "env_steps", "time") and isinstance(value, (int, float)) \
+            and not isinstance(value, bool):
+          self._tb.add_scalar(f"{kind}/{name}", value, int(env_steps))
+      self._tb.flush()
+    return record
+
+  def close(self) -> None:
+    if not self._file.closed:
+      self._file.close()
+    if self._tb is not None:
+      self._tb.close()
+      self._tb = None
+
+  def __enter__(self) -> "RunLogger":
+    return self
+
+  def __exit__(self, *exc) -> None:
+    self.close()
+
+
+def read_metrics(run_dir: str | pathlib.Path, kinds: Iterable[str] = ("train", "eval")
+                 ) -> dict[str, list[dict[str, Any]]]:
+  """The records of ``metrics.jsonl`` per kind, sorted by env_steps, last line per step kept
+  (unparseable lines, e.g. one torn by a kill, are skipped)."""
+  kinds = tuple(kinds)
+  latest: dict[str, dict[int, dict[str, Any]]] = {kind: {} for kind in kinds}
+  with open(pathlib.Path(run_dir) / METRICS_FILE, encoding="utf-8") as f:
+    for line in f:
+      try:
+        record = json.loads(line)
+      except json.JSONDecodeError:
+        continue
+      if record.get("kind") in latest:
+        latest[record["kind"]][int(record["env_steps"])] = record
+  return {kind: [by_step[s] for s in sorted(by_step)] for kind, by_step in latest.items()}

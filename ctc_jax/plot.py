@@ -1,0 +1,102 @@
+"""Learning curves of a run directory: ``python -m ctc_jax.plot RUN_DIR`` writes RUN_DIR/curves.png.
+
+Four panels against env steps (decisions summed over environments), from ``metrics.jsonl``:
+episode return (train episodes finished in each chunk, and the deterministic evaluation),
+decisions per episode, mean decision time n·δ (with the target Δ of the constrained mode), and λ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Any, Optional
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+
+from ctc_jax.logger import CONFIG_FILE, read_metrics  # noqa: E402
+
+CURVES_FILE = "curves.png"
+
+
+def _series(records: list[dict[str, Any]], name: str) -> tuple[list[float], list[float]]:
+  pairs = [(r["env_steps"], r[name]) for r in records if r.get(name) is not None]
+  return [p[0] for p in pairs], [p[1] for p in pairs]
+
+
+def _line(ax, records, name, label, **style) -> None:
+  x, y = _series(records, name)
+  if x:
+    ax.plot(x, y, label=label, marker="o" if len(x) < 30 else None, markersize=3, **style)
+
+
+def _config(run_dir: pathlib.Path) -> dict[str, Any]:
+  try:
+    return json.loads((run_dir / CONFIG_FILE).read_text())
+  except (OSError, json.JSONDecodeError):
+    return {}
+
+
+def plot_run(run_dir: str | pathlib.Path, out: Optional[str | pathlib.Path] = None) -> pathlib.Path:
+  """Draws the run's learning curves; returns the PNG's path (default RUN_DIR/curves.png)."""
+  run_dir = pathlib.Path(run_dir)
+  out = pathlib.Path(out) if out is not None else run_dir / CURVES_FILE
+  metrics = read_metrics(run_dir)
+  train, evals = metrics["train"], metrics["eval"]
+  config = _config(run_dir)
+  env_config = config.get("env_config", {})
+
+  fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+  ax = axes[0, 0]
+  _line(ax, train, "episode_return", "train episodes")
+  _line(ax, evals, "eval_return", "eval (deterministic)")
+  ax.set_ylabel("episode return")
+  ax = axes[0, 1]
+  _line(ax, train, "episode_decisions", "train episodes")
+  _line(ax, evals, "eval_decisions", "eval (deterministic)")
+  ax.set_ylabel("decisions per episode")
+  ax = axes[1, 0]
+  _line(ax, train, "decision_dt", "train (all decisions)")
+  _line(ax, evals, "eval_decision_dt", "eval (deterministic)")
+  if env_config.get("mode") == "constrained" and "target_decision_dt" in env_config:
+    ax.axhline(env_config["target_decision_dt"], color="k", linestyle="--", linewidth=1,
+               label=f"target Δ = {env_config['target_decision_dt']:g} s")
+  ax.set_ylabel("mean decision time n·δ (s)")
+  ax = axes[1, 1]
+  _line(ax, train, "lam", "λ")
+  lams = _series(train, "lam")[1]
+  if lams and min(lams) > 0:  # λ moves over decades; 0 throughout outside the constrained mode
+    ax.set_yscale("log")
+  ax.set_ylabel("Lagrange multiplier λ")
+  for ax in axes.flat:
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+      ax.legend(fontsize=8)
+  for ax in axes[1]:
+    ax.set_xlabel("env steps (decisions, all envs)")
+  title = " ".join(str(part) for part in (config.get("env"), env_config.get("mode")) if part)
+  fig.suptitle(f"{title}   [{run_dir.name}]" if title else run_dir.name)
+  fig.tight_layout()
+  fig.savefig(out, dpi=100)
+  plt.close(fig)
+  return out
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+  parser = argparse.ArgumentParser(prog="python -m ctc_jax.plot", description=__doc__.splitlines()[0])
+  parser.add_argument("run_dir", help="run directory holding metrics.jsonl")
+  parser.add_argument("--out", default=None, help="PNG path (default RUN_DIR/curves.png)")
+  args = parser.parse_args(argv)
+  if not (pathlib.Path(args.run_dir) / "metrics.jsonl").exists():
+    print(f"error: no metrics.jsonl in {args.run_dir}", file=sys.stderr)
+    return 2
+  print(plot_run(args.run_dir, args.out))
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,114 @@
+"""Orbax checkpoints of the whole TrainState (on the probe env, so compiles stay cheap):
+bit-for-bit resumption, refusal of incompatible configs and layouts, retention, atomicity."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ctc_jax import TrainConfig, make_train
+from ctc_jax.checkpoint import Checkpointer, check_compatible, resolved_config
+from probe_env import TrackingProbe
+
+TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
+                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
+                   critic_hidden=(16, 16), eval_envs=4)
+
+
+@pytest.fixture(scope="module")
+def trained():
+  """init -> chunk 1 -> chunk 2 of the uninterrupted run, with the compiled chunk."""
+  env = TrackingProbe("constrained")
+  init, train_chunk, _ = make_train(TINY, env)
+  chunk = jax.jit(train_chunk)
+  state0 = jax.jit(init)(jax.random.PRNGKey(0))
+  state1, _ = chunk(state0)
+  state2, metrics2 = chunk(state1)
+  return env, chunk, state0, state1, state2, jax.device_get(metrics2)
+
+
+def test_restored_state_runs_the_next_chunk_bit_for_bit(trained, tmp_path):
+  env, chunk, state0, state1, state2, metrics2 = trained
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    assert ckpt.save(state1) == 80
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:  # a fresh process's view
+    restored = ckpt.restore(state0)
+  for saved, loaded in zip(jax.tree.leaves(state1), jax.tree.leaves(restored)):
+    assert saved.dtype == loaded.dtype
+    np.testing.assert_array_equal(saved, loaded)
+  resumed, metrics = chunk(restored)
+  assert chunk._cache_size() == 1  # the restored state is the kind train_chunk was traced with
+  for name, value in metrics2.items():
+    np.testing.assert_array_equal(value, metrics[name], err_msg=name)
+  for a, b in zip(jax.tree.leaves(state2), jax.tree.leaves(resumed)):
+    np.testing.assert_array_equal(a, b)
+  assert int(metrics["env_steps"]) == 160
+
+
+def test_incompatible_config_is_refused_naming_each_field_old_to_new(trained, tmp_path):
+  env, _, state0, state1, _, _ = trained
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    ckpt.save(state1, wait=True)
+  other = dataclasses.replace(TINY, batch_size=8, critic_hidden=(32, 32), total_env_steps=10**6)
+  with Checkpointer(tmp_path, resolved_config(other, TrackingProbe("ctc"))) as ckpt:
+    with pytest.raises(ValueError) as info:
+      ckpt.restore(state0)
+  message = str(info.value)
+  assert "3 field(s) differ" in message
+  assert "train.batch_size: 16 -> 8" in message
+  assert "train.critic_hidden: [16, 16] -> [32, 32]" in message
+  assert "env_config.mode: 'constrained' -> 'ctc'" in message
+  assert "total_env_steps" not in message  # the budget may change on resume
+
+
+def test_budget_chunking_and_eval_envs_may_change_on_resume():
+  env = TrackingProbe("constrained")
+  stored = resolved_config(TINY, env)
+  check_compatible(stored, resolved_config(dataclasses.replace(
+      TINY, total_env_steps=10**7, iterations_per_chunk=7, eval_envs=32), env))
+  with pytest.raises(ValueError, match=r"train.seed: 0 -> 1"):
+    check_compatible(stored, resolved_config(dataclasses.replace(TINY, seed=1), env))
+  with pytest.raises(ValueError, match=r"env_config.target_decision_dt: 0.1 -> 0.12"):
+    check_compatible(stored, resolved_config(TINY, TrackingProbe(target_decision_dt=0.12)))
+
+
+def test_state_of_another_layout_is_refused_naming_the_leaf(trained, tmp_path):
+  env, _, state0, state1, _, _ = trained
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    ckpt.save(state1, wait=True)
+    other_code = state0.replace(iteration=jnp.zeros((2,), jnp.int32))
+    with pytest.raises(ValueError, match=r"another layout.*iteration: \[\[\], 'int32'\] -> \[\[2\], 'int32'\]"):
+      ckpt.restore(other_code)
+
+
+def test_only_the_latest_checkpoints_are_kept(trained, tmp_path):
+  env, _, state0, _, _, _ = trained
+  with Checkpointer(tmp_path, resolved_config(TINY, env), keep=2) as ckpt:
+    for steps in (80, 160, 240):
+      ckpt.save(state0.replace(env_steps=jnp.asarray(steps, jnp.int32)))
+    ckpt.wait()
+    assert ckpt.all_steps() == [160, 240] and ckpt.latest_step() == 240
+
+
+def test_an_interrupted_save_leaves_the_previous_checkpoint_intact(trained, tmp_path):
+  env, _, state0, state1, _, _ = trained
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    ckpt.save(state1, wait=True)
+  # What a save killed mid-write leaves behind: orbax writes into a temporary directory and
+  # renames it only once complete, so the half-written step is never taken for a checkpoint.
+  torn = tmp_path / "160.orbax-checkpoint-tmp" / "state.orbax-checkpoint-tmp"
+  torn.mkdir(parents=True)
+  (torn / "garbage").write_bytes(b"\x00" * 64)
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    assert ckpt.all_steps() == [80]
+    restored = ckpt.restore(state0)
+  np.testing.assert_array_equal(restored.learner.log_alpha, state1.learner.log_alpha)
+  assert int(restored.env_steps) == 80
+
+
+def test_restore_without_checkpoint_raises_a_clear_error(tmp_path):
+  with Checkpointer(tmp_path, resolved_config(TINY, TrackingProbe())) as ckpt:
+    with pytest.raises(ValueError, match="no checkpoint found"):
+      ckpt.check()

@@ -1,0 +1,261 @@
+"""train.py end to end in subprocesses (the README command, shrunk), plus the run-directory pieces
+it is built from (logger, curves).
+
+One tiny run per env (started together, since each compiles for a minute or two on CPU) writes
+config.json, metrics.jsonl, TensorBoard scalars, a checkpoint and curves.png. The hopper run is
+also the uninterrupted reference for a run stopped by SIGINT and resumed: the resumed run's
+metrics must equal it bit-for-bit. The persistent compilation cache is passed on, so the
+interrupted and resumed runs (same shapes as the reference) compile nothing.
+"""
+
+import importlib.util
+import json
+import math
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import _CACHE
+from ctc_jax.logger import RunLogger, read_metrics
+from ctc_jax.plot import plot_run
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+CHUNK = 4 * 25  # env steps per chunk of TINY
+TINY = ["--num-envs", "4", "--iterations-per-chunk", "25", "--batch-size", "16",
+        "--updates-per-step", "2", "--buffer-size", "1000", "--learning-starts", "100",
+        "--actor-hidden", "16", "16", "--critic-hidden", "16", "16", "--eval-envs", "2",
+        "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress"]
+REFERENCE_CHUNKS = 6
+TIMING = ("time", "chunk_seconds", "steps_per_second")
+
+
+def _env() -> dict:
+  return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": _CACHE,
+          "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5",
+          "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1"}
+
+
+def _start(*args: str) -> subprocess.Popen:
+  return subprocess.Popen([sys.executable, "train.py", *args], cwd=ROOT, env=_env(),
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+  return subprocess.run([sys.executable, "train.py", *args], cwd=ROOT, env=_env(),
+                        capture_output=True, text=True, timeout=timeout)
+
+
+def _lines(run_dir: pathlib.Path) -> list[dict]:
+  return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def _untimed(records: list[dict]) -> list[dict]:
+  return [{k: v for k, v in r.items() if k not in TIMING} for r in records]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+  """One finished tiny run per env: {env: (CompletedProcess-like, run_dir)}.
+
+  Hopper evaluates every chunk; walker2d and ant skip evaluation (--eval-every 0), which spares
+  them a second compile of their env step.
+  """
+  log_dir = tmp_path_factory.mktemp("runs")
+  plans = {"hopper": ["--total-env-steps", str(REFERENCE_CHUNKS * CHUNK)],
+           "walker2d": ["--total-env-steps", str(3 * CHUNK), "--eval-every", "0"],
+           "ant": ["--total-env-steps", str(3 * CHUNK), "--eval-every", "0"]}
+  procs = {env: _start("--env", env, *TINY, *extra, "--log-dir", str(log_dir), "--run-name", env)
+           for env, extra in plans.items()}
+  results = {}
+  for env, proc in procs.items():
+    out, err = proc.communicate(timeout=900)
+    results[env] = (subprocess.CompletedProcess(proc.args, proc.returncode, out, err),
+                    log_dir / env)
+  return results
+
+
+@pytest.mark.parametrize("env", ["hopper", "walker2d", "ant"])
+def test_cli_run_writes_config_metrics_checkpoint_and_curves(runs, env):
+  result, run_dir = runs[env]
+  assert result.returncode == 0, result.stderr[-3000:]
+  assert f"run dir: {run_dir}" in result.stdout.splitlines()
+  config = json.loads((run_dir / "config.json").read_text())
+  assert config["env"] == env and config["env_config"]["mode"] == "constrained"
+  assert config["train"]["num_envs"] == 4 and config["args"]["env"] == env
+  records = _lines(run_dir)
+  train = [r for r in records if r["kind"] == "train"]
+  chunks = REFERENCE_CHUNKS if env == "hopper" else 3
+  assert [r["env_steps"] for r in train] == [CHUNK * (i + 1) for i in range(chunks)]
+  assert all(math.isfinite(r["critic_loss"]) and math.isfinite(r["lam"]) for r in train)
+  assert train[-1]["grad_steps"] > 0  # learning started after 100 env steps
+  assert records[-1]["event"] == "finished" and records[-1]["train_chunk_traces"] == 1
+  assert sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit()) \
+      == [CHUNK * (chunks - 1), CHUNK * chunks]
+  assert (run_dir / "curves.png").stat().st_size > 10_000
+  assert any((run_dir / "tensorboard").iterdir())
+  evals = [r for r in records if r["kind"] == "eval"]
+  if env == "hopper":
+    assert [r["env_steps"] for r in evals] == [CHUNK * i for i in range(chunks + 1)]
+    assert all(r["eval_finished"] == 1.0 and r["eval_decisions"] > 0 for r in evals)
+  else:
+    assert evals == []
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--env", "nope"], "unknown environment 'nope'"),
+    (["--sim-dt-min", "0.01", "--sim-dt-max", "0.001"], "timestep bounds are reversed"),
+], ids=["unknown-env", "reversed-dt-bounds"])
+def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, tmp_path):
+  start = time.perf_counter()
+  result = _run(*argv, "--log-dir", str(tmp_path), timeout=120)
+  assert result.returncode == 2, result.stderr[-2000:]
+  errors = [line for line in result.stderr.splitlines() if line.startswith("train.py: error:")]
+  assert len(errors) == 1 and message in errors[0], result.stderr[-2000:]
+  assert "Traceback" not in result.stderr
+  assert list(tmp_path.iterdir()) == []  # no run directory
+  assert time.perf_counter() - start < 60  # refused before anything compiles (a compile is minutes)
+
+
+@pytest.fixture(scope="module")
+def cli():
+  """train.py imported in-process (its main returns the exit code)."""
+  spec = importlib.util.spec_from_file_location("train_cli", ROOT / "train.py")
+  module = importlib.util.module_from_spec(spec)
+  sys.modules["train_cli"] = module
+  spec.loader.exec_module(module)
+  return module
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--target-decision-dt", "0.01", "--decisions-per-episode", "800"], "not both"),
+    (["--decisions-per-episode", "100"], "target_decision_dt=0.08 s cannot be reached"),
+    (["--num-envs", "6", "--batch-size", "0"], "batch_size must be >= 1"),
+    (["--total-env-steps", "1000"], "less than one chunk"),
+    (["--eval-every-env-steps", "0"], "eval_every_env_steps must be >= 1"),
+    (["--env", "ant", "--physics", "nope"], "unknown physics profile 'nope'"),
+], ids=["dt-and-budget", "unreachable-budget", "zero-batch", "budget-below-a-chunk",
+        "zero-eval-interval", "unknown-physics"])
+def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, capsys):
+  assert cli.main([*argv, "--log-dir", str(tmp_path)]) == 2
+  err = capsys.readouterr().err
+  assert err.startswith("train.py: error:") and message in err and err.count("\n") == 1, err
+  assert list(tmp_path.iterdir()) == []
+
+
+def test_decisions_per_episode_sets_the_target_decision_time(cli):
+  args = cli.parse_args(["--env", "walker2d", "--decisions-per-episode", "500",
+                         "--episode-seconds", "4"])
+  assert cli.env_overrides(args) == {"episode_seconds": 4.0, "target_decision_dt": 4.0 / 500}
+
+
+@pytest.fixture(scope="module")
+def interrupted(runs, tmp_path_factory):
+  """The hopper reference config with a huge budget, sent SIGINT once its first chunk is logged
+  (no evaluation: it never touches the train state, and skipping it saves a trace)."""
+  assert runs["hopper"][0].returncode == 0  # its compiled train chunk is in the cache now
+  run_dir = tmp_path_factory.mktemp("interrupted") / "hopper"
+  proc = _start("--env", "hopper", *TINY, "--total-env-steps", str(10**7), "--eval-every", "0",
+                "--log-dir", str(run_dir.parent), "--run-name", run_dir.name)
+  metrics = run_dir / "metrics.jsonl"
+  deadline = time.monotonic() + 300
+  while not (metrics.exists() and '"kind": "train"' in metrics.read_text()):
+    assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+    time.sleep(0.05)
+  proc.send_signal(signal.SIGINT)
+  out, err = proc.communicate(timeout=300)
+  return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), run_dir
+
+
+def test_sigint_saves_the_last_chunk_and_exits_130(interrupted):
+  result, run_dir = interrupted
+  assert result.returncode == 130, result.stderr[-3000:]
+  assert "Traceback" not in result.stderr
+  assert f"resume with: python train.py --resume {run_dir}" in result.stdout
+  records = _lines(run_dir)
+  last_train = [r for r in records if r["kind"] == "train"][-1]
+  assert records[-1]["event"] == "interrupted"
+  assert records[-1]["checkpoint_step"] == last_train["env_steps"] < REFERENCE_CHUNKS * CHUNK
+  assert str(last_train["env_steps"]) in os.listdir(run_dir / "checkpoints")
+  assert (run_dir / "curves.png").exists()
+
+
+def test_resume_continues_bit_for_bit_from_the_saved_step(runs, interrupted):
+  _, run_dir = interrupted
+  saved = _lines(run_dir)[-1]["checkpoint_step"]
+  result = _run("--resume", str(run_dir), "--total-env-steps", str(REFERENCE_CHUNKS * CHUNK))
+  assert result.returncode == 0, result.stderr[-3000:]
+  assert f"resuming from env step {saved}" in result.stdout
+  records = _lines(run_dir)
+  resume_at = next(i for i, r in enumerate(records) if r.get("event") == "resume")
+  assert records[resume_at]["env_steps"] == saved
+  assert records[resume_at + 1]["kind"] == "train" and records[resume_at + 1]["env_steps"] == saved + CHUNK
+  assert records[-1]["event"] == "finished" and records[-1]["train_chunk_traces"] == 1
+  # Interrupted + resumed = uninterrupted, in every logged number of every chunk.
+  reference, resumed = read_metrics(runs["hopper"][1]), read_metrics(run_dir)
+  assert len(resumed["train"]) == REFERENCE_CHUNKS
+  assert _untimed(resumed["train"]) == _untimed(reference["train"])
+
+
+def test_resume_with_an_incompatible_option_is_refused_naming_it(interrupted):
+  _, run_dir = interrupted
+  before = (run_dir / "metrics.jsonl").read_text()
+  result = _run("--resume", str(run_dir), "--batch-size", "8", "--actor-hidden", "32", "32",
+                timeout=120)
+  assert result.returncode == 2, result.stderr[-2000:]
+  assert "train.batch_size: 16 -> 8" in result.stderr
+  assert "train.actor_hidden: [16, 16] -> [32, 32]" in result.stderr
+  assert (run_dir / "metrics.jsonl").read_text() == before
+
+
+def test_help_documents_the_options():
+  result = _run("--help", timeout=60)
+  assert result.returncode == 0
+  for flag in ("--mode", "--seed", "--total-env-steps", "--target-decision-dt",
+               "--decisions-per-episode", "--sim-dt-min", "--sim-dt-max", "--actor-lr",
+               "--batch-size", "--updates-per-step", "--buffer-size", "--eval-every",
+               "--log-dir", "--checkpoint-every", "--resume"):
+    assert flag in result.stdout, flag
+
+
+# -- the run-directory pieces --------------------------------------------------------------------
+
+
+def test_logger_flushes_every_line_and_appends_on_resume(tmp_path):
+  logger = RunLogger(tmp_path, {"env": "probe"}, tensorboard=False)
+  logger.log("train", 100, {"episode_return": np.float32(1.5), "lam": float("nan")})
+  # Readable before close: a run killed now loses nothing it logged.
+  first = json.loads((tmp_path / "metrics.jsonl").read_text())
+  assert first["episode_return"] == 1.5 and first["lam"] is None and first["env_steps"] == 100
+  logger.log("train", 200, {"episode_return": 2.0})
+  with open(tmp_path / "metrics.jsonl", "a") as f:
+    f.write('{"kind": "train", "env_st')  # a line torn by a kill
+  logger.close()
+  with RunLogger(tmp_path, {"env": "probe"}, resume_step=100, tensorboard=False) as resumed:
+    resumed.log("train", 200, {"episode_return": 3.0})  # the chunk after the checkpoint, again
+  lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
+  assert len(lines) == 5 and json.loads(lines[3])["event"] == "resume"
+  train = read_metrics(tmp_path)["train"]
+  assert [(r["env_steps"], r["episode_return"]) for r in train] == [(100, 1.5), (200, 3.0)]
+
+
+def test_plot_cli_draws_curves_for_a_run_directory(tmp_path):
+  with RunLogger(tmp_path, {"env": "hopper", "env_config": {"mode": "constrained",
+                                                            "target_decision_dt": 0.008}},
+                 tensorboard=False) as logger:
+    for i, steps in enumerate((0, 100, 200)):
+      logger.log("eval", steps, {"eval_return": i, "eval_decisions": 10 + i,
+                                 "eval_decision_dt": 0.01})
+      if steps:
+        logger.log("train", steps, {"episode_return": i, "episode_decisions": 5, "lam": 1.0 / i,
+                                    "decision_dt": 0.009})
+  result = subprocess.run([sys.executable, "-m", "ctc_jax.plot", str(tmp_path)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+  assert result.returncode == 0, result.stderr
+  assert (tmp_path / "curves.png").stat().st_size > 10_000
+  assert plot_run(tmp_path, tmp_path / "other.png").exists()
