@@ -1,0 +1,23 @@
+"""The API notebook (experiments/api_example.ipynb) runs top to bottom."""
+
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NOTEBOOK = os.path.join(ROOT, "experiments", "api_example.ipynb")
+
+
+def test_api_notebook_runs_top_to_bottom(tmp_path):
+  cells = json.load(open(NOTEBOOK))["cells"]
+  code = "\n\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+  script = tmp_path / "notebook.py"
+  script.write_text("import jax\njax.config.update('jax_compilation_cache_dir', %r)\n"
+                    "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.5)\n%s\n"
+                    % (os.environ.get("JAX_COMPILATION_CACHE_DIR", os.path.join(ROOT, ".jax_cache")), code))
+  out = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True, text=True, timeout=900)
+  assert out.returncode == 0, out.stderr[-3000:]
+  assert "time advanced (s):" in out.stdout and "eval_return" in out.stdout
+  # The evaluation printed finite numbers for both seeds.
+  assert "nan" not in out.stdout.split("eval_return")[1].split("}")[0]
