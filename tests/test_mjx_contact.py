@@ -1,8 +1,15 @@
-"""envs.mjx_contact: MJX plane–capsule contact frames equal C MuJoCo's, so Ant's steps match C."""
+"""envs.mjx_contact: MJX plane–capsule contact frames equal C MuJoCo's, so Ant's steps match C.
+
+Float64 only (1e-12 tolerances): the float32 suite runs this module in its own float64 process
+(tests/test_float64.py), since jax's x64 flag cannot be flipped safely inside one process.
+"""
 
 import jax
+import pytest
 
-jax.config.update("jax_enable_x64", True)
+from conftest import X64
+
+pytestmark = pytest.mark.skipif(not X64, reason="float64 only; run by test_float64.py")
 
 import importlib.util  # noqa: E402
 import os  # noqa: E402
@@ -10,7 +17,6 @@ import os  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-import pytest  # noqa: E402
 from mujoco import mjx  # noqa: E402
 from mujoco.mjx._src import collision_driver, collision_primitive  # noqa: E402
 from mujoco.mjx._src.types import GeomType  # noqa: E402

@@ -8,9 +8,6 @@ Both in float64 (agreement to ~1e-9) and float32 (looser, stated tolerances).
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -127,13 +124,3 @@ def test_rollout_from_same_start_and_actions_matches(env_name):
   assert obs_err < obs_tol, f"after {horizon} decisions the observation differs by {obs_err:.3g}"
   assert rew_err < rew_tol, f"after {horizon} decisions the reward differs by {rew_err:.3g}"
   np.testing.assert_array_equal(terminal, ref.terminated[:horizon])
-
-
-@pytest.mark.skipif(X64, reason="already running in float64")
-def test_parity_holds_in_float64():
-  """Runs this module again with JAX_ENABLE_X64=1 (float64 MJX, tolerances ~1e-9)."""
-  env = {**os.environ, "JAX_ENABLE_X64": "1"}
-  proc = subprocess.run([sys.executable, "-m", "pytest", __file__, "-q", "-p", "no:cacheprovider"],
-                        env=env, capture_output=True, text=True, cwd=os.path.dirname(__file__))
-  assert proc.returncode == 0, proc.stdout[-6000:] + proc.stderr[-3000:]
-  assert "passed" in proc.stdout and "failed" not in proc.stdout
