@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import glob
+import json
 import os
 
 import numpy as np
@@ -46,6 +47,18 @@ def tags_available() -> list[str]:
                  for p in glob.glob(os.path.join(RESULTS, "curves_*.csv"))})
 
 
+def scale(env: str, tag: str) -> str:
+  """One line naming the machine and scale of a run, from ``run_<env>_<tag>.json`` ('' if absent)."""
+  path = os.path.join(RESULTS, f"run_{env}_{tag}.json")
+  if not os.path.exists(path):
+    return ""
+  info = json.load(open(path))
+  a = info.get("args") or info.get("settings") or {}
+  g = (info.get("train_config") or {}).get("updates_per_step", a.get("updates_per_step"))
+  return (f"{env}: {info.get('device', '?')}, {a.get('seeds', '?')} seeds x {a.get('num_envs', '?')} envs, "
+          f"G={g}, physics {a.get('physics', '?')}")
+
+
 def band(ax, x, y, mode):
   """Mean over seeds with a min-max band; NaN chunks (no finished episode) are skipped."""
   color, label = MODE_STYLE.get(mode, (None, mode))
@@ -65,7 +78,7 @@ def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, pat
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
-  fig, axes = plt.subplots(2, len(envs_), figsize=(max(4.2 * len(envs_), 7.0), 6.5), squeeze=False)
+  fig, axes = plt.subplots(2, len(envs_), figsize=(max(4.2 * len(envs_), 7.0), 6.5 + 0.2 * len(envs_)), squeeze=False)
   for j, env in enumerate(envs_):
     data = load(find(env, tag))
     for mode, cols in data.items():
@@ -77,7 +90,8 @@ def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, pat
     axes[1, j].set_ylabel("decision steps per episode (eval)")
     axes[1, j].set_xlabel(x_label)
   axes[0, 0].legend(fontsize=8)
-  fig.suptitle(f"{title} [{tag}]", fontsize=10)
+  lines = [f"{title} [{tag}]"] + [line for line in (scale(e, tag) for e in envs_) if line]
+  fig.suptitle("\n".join(lines), fontsize=9)
   fig.tight_layout()
   fig.savefig(path, dpi=110)
   plt.close(fig)
