@@ -10,8 +10,10 @@ The runs behind Figs. 2-5: every mode gets the same budget of total decisions. F
 
 Writes, under ``--out`` (default experiments/results/):
   curves_<env>_<tag>.csv             one row per (mode, seed, chunk)
-  policy_<env>_<mode>_<tag>.msgpack  final normaliser + actor of every seed (for Figs. 3 and 5)
-  run_<env>_<tag>.json               settings, machine, compile and wall times per mode
+  policy_<env>_<mode>_<tag>.msgpack  normaliser + actor of every seed at the last evaluation (Figs. 3, 5)
+  run_<env>_<tag>.json               settings, machine, compile and wall times, chunks done per mode
+All three are rewritten as the run goes (CSV rows per chunk, the others at every evaluation), so a
+run that is killed keeps what it had. ``--max-minutes`` ends each mode's loop on a wall-clock budget.
 """
 
 from __future__ import annotations
@@ -56,11 +58,16 @@ def parse(argv=None):
   p.add_argument("--eval-envs", type=int, default=16)
   p.add_argument("--physics", default="exact")
   p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+  p.add_argument("--max-minutes", type=float, default=None,
+                 help="wall-clock budget per mode's training loop (compiles excluded): stop after the chunk "
+                      "that crosses it, evaluate, save, go on to the next mode")
   p.add_argument("--tag", default="gpu")
   p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
   args = p.parse_args(argv)
   if args.seeds < 1:
     p.error("--seeds must be >= 1")
+  if args.max_minutes is not None and not args.max_minutes > 0:
+    p.error("--max-minutes must be > 0")
   return args
 
 
@@ -76,26 +83,42 @@ def train_config(args) -> TrainConfig:
       critic_hidden=tuple(args.hidden), eval_envs=args.eval_envs).validate(jax.device_count())
 
 
-def run_mode(args, mode: str, config: TrainConfig, writer, csv_file) -> dict:
+def save_policy(args, mode: str, state) -> None:
+  """Final normaliser + actor of every seed; rewritten at every evaluation so a cut run keeps one."""
+  policy = {"normalizer": state.normalizer, "actor_params": state.learner.actor_params}
+  path = os.path.join(args.out, f"policy_{args.env}_{mode}_{args.tag}.msgpack")
+  with open(path + ".tmp", "wb") as f:
+    f.write(flax.serialization.to_bytes(jax.device_get(policy)))
+  os.replace(path + ".tmp", path)
+
+
+def run_mode(args, mode: str, config: TrainConfig, writer, csv_file, progress) -> dict:
+  """Trains all seeds of one mode; ``progress(record)`` is called after every evaluation."""
   env = envs.make(args.env, mode=mode, physics=args.physics)
   init, train_chunk, _ = make_train(config, env)
-  evaluate = jax.jit(jax.vmap(make_evaluate(config, env)))
-  chunk = jax.jit(jax.vmap(train_chunk))
   keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
 
   start = time.perf_counter()
   state = jax.jit(jax.vmap(init))(keys)
-  chunk_compiled = chunk.lower(state).compile()
+  chunk_compiled = jax.jit(jax.vmap(train_chunk)).lower(state).compile()
+  eval_keys = lambda c: jax.random.split(jax.random.PRNGKey(10_000 + c), args.seeds)
+  evaluate = jax.jit(jax.vmap(make_evaluate(config, env))).lower(state, eval_keys(0)).compile()
   compile_seconds = time.perf_counter() - start
-  print(f"[{args.env}/{mode}] compiled in {compile_seconds:.0f} s; {config.num_chunks} chunks of "
-        f"{config.iterations_per_chunk} iterations x {config.num_envs} envs x {args.seeds} seeds", flush=True)
+  print(f"[{args.env}/{mode}] compiled (train chunk + evaluation) in {compile_seconds:.0f} s; "
+        f"{config.num_chunks} chunks of {config.iterations_per_chunk} iterations x {config.num_envs} envs "
+        f"x {args.seeds} seeds", flush=True)
 
+  record = {"compile_seconds": compile_seconds, "train_seconds": 0.0, "chunks_done": 0,
+            "chunks_planned": config.num_chunks, "stopped_early": False}
+  budget = None if args.max_minutes is None else 60.0 * args.max_minutes
   start = time.perf_counter()
   for c in range(config.num_chunks):
     state, metrics = chunk_compiled(state)
+    out_of_time = budget is not None and time.perf_counter() - start >= budget
+    last = c + 1 == config.num_chunks or out_of_time
     evals = {}
-    if (c + 1) % args.eval_every == 0 or c + 1 == config.num_chunks:
-      evals = evaluate(state, jax.random.split(jax.random.PRNGKey(10_000 + c), args.seeds))
+    if (c + 1) % args.eval_every == 0 or last:
+      evals = evaluate(state, eval_keys(c))
     metrics = jax.device_get({**metrics, **evals})
     wall = time.perf_counter() - start
     for s in range(args.seeds):
@@ -106,12 +129,15 @@ def run_mode(args, mode: str, config: TrainConfig, writer, csv_file) -> dict:
     print(f"[{args.env}/{mode}] chunk {c + 1}/{config.num_chunks} steps {int(m('env_steps')):,} "
           f"ret {m('episode_return'):8.1f} eval {m('eval_return'):8.1f} dt {m('episode_decision_dt'):.4f} "
           f"lam {m('lam'):.3f} ({wall:.0f} s)", flush=True)
-
-  policy = {"normalizer": state.normalizer, "actor_params": state.learner.actor_params}
-  path = os.path.join(args.out, f"policy_{args.env}_{mode}_{args.tag}.msgpack")
-  with open(path, "wb") as f:
-    f.write(flax.serialization.to_bytes(jax.device_get(policy)))
-  return {"compile_seconds": compile_seconds, "train_seconds": time.perf_counter() - start}
+    record.update(train_seconds=wall, chunks_done=c + 1, stopped_early=out_of_time and c + 1 < config.num_chunks)
+    if evals:
+      save_policy(args, mode, state)
+      progress(record)
+    if out_of_time:
+      print(f"[{args.env}/{mode}] stopped: --max-minutes {args.max_minutes} reached after chunk {c + 1}",
+            flush=True)
+      break
+  return record
 
 
 def main(argv=None):
@@ -127,10 +153,15 @@ def main(argv=None):
   with open(curves, "w", newline="") as f:
     writer = csv.DictWriter(f, COLUMNS)
     writer.writeheader()
-    for mode in args.modes:
-      info["modes"][mode] = run_mode(args, mode, config, writer, f)
-      with open(os.path.join(args.out, f"run_{args.env}_{args.tag}.json"), "w") as g:
+    def progress(mode, record):
+      info["modes"][mode] = dict(record)
+      path = os.path.join(args.out, f"run_{args.env}_{args.tag}.json")
+      with open(path + ".tmp", "w") as g:
         json.dump(info, g, indent=1)
+      os.replace(path + ".tmp", path)
+
+    for mode in args.modes:
+      progress(mode, run_mode(args, mode, config, writer, f, lambda r, mode=mode: progress(mode, r)))
   print(f"wrote {curves}")
 
 

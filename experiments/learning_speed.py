@@ -1,0 +1,126 @@
+"""Learning speed (issue 4, part 3): wall-clock time for each mode to reach a return threshold.
+
+Reads the curves of ``train_modes.py`` (``results/curves_<env>_<tag>.csv``) and, per env, mode and
+seed, finds the first chunk whose return reaches the env's threshold, by two measures:
+
+  eval   the deterministic evaluation (``eval_return``, every ``--eval-every`` chunks), the number
+         the table reports;
+  train  the mean return of the training (stochastic) episodes that finished in that chunk.
+
+Times are the CSV's ``wall_seconds``: seconds of the training loop since its first chunk, all
+seeds of a mode trained at once (vmapped), compiles excluded (see the run JSON for those). Where no
+seed reaches the threshold the best return reached and its time are reported instead.
+
+    python experiments/learning_speed.py --tag gpu_h200
+    python experiments/learning_speed.py --tag cpu_small --threshold hopper=1000
+Writes results/learning_speed_<tag>.json and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import curves  # noqa: E402
+
+THRESHOLDS = {"hopper": 2500.0, "ant": 3000.0, "walker2d": 3500.0}
+"""Hopper and Ant: the issue's goals; Walker2d: the low end of Gymnasium SAC's 1M-step range."""
+
+
+def first_reach(values: np.ndarray, wall: np.ndarray, threshold: float) -> float | None:
+  """Wall seconds of the first finite value >= threshold, or None."""
+  hit = np.flatnonzero(np.isfinite(values) & (values >= threshold))
+  return float(wall[hit[0]]) if hit.size else None
+
+
+def best(values: np.ndarray, wall: np.ndarray) -> tuple[float, float]:
+  """(best finite value, its wall seconds); (nan, nan) if none."""
+  finite = np.isfinite(values)
+  if not finite.any():
+    return math.nan, math.nan
+  i = int(np.nanargmax(np.where(finite, values, -np.inf)))
+  return float(values[i]), float(wall[i])
+
+
+def summarise(data: dict, threshold: float) -> dict:
+  """{mode: summary} for one env's curves (``curves.load`` output)."""
+  out = {}
+  for mode, cols in data.items():
+    seeds = []
+    for s in range(cols["wall_seconds"].shape[0]):
+      wall, ev, tr = cols["wall_seconds"][s], cols["eval_return"][s], cols["episode_return"][s]
+      best_eval, best_eval_s = best(ev, wall)
+      seeds.append(dict(seed=s, eval_reach_s=first_reach(ev, wall, threshold),
+                        train_reach_s=first_reach(tr, wall, threshold), best_eval=best_eval,
+                        best_eval_s=best_eval_s, final_eval=float(ev[np.isfinite(ev)][-1]) if np.isfinite(ev).any()
+                        else math.nan, wall_s=float(np.nanmax(wall)),
+                        decisions=float(np.nanmax(cols["env_steps"][s]))))
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+      warnings.simplefilter("ignore", RuntimeWarning)  # chunks without an evaluation: all-NaN columns
+      mean_eval = np.nanmean(cols["eval_return"], 0)  # over seeds, at chunks with an evaluation
+      wall_mean = np.nanmean(cols["wall_seconds"], 0)
+    reached = [x["eval_reach_s"] for x in seeds if x["eval_reach_s"] is not None]
+    out[mode] = dict(threshold=threshold, seeds=seeds, seeds_reached=len(reached), num_seeds=len(seeds),
+                     first_seed_reach_s=min(reached) if reached else None,
+                     seed_mean_reach_s=first_reach(mean_eval, wall_mean, threshold),
+                     best_seed_mean_eval=best(mean_eval, wall_mean)[0])
+  return out
+
+
+def _fmt_s(x) -> str:
+  return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.0f} s"
+
+
+def table(results: dict) -> str:
+  lines = ["| env | mode | threshold | seeds reaching it (eval) | first seed | mean over seeds | best eval per seed (at) |",
+           "|---|---|---|---|---|---|---|"]
+  for env, modes in results.items():
+    for mode, r in modes.items():
+      per_seed = ", ".join(f"{x['best_eval']:.0f} ({_fmt_s(x['best_eval_s'])})" for x in r["seeds"])
+      lines.append(f"| {env} | {mode} | {r['threshold']:.0f} | {r['seeds_reached']}/{r['num_seeds']} | "
+                   f"{_fmt_s(r['first_seed_reach_s'])} | {_fmt_s(r['seed_mean_reach_s'])} "
+                   f"(best {r['best_seed_mean_eval']:.0f}) | {per_seed} |")
+  return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--tag", default="gpu")
+  p.add_argument("--envs", nargs="+", default=list(THRESHOLDS))
+  p.add_argument("--threshold", action="append", default=[], metavar="ENV=RETURN",
+                 help="override a threshold, e.g. hopper=1000 (repeatable)")
+  p.add_argument("--results", default=curves.RESULTS)
+  a = p.parse_args(argv)
+  thresholds = dict(THRESHOLDS)
+  for item in a.threshold:
+    env, _, value = item.partition("=")
+    try:
+      thresholds[env] = float(value)
+    except ValueError:
+      p.error(f"--threshold wants ENV=RETURN, got {item!r}")
+  results = {}
+  for env in a.envs:
+    path = os.path.join(a.results, f"curves_{env}_{a.tag}.csv")
+    if os.path.exists(path):
+      if env not in thresholds:
+        p.error(f"no threshold for {env}; pass --threshold {env}=RETURN")
+      results[env] = summarise(curves.load(path), thresholds[env])
+  if not results:
+    p.error(f"no curves for tag {a.tag!r} under {a.results}")
+  out = os.path.join(a.results, f"learning_speed_{a.tag}.json")
+  with open(out, "w") as f:
+    json.dump({"tag": a.tag, "results": results}, f, indent=1)
+  print(table(results))
+  print(f"wrote {out}")
+  return results
+
+
+if __name__ == "__main__":
+  main()

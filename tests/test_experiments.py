@@ -1,0 +1,84 @@
+"""The experiment scripts that turn runs into the committed results: train_modes.py (a run that is
+cut short keeps its curves, policies and run record) and learning_speed.py (time to a threshold)."""
+
+import csv
+import json
+import math
+import pathlib
+import sys
+
+import flax.serialization
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "experiments"))
+import learning_speed  # noqa: E402
+import train_modes  # noqa: E402
+from train_modes import COLUMNS  # noqa: E402
+
+
+def _write_curves(path: pathlib.Path, rows: list[dict]) -> None:
+  with open(path, "w", newline="") as f:
+    writer = csv.DictWriter(f, COLUMNS)
+    writer.writeheader()
+    for r in rows:
+      writer.writerow(r)
+
+
+def test_learning_speed_first_reach_and_best(tmp_path):
+  # mode mdp, 2 seeds x 4 chunks; evaluations at chunks 1 and 3 only.
+  ev = {0: [None, 900.0, None, 1200.0], 1: [None, 1100.0, None, 800.0]}
+  train = {0: [100.0, 500.0, 1300.0, 1000.0], 1: [50.0, 200.0, 300.0, 400.0]}
+  rows = [dict(mode="mdp", seed=s, chunk=c, env_steps=100 * (c + 1), wall_seconds=10.0 * (c + 1),
+               episode_return=train[s][c], eval_return="" if ev[s][c] is None else ev[s][c])
+          for s in (0, 1) for c in range(4)]
+  _write_curves(tmp_path / "curves_hopper_t.csv", rows)
+  out = learning_speed.main(["--tag", "t", "--envs", "hopper", "--threshold", "hopper=1050",
+                             "--results", str(tmp_path)])
+  r = out["hopper"]["mdp"]
+  s0, s1 = r["seeds"]
+  assert s0["eval_reach_s"] == 40.0 and s0["train_reach_s"] == 30.0
+  assert s1["eval_reach_s"] == 20.0 and s1["train_reach_s"] is None
+  assert (s0["best_eval"], s0["best_eval_s"], s0["final_eval"]) == (1200.0, 40.0, 1200.0)
+  assert (s1["best_eval"], s1["best_eval_s"], s1["final_eval"]) == (1100.0, 20.0, 800.0)
+  assert r["seeds_reached"] == 2 and r["first_seed_reach_s"] == 20.0
+  assert r["seed_mean_reach_s"] is None and r["best_seed_mean_eval"] == 1000.0  # mean 1000 at chunks 1 and 3
+  saved = json.loads((tmp_path / "learning_speed_t.json").read_text())
+  assert saved["results"]["hopper"]["mdp"]["first_seed_reach_s"] == 20.0
+
+
+def test_learning_speed_refuses_bad_input(tmp_path):
+  with pytest.raises(SystemExit):
+    learning_speed.main(["--tag", "none", "--results", str(tmp_path)])
+  with pytest.raises(SystemExit):
+    learning_speed.main(["--tag", "t", "--threshold", "hopper:1000", "--results", str(tmp_path)])
+
+
+def test_train_modes_rejects_bad_budget():
+  with pytest.raises(SystemExit):
+    train_modes.parse(["--max-minutes", "0"])
+  with pytest.raises(SystemExit):
+    train_modes.parse(["--seeds", "0"])
+
+
+def test_train_modes_cut_short_keeps_everything(tmp_path):
+  """A wall budget smaller than one chunk stops each mode after its first chunk: that chunk is
+  evaluated, its rows, the policy of every seed and the run record (stopped_early) are on disk."""
+  seeds, chunks = 2, 4
+  train_modes.main(["--env", "hopper", "--modes", "mdp", "--seeds", str(seeds), "--num-envs", "2",
+                    "--total-decisions", str(2 * 10 * chunks), "--iterations-per-chunk", "10",
+                    "--updates-per-step", "1", "--batch-size", "8", "--learning-starts", "8",
+                    "--eval-every", "100", "--eval-envs", "1", "--hidden", "8", "--max-minutes", "1e-6",
+                    "--tag", "tiny", "--out", str(tmp_path)])
+  rows = list(csv.DictReader(open(tmp_path / "curves_hopper_tiny.csv")))
+  assert [(r["seed"], r["chunk"]) for r in rows] == [("0", "0"), ("1", "0")]
+  assert all(r["eval_return"] and math.isfinite(float(r["eval_return"])) for r in rows)
+  assert all(float(r["env_steps"]) == 20 and float(r["blowups"]) == 0 for r in rows)
+  info = json.loads((tmp_path / "run_hopper_tiny.json").read_text())
+  record = info["modes"]["mdp"]
+  assert record["stopped_early"] and record["chunks_done"] == 1 and record["chunks_planned"] == chunks
+  assert record["compile_seconds"] > 0 and info["device"].startswith("cpu")
+  raw = flax.serialization.msgpack_restore((tmp_path / "policy_hopper_mdp_tiny.msgpack").read_bytes())
+  leaves = [np.asarray(x) for x in __import__("jax").tree_util.tree_leaves(raw["actor_params"])]
+  assert leaves and all(x.shape[0] == seeds and np.isfinite(x).all() for x in leaves)
