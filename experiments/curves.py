@@ -55,7 +55,8 @@ def scale(env: str, tag: str) -> str:
   info = json.load(open(path))
   a = info.get("args") or info.get("settings") or {}
   g = (info.get("train_config") or {}).get("updates_per_step", a.get("updates_per_step"))
-  return (f"{env}: {info.get('device', '?')}, {a.get('seeds', '?')} seeds x {a.get('num_envs', '?')} envs, "
+  host = f" (host {info['host']})" if "host" in info else ""
+  return (f"{env}: {info.get('device', '?')}{host}, {a.get('seeds', '?')} seeds x {a.get('num_envs', '?')} envs, "
           f"G={g}, physics {a.get('physics', '?')}")
 
 

@@ -23,6 +23,7 @@ import csv
 import dataclasses
 import json
 import os
+import platform
 import sys
 import time
 
@@ -148,6 +149,7 @@ def main(argv=None):
   os.makedirs(args.out, exist_ok=True)
   device = jax.devices()[0]
   info = {"env": args.env, "device": f"{device.platform}:{device.device_kind}", "jax": jax.__version__,
+          "host": f"{platform.machine()}, {os.cpu_count()} CPUs",
           "args": vars(args), "train_config": dataclasses.asdict(config), "modes": {}}
   curves = os.path.join(args.out, f"curves_{args.env}_{args.tag}.csv")
   with open(curves, "w", newline="") as f:
