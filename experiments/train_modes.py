@@ -39,7 +39,10 @@ from ctc_jax import TrainConfig, make_evaluate, make_train  # noqa: E402
 COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "wall_seconds",
            "episode_return", "episode_decisions", "episode_seconds", "episode_decision_dt", "lam",
            "alpha", "entropy", "blowups", "eval_return", "eval_decisions", "eval_seconds",
-           "eval_decision_dt")
+           "eval_decision_dt", "decision_dt", "policy_penalty")
+"""``decision_dt``: mean decision time of the decisions collected in the chunk (on-policy,
+decision-weighted); ``policy_penalty``: mean n·δ/Δ − 1 of δ sampled on replay states, what the dual
+(Eq. 14) sees; ``episode_*``: means over the episodes that finished in the chunk."""
 
 
 def parse(argv=None):
