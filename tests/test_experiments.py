@@ -82,3 +82,13 @@ def test_train_modes_cut_short_keeps_everything(tmp_path):
   raw = flax.serialization.msgpack_restore((tmp_path / "policy_hopper_mdp_tiny.msgpack").read_bytes())
   leaves = [np.asarray(x) for x in __import__("jax").tree_util.tree_leaves(raw["actor_params"])]
   assert leaves and all(x.shape[0] == seeds and np.isfinite(x).all() for x in leaves)
+
+
+def test_figure_scale_line_names_machine_and_scale(tmp_path, monkeypatch):
+  import curves
+  monkeypatch.setattr(curves, "RESULTS", str(tmp_path))
+  assert curves.scale("hopper", "t") == ""  # no run record: no line
+  (tmp_path / "run_hopper_t.json").write_text(json.dumps(
+      {"device": "gpu:NVIDIA H200", "host": "x86_64, 16 CPUs", "args": {"seeds": 3, "num_envs": 256, "physics": "fast"},
+       "train_config": {"updates_per_step": 32}}))
+  assert curves.scale("hopper", "t") == "hopper: gpu:NVIDIA H200 (host x86_64, 16 CPUs), 3 seeds x 256 envs, G=32, physics fast"
