@@ -21,8 +21,9 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import json
+import functools
 import os
+import pathlib
 import platform
 import sys
 import time
@@ -35,6 +36,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig, make_evaluate, make_train  # noqa: E402
+from ctc_jax.logger import write_json  # noqa: E402
 
 COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "wall_seconds",
            "episode_return", "episode_decisions", "episode_seconds", "episode_decision_dt", "lam",
@@ -88,7 +90,7 @@ def train_config(args) -> TrainConfig:
 
 
 def save_policy(args, mode: str, state) -> None:
-  """Final normaliser + actor of every seed; rewritten at every evaluation so a cut run keeps one."""
+  """Normaliser + actor of every seed; rewritten at every evaluation so a cut run keeps one."""
   policy = {"normalizer": state.normalizer, "actor_params": state.learner.actor_params}
   path = os.path.join(args.out, f"policy_{args.env}_{mode}_{args.tag}.msgpack")
   with open(path + ".tmp", "wb") as f:
@@ -158,15 +160,12 @@ def main(argv=None):
   with open(curves, "w", newline="") as f:
     writer = csv.DictWriter(f, COLUMNS)
     writer.writeheader()
-    def progress(mode, record):
+    def progress(mode, record):  # run_mode calls it after every evaluation, the last chunk's included
       info["modes"][mode] = dict(record)
-      path = os.path.join(args.out, f"run_{args.env}_{args.tag}.json")
-      with open(path + ".tmp", "w") as g:
-        json.dump(info, g, indent=1)
-      os.replace(path + ".tmp", path)
+      write_json(pathlib.Path(args.out) / f"run_{args.env}_{args.tag}.json", info)
 
     for mode in args.modes:
-      progress(mode, run_mode(args, mode, config, writer, f, lambda r, mode=mode: progress(mode, r)))
+      run_mode(args, mode, config, writer, f, functools.partial(progress, mode))
   print(f"wrote {curves}")
 
 
