@@ -6,7 +6,7 @@ import dataclasses
 import math
 from typing import Optional
 
-DUAL_ESTIMATORS = ("policy", "episodes")
+DUAL_ESTIMATORS = ("policy", "episodes", "collected")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +47,8 @@ class TrainConfig:
   """Initial Lagrange multiplier λ (constrained mode only)."""
   dual_estimator: str = "policy"
   """Mean penalty the dual sees: ``policy`` = δ' sampled from π on replay states (Eq. 14);
-  ``episodes`` = EMA of finished episodes' mean decision time from the env bookkeeping."""
+  ``episodes`` = EMA of finished episodes' mean decision time from the env bookkeeping;
+  ``collected`` = mean decision time of the decisions the current iteration took (on-policy)."""
   episode_ema_rate: float = 0.05
   """Weight of each iteration's finished episodes in the EMA of episode mean decision time."""
   actor_hidden: tuple[int, ...] = (256, 256)

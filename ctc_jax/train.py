@@ -14,7 +14,9 @@ policy many updates old, so a dual fed by them lags the actor and oscillates; th
 moves with every actor step and is decision-weighted like the constraint (Eq. 7). The episode
 level mean decision time from the env bookkeeping (``EnvState.last_episode``) is still kept in
 the state as an EMA over finished episodes, ``TrainState.episode_decision_dt``, logged every
-chunk and usable as the dual's input with ``dual_estimator="episodes"``.
+chunk and usable as the dual's input with ``dual_estimator="episodes"``. ``collected`` feeds the
+dual the mean decision time of the N decisions the current iteration just took: on-policy and
+decision-weighted like ``episodes``, as fresh as ``policy``, but noisier (N samples, one per env).
 """
 
 from __future__ import annotations
@@ -255,7 +257,8 @@ class _Trainer:
                           learner.critic_params)
     return learner.replace(target_critic_params=target)
 
-  def gradient_step(self, learner: Learner, normalizer, buffer, episode_decision_dt, key):
+  def gradient_step(self, learner: Learner, normalizer, buffer, measured_decision_dt, key):
+    """One SGD step of every quantity; ``measured_decision_dt`` feeds the dual unless it uses the policy."""
     cfg = self.config
     key_sample, key_next, key_actor = jax.random.split(key, 3)
     batch = replay.sample(buffer, key_sample, cfg.batch_size, self.placement.num_devices)
@@ -267,7 +270,7 @@ class _Trainer:
     if cfg.dual_estimator == "policy":
       mean_penalty = jnp.mean(penalty)
     else:
-      mean_penalty = losses.time_penalty(episode_decision_dt, self.env_config.target_decision_dt)
+      mean_penalty = losses.time_penalty(measured_decision_dt, self.env_config.target_decision_dt)
     learner, dual_loss = self.dual_update(learner, mean_penalty)
     learner = self.polyak(learner)
     metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
@@ -278,9 +281,14 @@ class _Trainer:
   def update(self, ts: TrainState, key: jax.Array):
     """G gradient steps once ``learning_starts`` env steps are in the buffer (else none)."""
 
+    if self.config.dual_estimator == "collected":  # the decisions this iteration just took (on-policy)
+      measured_decision_dt = jnp.mean(ts.env_state.decision_dt).astype(jnp.float32)
+    else:
+      measured_decision_dt = ts.episode_decision_dt
+
     def run(learner):
       def body(learner, key_step):
-        return self.gradient_step(learner, ts.normalizer, ts.buffer, ts.episode_decision_dt, key_step)
+        return self.gradient_step(learner, ts.normalizer, ts.buffer, measured_decision_dt, key_step)
       learner, metrics = jax.lax.scan(body, learner, jax.random.split(key, self.config.updates_per_step))
       return learner, jax.tree.map(jnp.mean, metrics)
 

@@ -36,6 +36,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig, make_evaluate, make_train  # noqa: E402
+from ctc_jax.config import DUAL_ESTIMATORS  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 
 COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "wall_seconds",
@@ -63,6 +64,8 @@ def parse(argv=None):
   p.add_argument("--eval-every", type=int, default=5, help="chunks between evaluations")
   p.add_argument("--eval-envs", type=int, default=16)
   p.add_argument("--physics", default="exact")
+  p.add_argument("--dual-estimator", default=TrainConfig.dual_estimator, choices=DUAL_ESTIMATORS,
+                 help="what the dual (constrained mode) measures; see ctc_jax/train.py")
   p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
   p.add_argument("--max-minutes", type=float, default=None,
                  help="wall-clock budget per mode's training loop (compiles excluded): stop after the chunk "
@@ -86,7 +89,8 @@ def train_config(args) -> TrainConfig:
       batch_size=args.batch_size, updates_per_step=updates,
       buffer_size=min(1_000_000, max(args.total_decisions, args.num_envs)),
       learning_starts=args.learning_starts, actor_hidden=tuple(args.hidden),
-      critic_hidden=tuple(args.hidden), eval_envs=args.eval_envs).validate(jax.device_count())
+      critic_hidden=tuple(args.hidden), eval_envs=args.eval_envs,
+      dual_estimator=args.dual_estimator).validate(jax.device_count())
 
 
 def save_policy(args, mode: str, state) -> None:

@@ -102,16 +102,18 @@ LEARN = TrainConfig(num_envs=16, total_env_steps=16 * 500 * 4, iterations_per_ch
 
 @pytest.fixture(scope="module")
 def learned():
-  """Trains constrained and ctc on the probe (same seed); returns chunk metrics and evals."""
+  """Trains constrained (dual on replay states, and on the decisions collected) and ctc on the
+  probe (same seed); returns chunk metrics and evals."""
   runs = {}
-  for mode in ("constrained", "ctc"):
+  for name, mode, config in (("constrained", "constrained", LEARN), ("ctc", "ctc", LEARN),
+                             ("collected", "constrained", dataclasses.replace(LEARN, dual_estimator="collected"))):
     env = TrackingProbe(mode)
-    init, _, train = make_train(LEARN, env)
+    init, _, train = make_train(config, env)
     evaluate = jax.jit(make_evaluate(LEARN, env))
     key = jax.random.PRNGKey(0)
     before = evaluate(init(key), jax.random.PRNGKey(1))
     state, metrics = jax.jit(train)(key)
-    runs[mode] = (jax.device_get(metrics), before, evaluate(state, jax.random.PRNGKey(1)))
+    runs[name] = (jax.device_get(metrics), before, evaluate(state, jax.random.PRNGKey(1)))
   return runs
 
 
@@ -122,8 +124,9 @@ def test_sac_improves_return_on_probe(learned):
   assert metrics["reward"][-1] > metrics["reward"][0] + 0.3
 
 
-def test_constrained_mean_decision_time_ends_within_15_percent_of_target(learned):
-  metrics, _, _ = learned["constrained"]
+@pytest.mark.parametrize("run", ["constrained", "collected"])
+def test_constrained_mean_decision_time_ends_within_15_percent_of_target(learned, run):
+  metrics, _, _ = learned[run]
   target = 0.1
   assert abs(metrics["decision_dt"][-1] - target) < 0.15 * target
   assert abs(metrics["episode_decision_dt_ema"][-1] - target) < 0.25 * target
