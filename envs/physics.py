@@ -82,7 +82,7 @@ FAST = {
         why=_FAST_SOLVER.format(it=6) + " (float32 can't reach 1e-8; 4 iterations miss parity); "
             "every floor pair stays: an Ant may flip over and is healthy for torso heights down "
             "to 0.2 m, below the torso sphere's radius, so any geom can touch the floor.",
-        options={"iterations": 8, "ls_iterations": 2, "tolerance": 1e-5}),
+        options={"iterations": 6, "ls_iterations": 2, "tolerance": 1e-5}),
 }
 
 PROFILES: dict[str, dict[str, PhysicsProfile]] = {
