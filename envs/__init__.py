@@ -7,7 +7,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import importlib.util
+import io
+
+if importlib.util.find_spec("warp") is None:
+  # Without the optional warp-lang, mujoco.mjx prints two "Failed to import warp" lines on import;
+  # the JAX backend we use does not need it.
+  with contextlib.redirect_stdout(io.StringIO()):
+    import mujoco.mjx  # noqa: F401
 
 from envs.ant import Ant
 from envs.config import MODES, EnvConfig

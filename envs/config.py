@@ -9,7 +9,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
+import jax.numpy as jnp
+
 MODES = ("mdp", "ctc", "constrained")
+TIME_MAPS = ("log", "linear")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,6 +36,10 @@ class EnvConfig:
   """Target average decision time Δ for the constrained mode (s of decision time, n·δ)."""
   physics: str = "exact"
   """Physics profile name (see ``envs.physics``)."""
+  time_map: str = "log"
+  """Time action u ∈ [-1, 1] -> δ. ``log``: log-scale, centred so u = 0 gives Δ/n (the untrained
+  policy takes decisions of Δ), u = ±1 gives δ_max / δ_min; warm-up draws δ uniformly around Δ/n.
+  ``linear``: the paper's affine map (u = 0 gives (δ_min + δ_max)/2), warm-up draws u uniformly."""
 
   @property
   def learns_dt(self) -> bool:
@@ -74,6 +82,8 @@ class EnvConfig:
       value = getattr(self, name)
       if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+    if self.time_map not in TIME_MAPS:
+      raise ValueError(f"unknown time_map {self.time_map!r}; expected one of {', '.join(TIME_MAPS)}")
     if self.sim_dt_min > self.sim_dt_max:
       raise ValueError(
           f"timestep bounds are reversed: sim_dt_min={self.sim_dt_min} > sim_dt_max={self.sim_dt_max}")
@@ -85,11 +95,44 @@ class EnvConfig:
             f"between frame_skip*sim_dt_min={lo:g} s and frame_skip*sim_dt_max={hi:g} s")
     return self
 
-  def sim_dt_from_action(self, u):
-    """Affine map of the time action u ∈ [-1, 1] to δ ∈ [sim_dt_min, sim_dt_max] (u is clipped).
+  @property
+  def sim_dt_centre(self) -> float:
+    """δ at u = 0 under the log map: the target's physics timestep Δ/n."""
+    return self.target_decision_dt / self.frame_skip
 
-    u = -1 gives δ_min, u = +1 gives δ_max; the map is linear in between.
-    """
-    import jax.numpy as jnp
+  def sim_dt_from_action(self, u):
+    """The time action u ∈ [-1, 1] (clipped) -> physics timestep δ ∈ [sim_dt_min, sim_dt_max]."""
     u = jnp.clip(u, -1.0, 1.0)
-    return self.sim_dt_min + 0.5 * (u + 1.0) * (self.sim_dt_max - self.sim_dt_min)
+    if self.time_map == "linear":
+      return self.sim_dt_min + 0.5 * (u + 1.0) * (self.sim_dt_max - self.sim_dt_min)
+    # Piecewise log-linear through (−1, δ_min), (0, Δ/n), (1, δ_max): equal steps in u are equal
+    # ratios of δ, and the kink at 0 vanishes when Δ/n is the geometric mean of the bounds.
+    centre = self.sim_dt_centre
+    up, down = math.log(self.sim_dt_max / centre), math.log(centre / self.sim_dt_min)
+    return centre * jnp.exp(u * jnp.where(u >= 0, up, down))
+
+  def action_from_sim_dt(self, sim_dt):
+    """Inverse of ``sim_dt_from_action`` (δ clipped to the bounds)."""
+    sim_dt = jnp.clip(sim_dt, self.sim_dt_min, self.sim_dt_max)
+    if self.time_map == "linear":
+      return 2.0 * (sim_dt - self.sim_dt_min) / max(self.sim_dt_max - self.sim_dt_min, 1e-30) - 1.0
+    centre = self.sim_dt_centre
+    up, down = math.log(self.sim_dt_max / centre), math.log(centre / self.sim_dt_min)
+    log_ratio = jnp.log(sim_dt / centre)
+    return jnp.where(log_ratio >= 0, log_ratio / max(up, 1e-30), log_ratio / max(down, 1e-30))
+
+  def decision_dt(self, action):
+    """n·δ (s) of a batch of full actions (the time action is the last entry); n·δ_ori in mdp."""
+    if not self.learns_dt:
+      return jnp.full(jnp.shape(action)[:-1], self.decision_dt_ori, jnp.float32)
+    return self.frame_skip * self.sim_dt_from_action(action[..., -1])
+
+  def random_time_action(self, key, shape):
+    """Warm-up time actions. ``log``: δ uniform on the widest interval centred on Δ/n inside the
+    bounds, so warm-up decisions average Δ; ``linear``: u uniform on [-1, 1] (the paper's)."""
+    if self.time_map == "linear":
+      return jax.random.uniform(key, shape, minval=-1.0, maxval=1.0)
+    centre = self.sim_dt_centre
+    half = min(centre - self.sim_dt_min, self.sim_dt_max - centre)
+    return self.action_from_sim_dt(
+        jax.random.uniform(key, shape, minval=centre - half, maxval=centre + half))

@@ -30,7 +30,7 @@ def _short_hopper():
 
 
 def _expected_sim_dt(cfg, u):
-  return cfg.sim_dt_min + 0.5 * (u + 1.0) * (cfg.sim_dt_max - cfg.sim_dt_min)
+  return np.asarray(cfg.sim_dt_from_action(jnp.asarray(u)))  # the map itself: tests/test_time_map.py
 
 
 def test_each_element_advances_its_own_physical_time(env_name):
@@ -171,3 +171,15 @@ def test_bad_configuration_is_refused_with_a_clear_message(kwargs, message, monk
 def _literal(text):
   import re
   return re.escape(text)
+
+
+def test_importing_envs_prints_nothing_without_warp():
+  import importlib.util
+  import subprocess
+  import sys
+  if importlib.util.find_spec("warp") is not None:
+    pytest.skip("warp-lang is installed")
+  out = subprocess.run([sys.executable, "-c", "import envs, ctc_jax"], capture_output=True, text=True,
+                       timeout=120, cwd=str(__import__("pathlib").Path(__file__).resolve().parent.parent))
+  assert out.returncode == 0, out.stderr[-2000:]
+  assert out.stdout == ""

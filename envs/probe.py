@@ -10,8 +10,6 @@ unit of physical time, finer δ earns more reward, and an unconstrained CTC poli
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 
@@ -22,12 +20,8 @@ PROBE_CONFIG = dict(sim_dt_ori=0.025, sim_dt_min=0.005, sim_dt_max=0.05, frame_s
                     episode_seconds=4.0, target_decision_dt=0.1)
 
 
-@dataclasses.dataclass(frozen=True)
-class ProbeData:
-  pass
-
-
 class TrackingProbe:
+  """A cheap stand-in for an MJX task (same EnvState contract), for testing the learner."""
   omega = 2 * jnp.pi * 3.0
   v_max = 25.0
 
