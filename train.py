@@ -49,6 +49,9 @@ class Args:
   """Largest physics timestep δ_max (s) the policy may pick; None: Table 3."""
   episode_seconds: Optional[float] = None
   """Physical episode duration H (s) before truncation; None: Table 3."""
+  time_map: Literal["log", "linear"] = "log"
+  """Time action -> δ: log (centred so the untrained policy takes decisions of Δ) or linear (the
+  paper's affine map, whose midpoint is (δ_min + δ_max)/2)."""
   train: tyro.conf.OmitArgPrefixes[TrainConfig] = dataclasses.field(default_factory=TrainConfig)
   eval_every: int = 1
   """Evaluate the deterministic policy every this many chunks, and at the start and end of the
@@ -126,7 +129,7 @@ def env_overrides(args: Args) -> dict[str, Any]:
   if args.target_decision_dt is not None and args.decisions_per_episode is not None:
     raise ValueError("give --target-decision-dt or --decisions-per-episode, not both")
   overrides = {name: getattr(args, name) for name in
-               ("sim_dt_min", "sim_dt_max", "episode_seconds", "target_decision_dt")
+               ("sim_dt_min", "sim_dt_max", "episode_seconds", "target_decision_dt", "time_map")
                if getattr(args, name) is not None}
   if args.decisions_per_episode is not None:
     if not (math.isfinite(args.decisions_per_episode) and args.decisions_per_episode > 0):

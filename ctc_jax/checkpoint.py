@@ -27,7 +27,7 @@ import orbax.checkpoint as ocp
 
 from ctc_jax.config import TrainConfig
 
-FORMAT = 1
+FORMAT = 2
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
 
 RESUMABLE_FIELDS = frozenset({

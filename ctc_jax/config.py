@@ -6,7 +6,9 @@ import dataclasses
 import math
 from typing import Optional
 
-DUAL_ESTIMATORS = ("policy", "episodes", "collected")
+DUAL_ESTIMATORS = ("collected", "policy", "episodes")
+DUAL_UPDATES = ("pid", "log_adam")
+EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,8 +35,17 @@ class TrainConfig:
   """Adam learning rate of the twin critics."""
   alpha_lr: float = 3e-4
   """Adam learning rate of log α (entropy temperature)."""
+  dual_update: str = "pid"
+  """Update of λ ≥ 0 (Lagrange multiplier of the decision-time constraint, Eq. 14), see
+  ctc_jax/dual.py. ``pid``: λ kept directly, projected on λ ≥ 0; ``log_adam``: Adam on log λ
+  (the earlier default; its step shrinks with λ, so it freezes once λ has decayed)."""
   dual_lr: float = 3e-3
-  """Adam learning rate of log λ (Lagrange multiplier of the decision-time constraint, Eq. 14)."""
+  """``pid``: integral gain K_i, λ's change per gradient step per unit relative violation
+  (1 − n·δ̄/Δ); ``log_adam``: Adam learning rate of log λ (the earlier default was 3e-3)."""
+  dual_kp: float = 10.0
+  """``pid``: proportional gain K_p on the relative violation (0: plain projected descent)."""
+  dual_kd: float = 0.0
+  """``pid``: derivative gain K_d on the rise of the violation between gradient steps (0: none)."""
   gamma: float = 0.99
   """Discount per nominal decision Δ_ref = n·δ_ori; a decision of n·δ s is discounted γ^(n·δ/Δ_ref)."""
   tau: float = 0.005
@@ -45,16 +56,29 @@ class TrainConfig:
   """Initial entropy temperature α."""
   init_lambda: float = 1.0
   """Initial Lagrange multiplier λ (constrained mode only)."""
-  dual_estimator: str = "policy"
-  """Mean penalty the dual sees: ``policy`` = δ' sampled from π on replay states (Eq. 14);
-  ``episodes`` = EMA of finished episodes' mean decision time from the env bookkeeping;
-  ``collected`` = mean decision time of the decisions the current iteration took (on-policy)."""
+  dual_estimator: str = "collected"
+  """Mean decision time the dual sees: ``collected`` = the decisions just taken, pooled over the
+  last ``dual_window`` iterations (on-policy, decision-weighted); ``policy`` = δ sampled from π on
+  the replay batch (the paper's Eq. 14, the earlier default); ``episodes`` = EMA of finished
+  episodes' mean decision time (Eq. 7's per-episode ratio)."""
+  dual_window: int = 20
+  """Iterations of collected decisions pooled by ``dual_estimator=collected`` (1 = this iteration's)."""
   episode_ema_rate: float = 0.05
   """Weight of each iteration's finished episodes in the EMA of episode mean decision time."""
   actor_hidden: tuple[int, ...] = (256, 256)
   """Hidden layer sizes of the actor MLP."""
   critic_hidden: tuple[int, ...] = (256, 256)
   """Hidden layer sizes of each critic MLP."""
+  entropy_per_time: bool = False
+  """Count the entropy bonus −α·logπ per unit of physical time, scaled by n·δ/Δ_ref like the
+  reward, instead of once per decision (critic target and actor; α's own loss is unchanged)."""
+  deterministic_envs: int = 0
+  """The last this many of the ``num_envs`` act with the deployed (deterministic) policy instead
+  of sampling: their finished episodes are an online evaluation, and with ``dual_estimator=
+  collected`` the dual holds the budget for both groups (it sees the shorter pooled decision time)."""
+  eval_time_action: str = "tanh_mean"
+  """Time action of the deterministic policy: ``expected`` = the stochastic policy's expected δ
+  at that state (what the constraint covers), ``tanh_mean`` = tanh of the mean, like the torques."""
   normalize_observations: bool = True
   """Normalise observations with running mean/var (kept in the train state)."""
   reward_scale: float = 1.0
@@ -91,10 +115,22 @@ class TrainConfig:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.buffer_slots < 1:
       raise ValueError(f"buffer_size={self.buffer_size} is smaller than num_envs={self.num_envs}")
-    if self.dual_estimator not in DUAL_ESTIMATORS:
-      raise ValueError(f"dual_estimator must be one of {DUAL_ESTIMATORS}, got {self.dual_estimator!r}")
-    if not (self.init_alpha > 0 and self.init_lambda > 0):
-      raise ValueError("init_alpha and init_lambda must be > 0 (they are stored as logs)")
+    for name, choices in (("dual_estimator", DUAL_ESTIMATORS), ("dual_update", DUAL_UPDATES),
+                          ("eval_time_action", EVAL_TIME_ACTIONS)):
+      if getattr(self, name) not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
+    if not 0 <= self.deterministic_envs < self.num_envs:
+      raise ValueError(f"deterministic_envs must be in [0, num_envs={self.num_envs}), got "
+                       f"{self.deterministic_envs}")
+    if self.dual_window < 1:
+      raise ValueError(f"dual_window must be >= 1, got {self.dual_window}")
+    if not self.init_alpha > 0:
+      raise ValueError(f"init_alpha must be > 0 (it is stored as a log), got {self.init_alpha}")
+    if not (self.init_lambda > 0 if self.dual_update == "log_adam" else self.init_lambda >= 0):
+      raise ValueError(f"init_lambda must be >= 0 (> 0 with dual_update=log_adam), got {self.init_lambda}")
+    for name in ("dual_lr", "dual_kp", "dual_kd"):
+      if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
     if not (0 < self.gamma <= 1 and 0 < self.tau <= 1 and math.isfinite(self.gamma)):
       raise ValueError(f"need 0 < gamma <= 1 and 0 < tau <= 1, got {self.gamma}, {self.tau}")
     for name in ("num_envs", "batch_size", "eval_envs"):

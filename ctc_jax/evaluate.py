@@ -1,4 +1,5 @@
-"""Deterministic evaluation: tanh of the policy mean, one full episode per evaluation env."""
+"""Deterministic evaluation, one full episode per evaluation env: torques tanh(mean); the time
+action by ``TrainConfig.eval_time_action`` (the stochastic policy's expected δ, or tanh(mean))."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
@@ -20,41 +22,86 @@ def max_decisions(env_config) -> int:
   return int(math.ceil(env_config.episode_seconds / shortest)) + 1
 
 
+_NODES, _WEIGHTS = np.polynomial.hermite.hermgauss(16)
+
+
+def expected_sim_dt(env_config, mean: jax.Array, log_std: jax.Array) -> jax.Array:
+  """E[δ(tanh(x))] for x ~ N(mean, exp(log_std)): Gauss-Hermite quadrature with 16 nodes."""
+  x = mean[..., None] + math.sqrt(2.0) * jnp.exp(log_std)[..., None] * _NODES
+  sim_dt = env_config.sim_dt_from_action(jnp.tanh(x))
+  return jnp.sum(sim_dt * _WEIGHTS, axis=-1) / math.sqrt(math.pi)
+
+
+def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std: jax.Array):
+  """The deployed action: tanh(mean) torques; the time action by ``rule`` (see
+  ``TrainConfig.eval_time_action``). Returns (action, n·δ under each rule (expected, tanh_mean))."""
+  action = deterministic_action(mean)
+  if not env_config.learns_dt:
+    return action, jnp.zeros((2, *action.shape[:-1]))
+  n = env_config.frame_skip
+  expected = expected_sim_dt(env_config, mean[..., -1], log_std[..., -1])
+  rules = jnp.stack([n * expected, n * env_config.sim_dt_from_action(action[..., -1])])
+  if rule == "expected":
+    action = action.at[..., -1].set(env_config.action_from_sim_dt(expected))
+  return action, rules
+
+
 def make_evaluate(config: TrainConfig, env, devices=None) -> Callable:
   """``evaluate(train_state, key) -> metrics``: means over ``config.eval_envs`` episodes of the
   return, decisions per episode, physical duration (s) and mean decision time (s), read from the
   env's own episode bookkeeping (the first episode each env finishes; later ones are ignored)."""
+  evaluate_policy = make_evaluate_policy(config, env, devices)
+  return lambda train_state, key: evaluate_policy(
+      {"normalizer": train_state.normalizer, "actor_params": train_state.learner.actor_params}, key)
+
+
+def make_evaluate_policy(config: TrainConfig, env, devices=None) -> Callable:
+  """``evaluate(policy, key) -> metrics`` for ``policy = {"normalizer", "actor_params"}`` (what
+  experiments/train_modes.py saves); see ``make_evaluate``."""
   placement = Placement(devices)
   config.validate(placement.num_devices)
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   limit = max_decisions(env.config)
 
-  def act(train_state, obs):
-    if config.normalize_observations:
-      obs = obs_norm.normalize(train_state.normalizer, obs)
-    mean, _ = networks.actor_apply(train_state.learner.actor_params, obs.astype(jnp.float32))
-    return deterministic_action(mean)
+  env_config = env.config
 
-  def evaluate(train_state, key: jax.Array):
+  def act(policy, obs):
+    """The action taken and, in the CTC modes, n·δ under each time rule (expected, tanh_mean)."""
+    if config.normalize_observations:
+      obs = obs_norm.normalize(policy["normalizer"], obs)
+    mean, log_std = networks.actor_apply(policy["actor_params"], obs.astype(jnp.float32))
+    return deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
+
+  def evaluate(policy, key: jax.Array):
     env_state = placement.split(jax.vmap(env.reset)(jax.random.split(key, config.eval_envs)))
     finished = jnp.zeros((config.eval_envs,), bool)
     first = env_state.last_episode
+    rule_sums = jnp.zeros((3,), jnp.float32)  # Σ n·δ of each time rule, and states, visited
 
     def cond(carry):
-      t, _, finished, _ = carry
+      t, _, finished, _, _ = carry
       return (t < limit) & ~jnp.all(finished)
 
     def body(carry):
-      t, env_state, finished, first = carry
-      env_state = placement.split(jax.vmap(env.step)(env_state, act(train_state, env_state.obs)))
+      t, env_state, finished, first, rule_sums = carry
+      action, rules = act(policy, env_state.obs)
+      rules = jnp.concatenate([rules, jnp.ones_like(rules[:1])])
+      rule_sums = rule_sums + jnp.sum(jnp.where(finished, 0.0, rules), axis=-1)
+      env_state = placement.split(jax.vmap(env.step)(env_state, action))
       newly = env_state.done & ~finished
       first = jax.tree.map(lambda new, old: jnp.where(newly, new, old), env_state.last_episode, first)
-      return t + 1, env_state, finished | env_state.done, first
+      return t + 1, env_state, finished | env_state.done, first, rule_sums
 
-    _, _, finished, first = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), env_state,
-                                                            finished, first))
+    _, _, finished, first, rule_sums = jax.lax.while_loop(
+        cond, body, (jnp.zeros((), jnp.int32), env_state, finished, first, rule_sums))
+    decisions = jnp.maximum(jnp.sum(first.decisions), 1).astype(jnp.float32)
+    states = jnp.maximum(rule_sums[2], 1.0)
     return {"eval_return": jnp.mean(first.ret), "eval_decisions": jnp.mean(first.decisions.astype(jnp.float32)),
             "eval_seconds": jnp.mean(first.seconds), "eval_decision_dt": jnp.mean(first.mean_decision_dt),
+            # decision-weighted over the eval episodes, and what each time rule picks on those states
+            "eval_pooled_decision_dt": jnp.sum(first.seconds) / decisions,
+            "eval_rule_decision_dt_expected": rule_sums[0] / states,
+            "eval_rule_decision_dt_tanh_mean": rule_sums[1] / states,
             "eval_finished": jnp.mean(finished.astype(jnp.float32))}
 
   return evaluate

@@ -23,12 +23,14 @@ def decision_discount(gamma: float, decision_dt: jax.Array, decision_dt_ref: flo
   return gamma ** (decision_dt / decision_dt_ref)
 
 
-def critic_target(reward, terminal, discount, next_q_min, next_log_prob, next_penalty, alpha, lam):
-  """Eq. 11: R + γ^(n·δ/Δ_ref)·(1−terminal)·(min_i Q'_i(s',a') − α·logπ(a'|s') + λ·penalty(δ')).
+def critic_target(reward, terminal, discount, next_q_min, next_log_prob, next_penalty, alpha, lam,
+                  next_entropy_weight=1.0):
+  """Eq. 11: R + γ^(n·δ/Δ_ref)·(1−terminal)·(min_i Q'_i(s',a') − w'·α·logπ(a'|s') + λ·penalty(δ')).
 
   ``terminal`` is the unhealthy/blow-up flag only; a truncated transition bootstraps.
+  w' = 1 counts entropy per decision (the paper); w' = n·δ'/Δ_ref counts it per unit of time.
   """
-  soft_next = next_q_min - alpha * next_log_prob + lam * next_penalty
+  soft_next = next_q_min - next_entropy_weight * alpha * next_log_prob + lam * next_penalty
   return jax.lax.stop_gradient(reward + discount * (1.0 - terminal) * soft_next)
 
 
@@ -37,19 +39,12 @@ def critic_loss(q: jax.Array, target: jax.Array) -> jax.Array:
   return 0.5 * jnp.sum(jnp.mean((q - target[None]) ** 2, axis=-1))
 
 
-def actor_loss(q_min, log_prob, penalty, alpha, lam) -> jax.Array:
-  """Eq. 13 (as a loss): −E[min_i Q_i(s,a) + λ·penalty(δ) − α·logπ(a|s)], pathwise through δ."""
-  return jnp.mean(alpha * log_prob - q_min - lam * penalty)
+def actor_loss(q_min, log_prob, penalty, alpha, lam, entropy_weight=1.0) -> jax.Array:
+  """Eq. 13 (as a loss): −E[min_i Q_i(s,a) + λ·penalty(δ) − w·α·logπ(a|s)], pathwise through δ
+  (and through w = n·δ/Δ_ref when the entropy is counted per unit of time)."""
+  return jnp.mean(entropy_weight * alpha * log_prob - q_min - lam * penalty)
 
 
 def temperature_loss(log_alpha, log_prob, target_entropy) -> jax.Array:
   """SAC's automatic entropy tuning: α·stop_gradient(−logπ − H_target)."""
   return jnp.exp(log_alpha) * jax.lax.stop_gradient(jnp.mean(-log_prob - target_entropy))
-
-
-def dual_loss(log_lambda, mean_penalty) -> jax.Array:
-  """Eq. 14 with the scale-free penalty: λ·stop_gradient(E[n·δ/Δ − 1]), λ = exp(log λ) ≥ 0.
-
-  Descent raises λ while the mean decision time is below Δ and lowers it (toward 0) above Δ.
-  """
-  return jnp.exp(log_lambda) * jax.lax.stop_gradient(mean_penalty)

@@ -1,22 +1,9 @@
 """``make_train(config, env) -> (init, train_chunk, train)``: the whole SAC loop in one graph.
 
-One iteration = one decision from every environment (vmapped ``env.step``), insertion into the
-on-device replay, then G gradient steps (critics, actor, temperature, dual, Polyak targets).
-``train_chunk`` scans a fixed number of iterations; ``train`` scans whole chunks. All three are
-pure functions of their inputs (keys live in the state), so ``jax.jit(jax.vmap(train))(keys)``
-trains several seeds at once and a restored ``TrainState`` resumes bit-for-bit.
-
-Dual estimator (``config.dual_estimator``), default ``policy``: the gradient of λ (Eq. 14) uses
-the mean penalty of δ' sampled from the current policy on the replay batch, exactly as the
-paper's Eq. 14 (E over s ~ D, δ ~ π_θ) and SAC's temperature loss. Why not the episode-level
-mean: finished episodes arrive late (an 8-50 s episode spans hundreds of iterations) and report a
-policy many updates old, so a dual fed by them lags the actor and oscillates; the policy sample
-moves with every actor step and is decision-weighted like the constraint (Eq. 7). The episode
-level mean decision time from the env bookkeeping (``EnvState.last_episode``) is still kept in
-the state as an EMA over finished episodes, ``TrainState.episode_decision_dt``, logged every
-chunk and usable as the dual's input with ``dual_estimator="episodes"``. ``collected`` feeds the
-dual the mean decision time of the N decisions the current iteration just took: on-policy and
-decision-weighted like ``episodes``, as fresh as ``policy``, but noisier (N samples, one per env).
+One iteration = one decision from every environment, insertion into the on-device replay, then G
+gradient steps (critics, actor, temperature, dual, Polyak). All three functions are pure (keys live
+in the state): ``jax.jit(jax.vmap(train))(keys)`` trains seeds at once, a restored state resumes
+bit-for-bit. What the dual measures and why: ``TrainConfig.dual_estimator`` and experiments/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -25,13 +12,16 @@ from typing import Any, Callable
 
 import flax.struct
 import jax
+import numpy as np
 import jax.numpy as jnp
 import optax
 
 from ctc_jax import buffer as replay
+from ctc_jax import dual as dual_lib
 from ctc_jax import losses
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
+from ctc_jax.evaluate import deterministic_policy_action
 from ctc_jax.networks import Networks, make_networks, sample_tanh_gaussian
 from ctc_jax.sharding import Placement
 
@@ -45,9 +35,8 @@ class Learner:
   actor_opt_state: Any
   critic_opt_state: Any
   alpha_opt_state: Any
-  dual_opt_state: Any
   log_alpha: jax.Array
-  log_lambda: jax.Array  # unused (λ ≡ 0) outside the constrained mode
+  dual: dual_lib.DualState  # unused (λ ≡ 0) outside the constrained mode
 
 
 @flax.struct.dataclass
@@ -63,6 +52,9 @@ class TrainState:
   grad_steps: jax.Array  # int32
   sim_seconds: jax.Array  # float32: physical time simulated, summed over environments
   episode_decision_dt: jax.Array  # float32: EMA of finished episodes' mean decision time (s)
+  dt_window: jax.Array  # (dual_window, 2) float32: recent iterations' mean decision time (s) of
+  # the sampling envs and of the deterministic ones
+  dt_window_count: jax.Array  # int32: iterations written into dt_window so far
 
 
 class _Optimisers:
@@ -70,7 +62,6 @@ class _Optimisers:
     self.actor = optax.adam(config.actor_lr)
     self.critic = optax.adam(config.critic_lr)
     self.alpha = optax.adam(config.alpha_lr)
-    self.dual = optax.adam(config.dual_lr)
 
 
 def _f32(x) -> jax.Array:
@@ -93,6 +84,8 @@ class _Trainer:
     self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
     self.opt = _Optimisers(config)
     self.target_entropy = config.resolved_target_entropy(env.action_size, env.config.learns_dt)
+    # static: which envs act with the deployed policy (the last ``deterministic_envs``)
+    self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
 
   # -- helpers ----------------------------------------------------------------------------------
 
@@ -105,11 +98,16 @@ class _Trainer:
     """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
     if not self.env_config.learns_dt:
       return jnp.zeros(action.shape[:-1], jnp.float32)
-    decision_dt = self.env_config.frame_skip * self.env_config.sim_dt_from_action(action[..., -1])
-    return losses.time_penalty(decision_dt, self.env_config.target_decision_dt)
+    return losses.time_penalty(self.env_config.decision_dt(action), self.env_config.target_decision_dt)
+
+  def entropy_weight(self, action: jax.Array):
+    """w in −w·α·logπ: n·δ/Δ_ref per unit of time (``entropy_per_time``), else 1 per decision."""
+    if not (self.config.entropy_per_time and self.env_config.learns_dt):
+      return 1.0
+    return self.env_config.decision_dt(action) / self.env_config.decision_dt_ori
 
   def lam(self, learner: Learner) -> jax.Array:
-    return jnp.exp(learner.log_lambda) if self.constrained else _f32(0.0)
+    return learner.dual.lam if self.constrained else _f32(0.0)
 
   def policy(self, actor_params, obs, key):
     mean, log_std = self.networks.actor_apply(actor_params, obs)
@@ -123,13 +121,12 @@ class _Trainer:
     actor_params, critic_params = self.networks.init(key_net, self.env.observation_size,
                                                      self.env.action_size)
     log_alpha = _f32(jnp.log(cfg.init_alpha))
-    log_lambda = _f32(jnp.log(cfg.init_lambda))
     learner = Learner(
         actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
         actor_opt_state=self.opt.actor.init(actor_params),
         critic_opt_state=self.opt.critic.init(critic_params),
-        alpha_opt_state=self.opt.alpha.init(log_alpha), dual_opt_state=self.opt.dual.init(log_lambda),
-        log_alpha=log_alpha, log_lambda=log_lambda)
+        alpha_opt_state=self.opt.alpha.init(log_alpha), log_alpha=log_alpha,
+        dual=dual_lib.init(cfg))
     env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, cfg.num_envs))
     # Strip weak types an env's reset may leave, so init's state and a chunk's output state have
     # the same types and train_chunk compiles once.
@@ -140,7 +137,8 @@ class _Trainer:
     return TrainState(
         learner=learner, normalizer=obs_norm.init(self.env.observation_size), buffer=buffer,
         env_state=env_state, key=key_loop, iteration=zero_i, env_steps=zero_i, grad_steps=zero_i,
-        sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.env_config.decision_dt_ori))
+        sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.env_config.decision_dt_ori),
+        dt_window=jnp.zeros((cfg.dual_window, 2), jnp.float32), dt_window_count=zero_i)
 
   def _place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
     return buffer.replace(data=self.placement.split(buffer.data, axis=1),
@@ -163,27 +161,63 @@ class _Trainer:
     key_policy, key_random = jax.random.split(key)
     obs = ts.env_state.obs
     normalizer = obs_norm.update(ts.normalizer, obs) if cfg.normalize_observations else ts.normalizer
-    policy_action, _ = self.policy(ts.learner.actor_params, self.normalize(normalizer, obs), key_policy)
-    random_action = jax.random.uniform(key_random, policy_action.shape, minval=-1.0, maxval=1.0)
+    mean, log_std = self.networks.actor_apply(ts.learner.actor_params, self.normalize(normalizer, obs))
+    policy_action, _ = sample_tanh_gaussian(key_policy, mean, log_std)
+    if cfg.deterministic_envs:
+      deployed, _ = deterministic_policy_action(self.env_config, cfg.eval_time_action, mean, log_std)
+      policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
+    random_action = self._random_action(key_random, policy_action.shape)
     action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)
     action = self.placement.split(action)
     next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
     buffer = self._place_buffer(replay.insert(
         ts.buffer, self._transition(ts.env_state, action, next_state), valid=~next_state.nonfinite))
-    episode_metrics = self._episode_metrics(next_state)
+    episode_metrics = self._episode_metrics(next_state, ~self.deterministic)
     ema = self._update_episode_ema(ts.episode_decision_dt, episode_metrics)
+    decision_dt = self._group_means(next_state.decision_dt)
     ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
                     env_steps=ts.env_steps + cfg.num_envs,
                     sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
-                    episode_decision_dt=ema)
-    metrics = {"reward": jnp.mean(next_state.reward).astype(jnp.float32),
-               "decision_dt": jnp.mean(next_state.decision_dt).astype(jnp.float32), **episode_metrics}
+                    episode_decision_dt=ema,
+                    dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual_window].set(decision_dt),
+                    dt_window_count=ts.dt_window_count + 1)
+    metrics = {"reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
+               "deterministic_decision_dt": decision_dt[1], **episode_metrics}
+    if cfg.deterministic_envs:
+      deployed = self._episode_metrics(next_state, self.deterministic)
+      metrics.update({f"deterministic_{k}": v for k, v in deployed.items()})
     return ts, metrics
 
+  def _group_means(self, x: jax.Array) -> jax.Array:
+    """(mean over the sampling envs, mean over the deterministic ones; the first if there are none)."""
+    x = x.astype(jnp.float32)
+    sampling = jnp.sum(jnp.where(self.deterministic, 0.0, x)) / float(np.sum(~self.deterministic))
+    if not self.config.deterministic_envs:
+      return jnp.stack([sampling, sampling])
+    deployed = jnp.sum(jnp.where(self.deterministic, x, 0.0)) / float(self.config.deterministic_envs)
+    return jnp.stack([sampling, deployed])
+
+  def _random_action(self, key: jax.Array, shape) -> jax.Array:
+    """Warm-up actions: uniform torques; the time action from the env's warm-up rule."""
+    if not self.env_config.learns_dt:
+      return jax.random.uniform(key, shape, minval=-1.0, maxval=1.0)
+    key_torque, key_time = jax.random.split(key)
+    torques = jax.random.uniform(key_torque, (*shape[:-1], shape[-1] - 1), minval=-1.0, maxval=1.0)
+    time = self.env_config.random_time_action(key_time, (*shape[:-1], 1))
+    return jnp.concatenate([torques, time.astype(torques.dtype)], axis=-1)
+
+  def pooled_decision_dt(self, ts: TrainState) -> jax.Array:
+    """Mean decision time (sampling envs, deterministic envs) of the decisions taken in the last
+    ``dual_window`` iterations (each iteration has the same number of decisions per group, so
+    this is the decision-weighted mean)."""
+    filled = jnp.minimum(ts.dt_window_count, self.config.dual_window)
+    valid = (jnp.arange(self.config.dual_window) < filled)[:, None]
+    return jnp.sum(jnp.where(valid, ts.dt_window, 0.0), 0) / jnp.maximum(filled, 1).astype(jnp.float32)
+
   @staticmethod
-  def _episode_metrics(next_state) -> dict[str, jax.Array]:
-    """Sums over the episodes that ended in this decision, from the env's own bookkeeping."""
-    done = next_state.done.astype(jnp.float32)
+  def _episode_metrics(next_state, envs_mask) -> dict[str, jax.Array]:
+    """Sums over the episodes of ``envs_mask`` that ended in this decision (env bookkeeping)."""
+    done = (next_state.done & envs_mask).astype(jnp.float32)
     last = next_state.last_episode
     return {"episodes": jnp.sum(done),
             "episode_return_sum": jnp.sum(done * last.ret),
@@ -208,7 +242,8 @@ class _Trainer:
     discount = losses.decision_discount(cfg.gamma, batch.decision_dt, env_cfg.decision_dt_ori,
                                         env_cfg.learns_dt)
     target = losses.critic_target(cfg.reward_scale * batch.reward, batch.terminal, discount, next_q,
-                                  next_log_prob, self.penalty(next_action), alpha, lam)
+                                  next_log_prob, self.penalty(next_action), alpha, lam,
+                                  self.entropy_weight(next_action))
 
     def loss_fn(critic_params):
       return losses.critic_loss(self.networks.critic_apply(critic_params, obs, batch.action), target)
@@ -227,7 +262,8 @@ class _Trainer:
       action, log_prob = self.policy(actor_params, obs, key)
       q_min = self.networks.critic_apply(learner.critic_params, obs, action).min(0)
       penalty = self.penalty(action)
-      return losses.actor_loss(q_min, log_prob, penalty, alpha, lam), (log_prob, penalty)
+      loss = losses.actor_loss(q_min, log_prob, penalty, alpha, lam, self.entropy_weight(action))
+      return loss, (log_prob, penalty)
 
     (loss, (log_prob, penalty)), grads = jax.value_and_grad(loss_fn, has_aux=True)(learner.actor_params)
     updates, opt_state = self.opt.actor.update(grads, learner.actor_opt_state)
@@ -246,10 +282,8 @@ class _Trainer:
     """Eq. 14 (skipped statically outside the constrained mode)."""
     if not self.constrained:
       return learner, _f32(0.0)
-    loss, grad = jax.value_and_grad(losses.dual_loss)(learner.log_lambda, mean_penalty)
-    updates, opt_state = self.opt.dual.update(grad, learner.dual_opt_state)
-    return learner.replace(log_lambda=optax.apply_updates(learner.log_lambda, updates),
-                           dual_opt_state=opt_state), loss
+    loss = dual_lib.loss(learner.dual.lam, mean_penalty)
+    return learner.replace(dual=dual_lib.update(self.config, learner.dual, mean_penalty)), loss
 
   def polyak(self, learner: Learner) -> Learner:
     tau = self.config.tau
@@ -258,7 +292,7 @@ class _Trainer:
     return learner.replace(target_critic_params=target)
 
   def gradient_step(self, learner: Learner, normalizer, buffer, measured_decision_dt, key):
-    """One SGD step of every quantity; ``measured_decision_dt`` feeds the dual unless it uses the policy."""
+    """One SGD step of every quantity; ``measured_decision_dt`` feeds the dual unless it samples π."""
     cfg = self.config
     key_sample, key_next, key_actor = jax.random.split(key, 3)
     batch = replay.sample(buffer, key_sample, cfg.batch_size, self.placement.num_devices)
@@ -275,16 +309,19 @@ class _Trainer:
     learner = self.polyak(learner)
     metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
                "dual_loss": dual_loss, "entropy": -jnp.mean(log_prob),
-               "policy_penalty": jnp.mean(penalty)}
+               "policy_penalty": jnp.mean(penalty), "dual_penalty": mean_penalty}
     return learner, metrics
+
+  def measured_decision_dt(self, ts: TrainState) -> jax.Array:
+    """The mean decision time an on-policy dual estimator sees (unused by ``policy``)."""
+    if self.config.dual_estimator == "collected":
+      return jnp.min(self.pooled_decision_dt(ts))  # the budget holds for both groups
+    return ts.episode_decision_dt
 
   def update(self, ts: TrainState, key: jax.Array):
     """G gradient steps once ``learning_starts`` env steps are in the buffer (else none)."""
 
-    if self.config.dual_estimator == "collected":  # the decisions this iteration just took (on-policy)
-      measured_decision_dt = jnp.mean(ts.env_state.decision_dt).astype(jnp.float32)
-    else:
-      measured_decision_dt = ts.episode_decision_dt
+    measured_decision_dt = self.measured_decision_dt(ts)
 
     def run(learner):
       def body(learner, key_step):
@@ -307,27 +344,41 @@ class _Trainer:
     key, key_collect, key_update = jax.random.split(ts.key, 3)
     ts, collect_metrics = self.collect(ts.replace(key=key), key_collect)
     ts, update_metrics = self.update(ts, key_update)
-    return ts.replace(iteration=ts.iteration + 1), {**collect_metrics, **update_metrics}
+    pooled = self.pooled_decision_dt(ts)
+    return ts.replace(iteration=ts.iteration + 1), {
+        **collect_metrics, **update_metrics, "pooled_decision_dt": pooled[0],
+        "pooled_deterministic_decision_dt": pooled[1]}
 
   def train_chunk(self, ts: TrainState):
     """``iterations_per_chunk`` iterations; returns the state and this chunk's metrics."""
     ts, per_iter = jax.lax.scan(self.iteration, ts, None, length=self.config.iterations_per_chunk)
     return ts, self._chunk_metrics(ts, per_iter)
 
+  @staticmethod
+  def _episode_summary(per_iter, prefix: str = "") -> dict[str, jax.Array]:
+    """Per-episode means over the chunk's finished episodes (NaN if none finished)."""
+    sums = {name: jnp.sum(per_iter[prefix + name]) for name in
+            ("episodes", "episode_return_sum", "episode_decisions_sum", "episode_seconds_sum",
+             "episode_decision_dt_sum")}
+    episodes = sums["episodes"]
+    ratio = lambda a, b: jnp.where(episodes > 0, a / jnp.maximum(b, 1.0), jnp.nan)
+    out = {name[:-4]: ratio(sums[name], episodes) for name in sums if name.endswith("_sum")}
+    # episode_decision_dt is Eq. 7's per-episode ratio; the pooled one is Σ seconds / Σ decisions
+    # over the finished episodes, decision-weighted like the dual's input.
+    out["episode_pooled_decision_dt"] = ratio(sums["episode_seconds_sum"], sums["episode_decisions_sum"])
+    out["episodes"] = episodes
+    return {prefix + k: v for k, v in out.items()}
+
   def _chunk_metrics(self, ts: TrainState, per_iter) -> dict[str, jax.Array]:
     """Means over the chunk; finished-episode stats are per episode (NaN if none finished)."""
-    episodes = jnp.sum(per_iter["episodes"])
-    per_episode = lambda name: jnp.where(episodes > 0, jnp.sum(per_iter[name]) / jnp.maximum(episodes, 1.0),
-                                         jnp.nan)
     metrics = {name: jnp.mean(per_iter[name]) for name in
-               ("reward", "decision_dt", "critic_loss", "actor_loss", "alpha_loss", "dual_loss",
-                "entropy", "policy_penalty")}
+               ("reward", "decision_dt", "pooled_decision_dt", "deterministic_decision_dt",
+                "pooled_deterministic_decision_dt", "critic_loss", "actor_loss", "alpha_loss",
+                "dual_loss", "entropy", "policy_penalty", "dual_penalty")}
+    metrics.update(self._episode_summary(per_iter))
+    if self.config.deterministic_envs:
+      metrics.update(self._episode_summary(per_iter, "deterministic_"))
     metrics.update(
-        episodes=episodes,
-        episode_return=per_episode("episode_return_sum"),
-        episode_decisions=per_episode("episode_decisions_sum"),
-        episode_seconds=per_episode("episode_seconds_sum"),
-        episode_decision_dt=per_episode("episode_decision_dt_sum"),
         episode_decision_dt_ema=ts.episode_decision_dt,
         alpha=jnp.exp(ts.learner.log_alpha), lam=self.lam(ts.learner),
         blowups=jnp.sum(ts.env_state.blowups), env_steps=ts.env_steps, grad_steps=ts.grad_steps,

@@ -3,13 +3,12 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 from ctc_jax import losses
 from ctc_jax.config import TrainConfig
 from ctc_jax.train import _Trainer
-from probe_env import TrackingProbe
+from envs.probe import TrackingProbe
 
 
 def test_discount_is_gamma_to_the_decision_time_over_reference():
@@ -70,9 +69,10 @@ def test_actor_loss_includes_lambda_times_penalty():
 
 def test_trainer_penalty_maps_time_action_to_decision_time_over_target():
   trainer = _Trainer(TrainConfig(num_envs=2, total_env_steps=2, iterations_per_chunk=1), TrackingProbe("constrained"))
-  # Probe: n=4, δ ∈ [0.005, 0.05], Δ = 0.1 -> u=-1: 0.02/0.1-1; u=0: 0.11/0.1-1; u=+1: 0.2/0.1-1.
-  pen = trainer.penalty(jnp.array([[0.0, -1.0], [0.0, 0.0], [0.0, 1.0]]))
-  np.testing.assert_allclose(pen, [-0.8, 0.1, 1.0], rtol=1e-5, atol=1e-6)
+  # Probe: n=4, δ ∈ [0.005, 0.05], Δ = 0.1, log map centred on Δ/n = 0.025:
+  # u=-1: 0.02/0.1-1; u=0: 0.1/0.1-1; u=1/2: 4·sqrt(0.025·0.05)/0.1-1; u=+1: 0.2/0.1-1.
+  pen = trainer.penalty(jnp.array([[0.0, -1.0], [0.0, 0.0], [0.0, 0.5], [0.0, 1.0]]))
+  np.testing.assert_allclose(pen, [-0.8, 0.0, 4 * np.sqrt(0.025 * 0.05) / 0.1 - 1, 1.0], rtol=1e-5, atol=1e-6)
 
 
 def test_temperature_loss_gradient_lowers_alpha_when_entropy_exceeds_target():
@@ -80,18 +80,10 @@ def test_temperature_loss_gradient_lowers_alpha_when_entropy_exceeds_target():
   assert float(g) == pytest.approx(0.5 * (3.0 + 5.0))
 
 
-@pytest.mark.parametrize("mean_penalty, rises", [(-0.2, True), (0.2, False)])
-def test_dual_gradient_sign(mean_penalty, rises):
-  g = jax.grad(losses.dual_loss)(jnp.log(2.0), mean_penalty)
-  assert float(g) == pytest.approx(2.0 * mean_penalty)
-  opt = optax.adam(0.05)
-  log_lam = jnp.log(jnp.float32(1.0))
-  state = opt.init(log_lam)
-  for _ in range(100):
-    updates, state = opt.update(jax.grad(losses.dual_loss)(log_lam, mean_penalty), state)
-    log_lam = optax.apply_updates(log_lam, updates)
-  lam = float(jnp.exp(log_lam))
-  if rises:
-    assert lam > 20.0  # below Δ: λ grows from 1 (Adam: ~0.05 per step in log λ)
-  else:
-    assert 0.0 < lam < 0.1  # above Δ: λ decays from 1 toward 0 and never goes negative
+def test_entropy_per_time_scales_the_bonus_by_the_decision_time():
+  # w' = 2: y = 1 + 0.9 * (10 - 2*0.5*1) ; w = 1 reproduces the per-decision target
+  y = losses.critic_target(jnp.array([1.0]), jnp.array([0.0]), jnp.array([0.9]), jnp.array([10.0]),
+                           jnp.array([1.0]), jnp.array([0.0]), 0.5, 0.0, next_entropy_weight=2.0)
+  np.testing.assert_allclose(y, [1.0 + 0.9 * 9.0], rtol=1e-6)
+  loss = losses.actor_loss(jnp.zeros(1), jnp.array([2.0]), jnp.zeros(1), 0.5, 0.0, entropy_weight=3.0)
+  assert float(loss) == pytest.approx(3.0)

@@ -1,0 +1,58 @@
+"""The Lagrange multiplier λ ≥ 0 of the decision-time constraint (paper Eq. 14) and its update.
+
+``pid`` (default): λ = max(0, K_p·e + I + K_d·max(0, e − e_prev)) with I ← max(0, I + K_i·e), where
+e = 1 − n·δ̄/Δ is the relative violation (Stooke et al. 2020). With K_p = K_d = 0 it is projected
+gradient descent on Eq. 14's λ·(n·δ̄/Δ − 1): each step moves λ by K_i·|e|, whatever λ is, so λ
+re-engages from 0 within |Δλ|/(K_i·|e|) steps. ``log_adam`` is the earlier update (Adam on log λ),
+whose step is proportional to λ and so freezes once λ has decayed (kept to reproduce that).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+
+@flax.struct.dataclass
+class DualState:
+  lam: jax.Array  # λ ≥ 0 as the losses use it
+  integral: jax.Array  # I of the PID form (λ itself when K_p = K_d = 0)
+  prev_error: jax.Array  # e of the previous step (derivative term)
+  log_lam: jax.Array  # log_adam only
+  opt_state: Any  # log_adam only
+
+
+def _adam(config) -> optax.GradientTransformation:
+  return optax.adam(config.dual_lr)
+
+
+def init(config) -> DualState:
+  lam = jnp.asarray(config.init_lambda, jnp.float32)
+  log_lam = jnp.log(lam)
+  return DualState(lam=lam, integral=lam, prev_error=jnp.zeros((), jnp.float32), log_lam=log_lam,
+                   opt_state=_adam(config).init(log_lam))
+
+
+def update(config, dual: DualState, mean_penalty: jax.Array) -> DualState:
+  """One step of λ on the measured mean penalty n·δ̄/Δ − 1 (negative = constraint violated)."""
+  mean_penalty = jax.lax.stop_gradient(mean_penalty).astype(jnp.float32)
+  if config.dual_update == "log_adam":
+    # d/dlogλ of λ·penalty: the gradient carries a factor λ (why it freezes at small λ).
+    grad = dual.lam * mean_penalty
+    updates, opt_state = _adam(config).update(grad, dual.opt_state)
+    log_lam = optax.apply_updates(dual.log_lam, updates)
+    return dual.replace(lam=jnp.exp(log_lam), log_lam=log_lam, opt_state=opt_state)
+  error = -mean_penalty
+  integral = jnp.maximum(0.0, dual.integral + config.dual_lr * error)
+  lam = jnp.maximum(0.0, config.dual_kp * error + integral
+                    + config.dual_kd * jnp.maximum(0.0, error - dual.prev_error))
+  return dual.replace(lam=lam, integral=integral, prev_error=error)
+
+
+def loss(lam: jax.Array, mean_penalty: jax.Array) -> jax.Array:
+  """Eq. 14 with the scale-free penalty, as logged: λ·stop_gradient(E[n·δ/Δ − 1])."""
+  return lam * jax.lax.stop_gradient(mean_penalty)

@@ -1,0 +1,93 @@
+"""The Lagrange multiplier's update (ctc_jax/dual.py) alone, then in closed loop on the probe: λ
+re-engages within a bounded number of gradient steps from any state, slack or violated."""
+
+import dataclasses
+import pathlib
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ctc_jax import dual
+from ctc_jax.config import TrainConfig
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
+import dual_study  # noqa: E402
+
+PROJECTED = TrainConfig(dual_update="pid", dual_lr=1e-3, dual_kp=0.0, init_lambda=1e-10)
+
+
+def _run(config, penalties, state=None):
+  state = dual.init(config) if state is None else state
+  lams = []
+  for p in penalties:
+    state = dual.update(config, state, jnp.float32(p))
+    lams.append(float(state.lam))
+  return state, np.array(lams)
+
+
+def test_projected_step_lifts_lambda_from_1e_10_at_a_rate_independent_of_lambda():
+  # 20 % violation (penalty -0.2), K_i = 1e-3: λ rises 2e-4 per step, so 0.2 after 1000 steps.
+  _, lams = _run(PROJECTED, [-0.2] * 1000)
+  np.testing.assert_allclose(lams[[0, 499, 999]], [2e-4, 0.1, 0.2], rtol=1e-3)
+
+
+def test_log_adam_stays_frozen_from_1e_10_under_the_same_violation():
+  config = dataclasses.replace(PROJECTED, dual_update="log_adam", dual_lr=3e-3)
+  _, lams = _run(config, [-0.2] * 10_000)
+  assert lams[-1] < 1e-8  # the failure the projected step fixes: the gradient λ·penalty ~ 2e-11
+
+
+def test_slack_drives_lambda_to_exactly_zero_then_a_violation_reengages_it():
+  config = dataclasses.replace(PROJECTED, init_lambda=1.0)
+  state, slack = _run(config, [0.3] * 5000)  # decisions 30 % longer than Δ
+  assert slack.min() == 0.0 and slack[3333] == 0.0  # 1 / (1e-3 · 0.3) steps to reach 0
+  _, violated = _run(config, [-0.2] * 1000, state)
+  assert violated[0] > 0.0 and violated[-1] == pytest.approx(0.2, rel=1e-3)
+
+
+def test_pid_proportional_term_answers_at_the_first_step():
+  config = dataclasses.replace(PROJECTED, dual_kp=0.5, dual_kd=0.25, init_lambda=0.0)
+  _, lams = _run(config, [0.1, -0.2, -0.2])
+  # step 1 slack: λ = max(0, -0.05) = 0; step 2: 0.5·0.2 + K_i·0.2 + 0.25·(0.2 - (-0.1))
+  np.testing.assert_allclose(lams, [0.0, 0.1 + 2e-4 + 0.075, 0.1 + 4e-4], rtol=1e-5)
+
+
+def test_negative_or_bad_dual_settings_are_refused():
+  for kwargs, message in ((dict(dual_update="sgd"), "dual_update must be one of"),
+                          (dict(dual_lr=-1.0), "dual_lr must be a finite number >= 0"),
+                          (dict(init_lambda=-0.1), "init_lambda must be >= 0"),
+                          (dict(dual_update="log_adam", init_lambda=0.0), "init_lambda must be >= 0"),
+                          (dict(dual_window=0), "dual_window must be >= 1")):
+    with pytest.raises(ValueError, match=message):
+      TrainConfig(**kwargs).validate()
+
+
+# -- closed loop on the probe (which rewards short δ, so the budget binds) --------------------
+
+# With the default PID dual (K_i = 3e-3, K_p = 10) the probe is back at 0.97·Δ after 106 (A) and
+# 50 (C) gradient steps and then averages 0.968·Δ and 0.950·Δ (experiments/results/dual_study.json);
+# the bound leaves a margin of ~5x for other CPUs' float noise.
+BOUND = 500
+MEAN_AFTER = 0.94
+
+
+@pytest.fixture(scope="module")
+def scenario():
+  args = dual_study.Args(chunks_per_phase=100)
+  return dual_study.run_variant({}, args)  # the defaults of TrainConfig
+
+
+def test_from_lambda_1e_10_and_decisions_20_percent_short_the_budget_is_restored(scenario):
+  a = scenario["A_violated_from_frozen"]
+  assert a["grad_steps_to_reach_0.97"] is not None and a["grad_steps_to_reach_0.97"] <= BOUND
+  assert a["pooled_mean_after_reach"] >= MEAN_AFTER * a["target_decision_dt"]
+  assert a["lam_last"] > 0.1
+
+
+def test_after_a_slack_phase_a_new_violation_is_answered_within_the_same_bound(scenario):
+  b, c = scenario["B_slack"], scenario["C_violated_again"]
+  assert b["lam_min"] == 0.0  # the slack phase took λ all the way down
+  assert c["grad_steps_to_reach_0.97"] is not None and c["grad_steps_to_reach_0.97"] <= BOUND
+  assert c["pooled_mean_after_reach"] >= MEAN_AFTER * c["target_decision_dt"]
