@@ -36,16 +36,24 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig, make_evaluate, make_train  # noqa: E402
-from ctc_jax.config import DUAL_ESTIMATORS  # noqa: E402
+from ctc_jax.config import DUAL_ESTIMATORS, DUAL_UPDATES, EVAL_TIME_ACTIONS  # noqa: E402
+from envs.config import TIME_MAPS  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 
 COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "wall_seconds",
            "episode_return", "episode_decisions", "episode_seconds", "episode_decision_dt", "lam",
            "alpha", "entropy", "blowups", "eval_return", "eval_decisions", "eval_seconds",
-           "eval_decision_dt", "decision_dt", "policy_penalty")
+           "eval_decision_dt", "decision_dt", "policy_penalty", "pooled_decision_dt", "dual_penalty",
+           "episode_pooled_decision_dt", "eval_pooled_decision_dt", "eval_rule_decision_dt_expected",
+           "eval_rule_decision_dt_tanh_mean", "deterministic_decision_dt", "deterministic_episode_return",
+           "deterministic_episode_decision_dt")
 """``decision_dt``: mean decision time of the decisions collected in the chunk (on-policy,
-decision-weighted); ``policy_penalty``: mean n·δ/Δ − 1 of δ sampled on replay states, what the dual
-(Eq. 14) sees; ``episode_*``: means over the episodes that finished in the chunk."""
+decision-weighted); ``pooled_decision_dt``: the dual window's mean (what ``collected`` feeds the
+dual); ``dual_penalty``: the mean n·δ/Δ − 1 the dual saw; ``policy_penalty``: the same for δ sampled
+on replay states (Eq. 14's estimate); ``episode_*``: means over the episodes that finished in the
+chunk (``episode_decision_dt`` is Eq. 7's per-episode ratio, ``episode_pooled_decision_dt`` their
+Σ seconds / Σ decisions); ``eval_rule_decision_dt_*``: the decision time each deterministic time
+rule picks on the states the evaluation visited."""
 
 
 def parse(argv=None):
@@ -65,7 +73,19 @@ def parse(argv=None):
   p.add_argument("--eval-envs", type=int, default=16)
   p.add_argument("--physics", default="exact")
   p.add_argument("--dual-estimator", default=TrainConfig.dual_estimator, choices=DUAL_ESTIMATORS,
-                 help="what the dual (constrained mode) measures; see ctc_jax/train.py")
+                 help="what the dual (constrained mode) measures; see TrainConfig")
+  p.add_argument("--dual-update", default=TrainConfig.dual_update, choices=DUAL_UPDATES)
+  p.add_argument("--dual-lr", type=float, default=TrainConfig.dual_lr)
+  p.add_argument("--dual-window", type=int, default=TrainConfig.dual_window)
+  p.add_argument("--dual-kp", type=float, default=TrainConfig.dual_kp)
+  p.add_argument("--dual-kd", type=float, default=TrainConfig.dual_kd)
+  p.add_argument("--init-lambda", type=float, default=TrainConfig.init_lambda)
+  p.add_argument("--deterministic-envs", type=int, default=TrainConfig.deterministic_envs,
+                 help="envs acting with the deployed policy (their decisions also feed the dual)")
+  p.add_argument("--time-map", default=envs.EnvConfig.time_map, choices=TIME_MAPS)
+  p.add_argument("--entropy-per-time", action=argparse.BooleanOptionalAction,
+                 default=TrainConfig.entropy_per_time)
+  p.add_argument("--eval-time-action", default=TrainConfig.eval_time_action, choices=EVAL_TIME_ACTIONS)
   p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
   p.add_argument("--max-minutes", type=float, default=None,
                  help="wall-clock budget per mode's training loop (compiles excluded): stop after the chunk "
@@ -90,7 +110,11 @@ def train_config(args) -> TrainConfig:
       buffer_size=min(1_000_000, max(args.total_decisions, args.num_envs)),
       learning_starts=args.learning_starts, actor_hidden=tuple(args.hidden),
       critic_hidden=tuple(args.hidden), eval_envs=args.eval_envs,
-      dual_estimator=args.dual_estimator).validate(jax.device_count())
+      dual_estimator=args.dual_estimator, dual_update=args.dual_update, dual_lr=args.dual_lr,
+      dual_window=args.dual_window, dual_kp=args.dual_kp, dual_kd=args.dual_kd, init_lambda=args.init_lambda,
+      deterministic_envs=args.deterministic_envs,
+      entropy_per_time=args.entropy_per_time,
+      eval_time_action=args.eval_time_action).validate(jax.device_count())
 
 
 def save_policy(args, mode: str, state) -> None:
@@ -104,7 +128,7 @@ def save_policy(args, mode: str, state) -> None:
 
 def run_mode(args, mode: str, config: TrainConfig, writer, csv_file, progress) -> dict:
   """Trains all seeds of one mode; ``progress(record)`` is called after every evaluation."""
-  env = envs.make(args.env, mode=mode, physics=args.physics)
+  env = envs.make(args.env, mode=mode, physics=args.physics, time_map=args.time_map)
   init, train_chunk, _ = make_train(config, env)
   keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
 
@@ -137,8 +161,8 @@ def run_mode(args, mode: str, config: TrainConfig, writer, csv_file, progress) -
     csv_file.flush()
     m = lambda k: float(np.nanmean(np.asarray(metrics[k]))) if k in metrics else float("nan")
     print(f"[{args.env}/{mode}] chunk {c + 1}/{config.num_chunks} steps {int(m('env_steps')):,} "
-          f"ret {m('episode_return'):8.1f} eval {m('eval_return'):8.1f} dt {m('episode_decision_dt'):.4f} "
-          f"lam {m('lam'):.3f} ({wall:.0f} s)", flush=True)
+          f"ret {m('episode_return'):8.1f} eval {m('eval_return'):8.1f} dt {m('decision_dt'):.4f} "
+          f"eval_dt {m('eval_decision_dt'):.4f} lam {m('lam'):.3f} ({wall:.0f} s)", flush=True)
     record.update(train_seconds=wall, chunks_done=c + 1, stopped_early=out_of_time and c + 1 < config.num_chunks)
     if evals:
       save_policy(args, mode, state)
@@ -154,7 +178,7 @@ def main(argv=None):
   args = parse(argv)
   config = train_config(args)
   for mode in args.modes:  # refuse bad settings before anything compiles
-    envs.make_config(args.env, mode=mode, physics=args.physics)
+    envs.make_config(args.env, mode=mode, physics=args.physics, time_map=args.time_map)
   os.makedirs(args.out, exist_ok=True)
   device = jax.devices()[0]
   info = {"env": args.env, "device": f"{device.platform}:{device.device_kind}", "jax": jax.__version__,

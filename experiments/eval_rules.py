@@ -1,0 +1,74 @@
+"""The deployed (deterministic) policy under each time rule: return and decision time per seed.
+
+Loads the policies ``train_modes.py`` saved and evaluates each seed with the time action at the
+stochastic policy's expected δ (``expected``) and at tanh of the mean (``tanh_mean``), on the same
+evaluation keys, so the two rules see the same initial states.
+
+    python experiments/eval_rules.py --env hopper --tag cpu_budget --episodes 16
+Writes results/eval_rules_<env>_<tag>.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import sys
+
+import flax.serialization
+import jax
+import numpy as np
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import envs  # noqa: E402
+from ctc_jax import TrainConfig  # noqa: E402
+from ctc_jax import normalizer as obs_norm  # noqa: E402
+from ctc_jax.config import EVAL_TIME_ACTIONS  # noqa: E402
+from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
+from ctc_jax.logger import write_json  # noqa: E402
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+  env: str = "hopper"
+  tag: str = "cpu_budget"
+  mode: str = "constrained"
+  episodes: int = 16
+  """Evaluation episodes per seed and rule."""
+  results: pathlib.Path = RESULTS
+
+
+def load_policy(path: pathlib.Path) -> dict:
+  raw = flax.serialization.msgpack_restore(path.read_bytes())
+  return {"normalizer": obs_norm.NormalizerState(**raw["normalizer"]), "actor_params": raw["actor_params"]}
+
+
+def main(args: Args) -> dict:
+  run = json.loads((args.results / f"run_{args.env}_{args.tag}.json").read_text())
+  fields = {f.name for f in dataclasses.fields(TrainConfig)}
+  train = {k: tuple(v) if isinstance(v, list) else v for k, v in run["train_config"].items() if k in fields}
+  env = envs.make(args.env, mode=args.mode, physics=run["args"].get("physics", "exact"),
+                  time_map=run["args"].get("time_map", "linear"))
+  policy = load_policy(args.results / f"policy_{args.env}_{args.mode}_{args.tag}.msgpack")
+  seeds = jax.tree.leaves(policy)[0].shape[0]
+  keys = jax.random.split(jax.random.PRNGKey(20_000), seeds)
+  out = {"env": args.env, "tag": args.tag, "mode": args.mode, "episodes": args.episodes,
+         "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
+         "target_decision_dt": env.config.target_decision_dt, "rules": {}}
+  for rule in EVAL_TIME_ACTIONS:
+    config = TrainConfig(**{**train, "eval_envs": args.episodes, "eval_time_action": rule})
+    metrics = jax.device_get(jax.jit(jax.vmap(make_evaluate_policy(config, env)))(policy, keys))
+    out["rules"][rule] = {k: np.asarray(v).round(5).tolist() for k, v in metrics.items()}
+    print(f"{args.env}/{args.tag} {rule:9s} return {np.round(metrics['eval_return'], 1)} "
+          f"decision_dt {np.round(metrics['eval_decision_dt'], 5)} (Δ = {env.config.target_decision_dt})",
+          flush=True)
+  write_json(args.results / f"eval_rules_{args.env}_{args.tag}.json", out)
+  return out
+
+
+if __name__ == "__main__":
+  main(tyro.cli(Args))
