@@ -151,7 +151,8 @@ def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, ca
 def test_decisions_per_episode_sets_the_target_decision_time(cli):
   args = cli.parse_args(["--env", "walker2d", "--decisions-per-episode", "500",
                          "--episode-seconds", "4"])
-  assert cli.env_overrides(args) == {"episode_seconds": 4.0, "target_decision_dt": 4.0 / 500}
+  assert cli.env_overrides(args) == {"episode_seconds": 4.0, "target_decision_dt": 4.0 / 500,
+                                     "time_map": "log"}
 
 
 @pytest.fixture(scope="module")
