@@ -71,18 +71,42 @@ class Args:
   every default, and options given here override them (if compatible with the checkpoint)."""
   progress: bool = True
   """Show a progress bar (stderr)."""
+  preset: Optional[str] = None
+  """Named defaults for a scale (``cpu``: Hopper in about 5 minutes on a 2-core CPU); options given
+  beside it override the preset's values."""
 
 
 # -- parsing -------------------------------------------------------------------------------------
 
 
-def _resume_dir(argv: list[str]) -> Optional[str]:
+PRESETS: dict[str, dict[str, Any]] = {
+    # About 5 minutes of Hopper on a 2-core CPU: small nets, a short budget, frequent evaluation.
+    "cpu": {"eval_every": 2, "train": dict(
+        num_envs=32, total_env_steps=96_000, iterations_per_chunk=250, updates_per_step=8,
+        learning_starts=5000, buffer_size=100_000, actor_hidden=(128, 128), critic_hidden=(128, 128),
+        eval_envs=8)},
+}
+
+
+def _option(argv: list[str], name: str) -> Optional[str]:
   for i, arg in enumerate(argv):
-    if arg == "--resume" and i + 1 < len(argv):
+    if arg == name and i + 1 < len(argv):
       return argv[i + 1]
-    if arg.startswith("--resume="):
+    if arg.startswith(name + "="):
       return arg.split("=", 1)[1]
   return None
+
+
+def _resume_dir(argv: list[str]) -> Optional[str]:
+  return _option(argv, "--resume")
+
+
+def _preset_args(name: str) -> "Args":
+  if name not in PRESETS:
+    raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+  preset = PRESETS[name]
+  return Args(**{k: v for k, v in preset.items() if k != "train"}, preset=name,
+              train=TrainConfig(**preset.get("train", {})))
 
 
 def _args_from_json(tree: dict[str, Any]) -> Args:
@@ -93,8 +117,12 @@ def _args_from_json(tree: dict[str, Any]) -> Args:
 
 
 def parse_args(argv: list[str]) -> Args:
-  """tyro over ``Args``; with ``--resume RUN_DIR`` the run's stored options are the defaults."""
+  """tyro over ``Args``; with ``--resume RUN_DIR`` the run's stored options are the defaults, with
+  ``--preset NAME`` the preset's."""
   default = None
+  preset = _option(argv, "--preset")
+  if preset is not None:
+    default = _preset_args(preset)
   resume = _resume_dir(argv)
   if resume is not None:
     from ctc_jax.logger import CONFIG_FILE
@@ -173,6 +201,10 @@ def prepare(args: Args) -> Setup:
     ckpt = checkpoint.Checkpointer(run_dir / "checkpoints", checkpoint.resolved_config(config, env))
     try:
       ckpt.check()
+    except checkpoint.CheckpointError:
+      raise
+    except Exception:  # noqa: BLE001 - an unreadable newest config: restore falls back past it
+      pass
     finally:
       ckpt.close()
   elif run_dir.exists() and any(run_dir.iterdir()):
@@ -266,7 +298,12 @@ class Runner:
     import jax
     state = self.init(jax.random.PRNGKey(self.config.seed))
     if self.setup.resuming:
-      state = self.ckpt.restore(state)
+      state, step = self.ckpt.restore_newest_readable(state)
+      if step != self.resume_step:  # fell back past an unreadable newer checkpoint
+        from ctc_jax.logger import RunLogger
+        self.logger.close()
+        self.logger = RunLogger(self.setup.run_dir, resolved(self.setup), resume_step=step)
+        self.resume_step = step
     return state
 
   def run_eval(self, state, env_steps: int) -> None:
@@ -365,8 +402,12 @@ def main(argv: Optional[list[str]] = None) -> int:
     print(f"train.py: error: {e}", file=sys.stderr)
     return 2
   print(f"run dir: {setup.run_dir}", flush=True)
+  from ctc_jax.checkpoint import CheckpointError
   try:
     return run(setup)
+  except CheckpointError as e:  # e.g. --resume where no checkpoint restores: already logged
+    print(f"train.py: error: {e}", file=sys.stderr)
+    return 2
   except KeyboardInterrupt:
     print("aborted (second Ctrl-C); earlier checkpoints are intact", file=sys.stderr)
     return 130

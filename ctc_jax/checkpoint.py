@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+import sys
 from typing import Any, Optional
 
 import jax
@@ -38,6 +39,10 @@ RESUMABLE_FIELDS = frozenset({
 })
 
 _STATE, _CONFIG = "state", "config"
+
+
+class CheckpointError(ValueError):
+  """A checkpoint that cannot resume this run: none there, another config or layout, unreadable."""
 
 
 def resolved_config(config: TrainConfig, env) -> dict[str, Any]:
@@ -76,7 +81,7 @@ def check_compatible(stored: dict[str, Any], current: dict[str, Any], where: str
   """Raises ValueError naming each field (old -> new) in which ``current`` cannot resume ``stored``."""
   diffs = incompatibilities(stored, current)
   if diffs:
-    raise ValueError(f"{where} was written with an incompatible config ({len(diffs)} field(s) "
+    raise CheckpointError(f"{where} was written with an incompatible config ({len(diffs)} field(s) "
                      f"differ, old -> new): " + "; ".join(diffs))
 
 
@@ -121,7 +126,7 @@ def _check_layout(stored: dict[str, list], current: dict[str, list], where) -> N
            if stored.get(name, _MISSING) != current.get(name, _MISSING)]
   if diffs:
     shown = "; ".join(diffs[:6]) + (f"; ... ({len(diffs) - 6} more)" if len(diffs) > 6 else "")
-    raise ValueError(f"checkpoint {where} holds a train state of another layout (written by other "
+    raise CheckpointError(f"checkpoint {where} holds a train state of another layout (written by other "
                      f"code?), leaf [shape, dtype] old -> new: {shown}")
 
 
@@ -209,12 +214,34 @@ class Checkpointer:
               for name, leaf in zip(_leaf_names(target), jax.tree.leaves(target))]
     return jax.tree.unflatten(jax.tree.structure(target), leaves)
 
+  def restore_newest_readable(self, target, warn=None):
+    """(state, step) of the newest checkpoint that restores. A newer one that cannot be read
+    (torn or corrupt files) is skipped with one line to ``warn``; a config or layout refusal is
+    raised at once (every checkpoint of a run shares them). CheckpointError if none restores."""
+    warn = warn or (lambda line: print(line, file=sys.stderr, flush=True))
+    steps = sorted(self.manager.all_steps(), reverse=True)
+    if not steps:
+      raise CheckpointError(f"no checkpoint found in {self.directory}")
+    failures = []
+    for step in steps:
+      try:
+        return self.restore(target, step), step
+      except CheckpointError:
+        raise
+      except Exception as e:  # noqa: BLE001 - orbax/tensorstore raise many types for bad data
+        reason = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"[:200]
+        failures.append(f"{step} ({reason})")
+        warn(f"checkpoint {self.directory / str(step)} cannot be restored ({reason}); "
+             f"trying an older one" if step != steps[-1] else
+             f"checkpoint {self.directory / str(step)} cannot be restored ({reason})")
+    raise CheckpointError(f"no checkpoint in {self.directory} can be restored: " + "; ".join(failures))
+
   def _step(self, step: Optional[int]) -> int:
     step = self.latest_step() if step is None else step
     if step is None:
-      raise ValueError(f"no checkpoint found in {self.directory}")
+      raise CheckpointError(f"no checkpoint found in {self.directory}")
     if step not in self.manager.all_steps():
-      raise ValueError(f"no checkpoint for step {step} in {self.directory}; "
+      raise CheckpointError(f"no checkpoint for step {step} in {self.directory}; "
                        f"have {sorted(self.manager.all_steps())}")
     return step
 

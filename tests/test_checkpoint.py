@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ctc_jax import TrainConfig, make_train
-from ctc_jax.checkpoint import Checkpointer, check_compatible, resolved_config
+from ctc_jax.checkpoint import CheckpointError, Checkpointer, check_compatible, resolved_config
 from envs.probe import TrackingProbe
 
 TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
@@ -112,3 +112,34 @@ def test_restore_without_checkpoint_raises_a_clear_error(tmp_path):
   with Checkpointer(tmp_path, resolved_config(TINY, TrackingProbe())) as ckpt:
     with pytest.raises(ValueError, match="no checkpoint found"):
       ckpt.check()
+
+
+def _corrupt(step_dir):
+  for path in (step_dir / "state").rglob("*"):
+    if path.is_file():
+      path.write_bytes(b"\x28\xb5\x2f\xfd" + b"\x00" * max(16, path.stat().st_size))
+
+
+def test_a_corrupt_newest_checkpoint_falls_back_to_the_newest_that_restores(trained, tmp_path):
+  env, _, state0, state1, state2, _ = trained
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    ckpt.save(state1, wait=True)
+    ckpt.save(state2, wait=True)
+  _corrupt(tmp_path / "160")
+  lines = []
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    restored, step = ckpt.restore_newest_readable(state0, warn=lines.append)
+  assert step == 80 and int(restored.env_steps) == 80
+  np.testing.assert_array_equal(restored.learner.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"],
+                                state1.learner.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"])
+  assert len(lines) == 1 and "160 cannot be restored" in lines[0] and "trying an older one" in lines[0]
+
+
+def test_resume_is_refused_clearly_when_no_checkpoint_restores(trained, tmp_path):
+  env, _, state0, state1, _, _ = trained
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    ckpt.save(state1, wait=True)
+  _corrupt(tmp_path / "80")
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    with pytest.raises(CheckpointError, match=r"no checkpoint in .* can be restored: 80 \("):
+      ckpt.restore_newest_readable(state0, warn=lambda line: None)

@@ -155,6 +155,15 @@ def test_decisions_per_episode_sets_the_target_decision_time(cli):
                                      "time_map": "log"}
 
 
+def test_preset_cpu_sets_the_small_scale_and_explicit_options_override_it(cli):
+  args = cli.parse_args(["--env", "hopper", "--preset", "cpu"])
+  assert (args.train.num_envs, args.train.total_env_steps, args.train.actor_hidden, args.eval_every) == (
+      32, 96_000, (128, 128), 2)
+  args = cli.parse_args(["--preset", "cpu", "--num-envs", "16", "--eval-every", "3"])
+  assert (args.train.num_envs, args.train.total_env_steps, args.eval_every) == (16, 96_000, 3)
+  assert cli.main(["--preset", "gpu"]) == 2
+
+
 @pytest.fixture(scope="module")
 def interrupted(runs, tmp_path_factory):
   """The hopper reference config with a huge budget, sent SIGINT once its first chunk is logged
