@@ -7,7 +7,14 @@
 # On the GPU:  mkdir -p /tmp/site && tar -C /tmp/site -xJf .whl/site.tar.xz && export PYTHONPATH=/tmp/site:$PWD
 set -euo pipefail
 root=$(git rev-parse --show-toplevel); cd "$root"
-../shared/device/wheels.sh
+# the runtime dependencies plus the bench extra (brax, for bench_train.py)
+mapfile -t reqs < <(python3 - <<'PY'
+import tomllib
+project = tomllib.load(open("pyproject.toml", "rb"))["project"]
+print("\n".join(project["dependencies"] + project["optional-dependencies"]["bench"]))
+PY
+)
+../shared/device/wheels.sh "${reqs[@]}"
 work=$(mktemp -d); trap 'rm -rf "$work"' EXIT
 tar -C "$work" -xJf .whl/site.tar.xz
 ( cd "$work" && rm -rf fontTools matplotlib* mpl_toolkits pylab.py kiwisolver* contourpy* grpc grpcio* \
