@@ -12,8 +12,8 @@ from typing import Any, Callable
 
 import flax.struct
 import jax
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from ctc_jax import buffer as replay
