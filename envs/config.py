@@ -72,6 +72,10 @@ class EnvConfig:
     """
     return 0.5 * self.decision_dt_min
 
+  def time_limit_reached(self, episode_seconds):
+    """Truncation rule: the episode's physical time has reached H (within ``time_slack``)."""
+    return episode_seconds >= self.episode_seconds - self.time_slack
+
   def validate(self) -> "EnvConfig":
     """Raises ValueError with a plain message for settings that cannot work; returns self."""
     if self.mode not in MODES:

@@ -113,10 +113,8 @@ class CTCEnv:
     reward = jnp.where(finite, r_ori * (sim_dt / cfg.sim_dt_ori), 0.0).astype(self.dtype)
 
     terminal = ~(finite & healthy)
-    episode = EpisodeStats(decisions=state.episode.decisions + 1,
-                           seconds=state.episode.seconds + decision_dt,
-                           ret=state.episode.ret + reward)
-    truncation = ~terminal & (episode.seconds >= cfg.episode_seconds - cfg.time_slack)
+    episode = state.episode.advance(decision_dt, reward)
+    truncation = ~terminal & cfg.time_limit_reached(episode.seconds)
     done = terminal | truncation
 
     key, key_reset = jax.random.split(state.key)
@@ -125,12 +123,12 @@ class CTCEnv:
     obs = jnp.where(done, task.observe_reset(qpos0, qvel0).astype(self.dtype), next_obs)
     position = jnp.where(done, task.position_reset(qpos0).astype(self.dtype), position)
 
+    episode, last_episode = episode.roll(done, state.last_episode)
     return EnvState(
         data=data, obs=obs, final_obs=jnp.where(finite, next_obs, jnp.zeros_like(next_obs)),
         reward=reward, terminal=terminal, truncation=truncation, nonfinite=~finite,
         sim_dt=sim_dt, decision_dt=decision_dt,
-        episode=_where(done, EpisodeStats.zeros(self.dtype), episode),
-        last_episode=_where(done, episode, state.last_episode),
+        episode=episode, last_episode=last_episode,
         episodes_done=state.episodes_done + done.astype(jnp.int32),
         blowups=state.blowups + (~finite).astype(jnp.int32),
         key=key, info={**state.info, "position": position})

@@ -75,20 +75,17 @@ class TrackingProbe:
     next_obs = self._observe(x1, t1, phase)
 
     terminal = jnp.abs(err[-1]) > 2.0
-    episode = EpisodeStats(decisions=state.episode.decisions + 1,
-                           seconds=state.episode.seconds + decision_dt,
-                           ret=state.episode.ret + reward)
-    truncation = ~terminal & (episode.seconds >= cfg.episode_seconds - cfg.time_slack)
+    episode = state.episode.advance(decision_dt, reward)
+    truncation = ~terminal & cfg.time_limit_reached(episode.seconds)
     done = terminal | truncation
     key, key_reset = jax.random.split(state.key)
     fresh = self._fresh(key_reset)
     data = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh,
                         {"x": x1, "t": t1, "phase": phase})
     obs = jnp.where(done, self._observe(fresh["x"], fresh["t"], fresh["phase"]), next_obs)
-    pick = lambda a, b: jax.tree.map(lambda u, v: jnp.where(done, u, v), a, b)
+    episode, last_episode = episode.roll(done, state.last_episode)
     return EnvState(data=data, obs=obs, final_obs=next_obs, reward=reward, terminal=terminal,
                     truncation=truncation, nonfinite=jnp.zeros((), bool), sim_dt=sim_dt,
-                    decision_dt=decision_dt, episode=pick(EpisodeStats.zeros(), episode),
-                    last_episode=pick(episode, state.last_episode),
+                    decision_dt=decision_dt, episode=episode, last_episode=last_episode,
                     episodes_done=state.episodes_done + done.astype(jnp.int32),
                     blowups=state.blowups, key=key, info={})

@@ -28,6 +28,17 @@ class EpisodeStats:
   def mean_decision_dt(self) -> jax.Array:
     return self.seconds / jnp.maximum(self.decisions, 1)
 
+  def advance(self, decision_dt: jax.Array, reward: jax.Array) -> "EpisodeStats":
+    """The totals after one more decision of ``decision_dt`` seconds paying ``reward``."""
+    return EpisodeStats(decisions=self.decisions + 1, seconds=self.seconds + decision_dt,
+                        ret=self.ret + reward)
+
+  def roll(self, done: jax.Array, last: "EpisodeStats") -> tuple["EpisodeStats", "EpisodeStats"]:
+    """(running, last finished) after a decision: a finished episode becomes the last one and
+    the running totals restart from zero."""
+    pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(done, x, y), a, b)
+    return pick(EpisodeStats.zeros(self.seconds.dtype), self), pick(self, last)
+
 
 @flax.struct.dataclass
 class EnvState:
