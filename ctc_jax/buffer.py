@@ -78,9 +78,32 @@ def sample(state: BufferState, key: jax.Array, batch_size: int, num_shards: int 
   slot = jnp.floor(jax.random.uniform(key_slot, (num_shards, per_shard)) * filled).astype(jnp.int32)
   slot = jnp.minimum(slot, filled - 1)
 
+  return _gather(state.data, slot, col, batch_size, num_shards)
+
+
+def sample_recent(state: BufferState, key: jax.Array, batch_size: int, window: int,
+                  num_shards: int = 1) -> Transition:
+  """Like ``sample``, but only from each column's newest ``window`` transitions (the decisions of
+  the last ``window`` iterations, less any masked ones)."""
+  num_envs, capacity = state.ptr.shape[0], slots(state)
+  per_shard, cols = batch_size // num_shards, num_envs // num_shards
+  key_col, key_age = jax.random.split(key)
+  col = jax.random.randint(key_col, (num_shards, per_shard), 0, cols)
+  take = lambda x: jnp.take_along_axis(x.reshape(num_shards, cols), col, axis=1)
+  recent = jnp.maximum(jnp.minimum(take(state.count), window), 1)
+  age = jnp.floor(jax.random.uniform(key_age, (num_shards, per_shard)) * recent).astype(jnp.int32)
+  slot = (take(state.ptr) - 1 - jnp.minimum(age, recent - 1)) % capacity
+  return _gather(state.data, slot, col, batch_size, num_shards)
+
+
+def _gather(data: Transition, slot: jax.Array, col: jax.Array, batch_size: int,
+            num_shards: int) -> Transition:
+  """Leaves (batch_size, ...) of the (slot, column) pairs, both (num_shards, batch_size/num_shards)."""
+  cols = jax.tree.leaves(data)[0].shape[1] // num_shards
+
   def gather(leaf):
     shards = leaf.reshape((leaf.shape[0], num_shards, cols) + leaf.shape[2:])
     picked = jax.vmap(lambda x, s, c: x[s, c], in_axes=(1, 0, 0))(shards, slot, col)
     return picked.reshape((batch_size,) + leaf.shape[2:])
 
-  return jax.tree.map(gather, state.data)
+  return jax.tree.map(gather, data)

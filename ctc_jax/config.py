@@ -6,7 +6,7 @@ import dataclasses
 import math
 from typing import Optional
 
-DUAL_ESTIMATORS = ("collected", "policy", "episodes")
+DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
 DUAL_UPDATES = ("pid", "log_adam")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 
@@ -58,11 +58,18 @@ class TrainConfig:
   """Initial Lagrange multiplier λ (constrained mode only)."""
   dual_estimator: str = "collected"
   """Mean decision time the dual sees: ``collected`` = the decisions just taken, pooled over the
-  last ``dual_window`` iterations (on-policy, decision-weighted); ``policy`` = δ sampled from π on
+  last ``dual_window`` iterations (on-policy, decision-weighted); ``recent`` = the current policy's
+  δ on states of the last ``dual_window`` iterations, the shorter of the sampled mean and the
+  deployed rule's (Eq. 14 on on-policy states: no collection lag, covers the deployed policy);
+  ``policy`` = δ sampled from π on
   the replay batch (the paper's Eq. 14, the earlier default); ``episodes`` = EMA of finished
   episodes' mean decision time (Eq. 7's per-episode ratio)."""
   dual_window: int = 20
-  """Iterations of collected decisions pooled by ``dual_estimator=collected`` (1 = this iteration's)."""
+  """Iterations of decisions pooled by ``dual_estimator=collected``, or whose states ``recent``
+  draws from (1 = this iteration's)."""
+  dual_margin: float = 0.0
+  """The dual holds the mean decision time at (1 + margin)·Δ instead of Δ: headroom for the
+  chunk-to-chunk spread around the mean, so that single chunks stay above Δ too."""
   episode_ema_rate: float = 0.05
   """Weight of each iteration's finished episodes in the EMA of episode mean decision time."""
   actor_hidden: tuple[int, ...] = (256, 256)
@@ -128,7 +135,7 @@ class TrainConfig:
       raise ValueError(f"init_alpha must be > 0 (it is stored as a log), got {self.init_alpha}")
     if not (self.init_lambda > 0 if self.dual_update == "log_adam" else self.init_lambda >= 0):
       raise ValueError(f"init_lambda must be >= 0 (> 0 with dual_update=log_adam), got {self.init_lambda}")
-    for name in ("dual_lr", "dual_kp", "dual_kd"):
+    for name in ("dual_lr", "dual_kp", "dual_kd", "dual_margin"):
       if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
         raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
     if not (0 < self.gamma <= 1 and 0 < self.tau <= 1 and math.isfinite(self.gamma)):

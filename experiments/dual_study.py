@@ -16,14 +16,12 @@ not move the map (the log map is centred on Δ).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import pathlib
 import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import tyro
 
@@ -45,6 +43,10 @@ VARIANTS = {
     "pid K_i=1e-3 K_p=3": dict(dual_update="pid", dual_lr=1e-3, dual_kp=3.0),
     "pid K_i=3e-3 K_p=3": dict(dual_update="pid", dual_lr=3e-3, dual_kp=3.0),
     "pid K_i=3e-3 K_p=10 (default)": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0),
+    "pid K_i=3e-3 K_p=10, recent states": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0,
+                                               dual_estimator="recent"),
+    "pid K_i=3e-3 K_p=10, margin 0.05": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0,
+                                             dual_margin=0.05),
 }
 
 BASE = TrainConfig(num_envs=16, total_env_steps=16 * 25, iterations_per_chunk=25, batch_size=128,

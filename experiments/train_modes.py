@@ -30,7 +30,6 @@ import time
 
 import flax.serialization
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -79,6 +78,8 @@ def parse(argv=None):
   p.add_argument("--dual-window", type=int, default=TrainConfig.dual_window)
   p.add_argument("--dual-kp", type=float, default=TrainConfig.dual_kp)
   p.add_argument("--dual-kd", type=float, default=TrainConfig.dual_kd)
+  p.add_argument("--dual-margin", type=float, default=TrainConfig.dual_margin,
+                 help="the dual holds the mean decision time at (1 + margin)·Δ")
   p.add_argument("--init-lambda", type=float, default=TrainConfig.init_lambda)
   p.add_argument("--deterministic-envs", type=int, default=TrainConfig.deterministic_envs,
                  help="envs acting with the deployed policy (their decisions also feed the dual)")
@@ -112,6 +113,7 @@ def train_config(args) -> TrainConfig:
       critic_hidden=tuple(args.hidden), eval_envs=args.eval_envs,
       dual_estimator=args.dual_estimator, dual_update=args.dual_update, dual_lr=args.dual_lr,
       dual_window=args.dual_window, dual_kp=args.dual_kp, dual_kd=args.dual_kd, init_lambda=args.init_lambda,
+      dual_margin=args.dual_margin,
       deterministic_envs=args.deterministic_envs,
       entropy_per_time=args.entropy_per_time,
       eval_time_action=args.eval_time_action).validate(jax.device_count())

@@ -52,6 +52,24 @@ def test_sharded_sampling_draws_each_shard_from_its_own_columns():
   assert set(first.tolist()) <= {1.0, 101.0} and set(second.tolist()) <= {201.0, 301.0}
 
 
+def test_recent_sampling_reads_only_the_newest_window_across_the_wrap():
+  state = replay.init(4, _batch(0.0))
+  for value in range(1, 7):  # 6 inserts into 4 slots: the ring holds 3, 4, 5, 6; newest two 5, 6
+    state = replay.insert(state, _batch(float(value)), valid=jnp.array([True, value != 6]))
+  sample = replay.sample_recent(state, jax.random.PRNGKey(3), 2048, window=2)
+  # column 1 skipped the masked 6: its newest two are 4 and 5
+  assert set(np.asarray(sample.reward).tolist()) == {5.0, 6.0, 104.0, 105.0}
+  sample = replay.sample_recent(state, jax.random.PRNGKey(3), 2048, window=1, num_shards=2)
+  assert set(np.asarray(sample.reward[:1024]).tolist()) == {6.0}
+  assert set(np.asarray(sample.reward[1024:]).tolist()) == {105.0}
+
+
+def test_recent_sampling_with_fewer_stored_than_the_window_reads_what_is_there():
+  state = replay.insert(replay.init(8, _batch(0.0)), _batch(7.0), valid=jnp.array([True, True]))
+  sample = replay.sample_recent(state, jax.random.PRNGKey(4), 256, window=5)
+  assert set(np.asarray(sample.reward).tolist()) == {7.0, 107.0}
+
+
 def test_normalizer_matches_numpy_mean_and_variance():
   data = jax.random.normal(jax.random.PRNGKey(3), (300, 3)) * jnp.array([1.0, 5.0, 0.1]) + 2.0
   state = obs_norm.init(3)

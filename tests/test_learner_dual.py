@@ -54,12 +54,25 @@ def test_pid_proportional_term_answers_at_the_first_step():
   np.testing.assert_allclose(lams, [0.0, 0.1 + 2e-4 + 0.075, 0.1 + 4e-4], rtol=1e-5)
 
 
+def test_margin_moves_the_held_target_to_one_plus_margin_times_delta():
+  config = dataclasses.replace(PROJECTED, dual_margin=0.05, init_lambda=0.0)
+  # decisions at exactly Δ (penalty 0) violate the 1.05·Δ target: λ rises by K_i·0.05 per step
+  _, lams = _run(config, [0.0] * 100)
+  np.testing.assert_allclose(lams[-1], 100 * 1e-3 * 0.05, rtol=1e-4)
+  _, lams = _run(config, [0.05] * 100)  # at the target: λ stays where it is
+  assert lams.max() == 0.0
+  config = dataclasses.replace(config, dual_update="log_adam", dual_lr=1e-2, init_lambda=1.0)
+  _, lams = _run(config, [0.0] * 100)
+  assert lams[-1] > 1.5  # the earlier update moves toward the same target
+
+
 def test_negative_or_bad_dual_settings_are_refused():
   for kwargs, message in ((dict(dual_update="sgd"), "dual_update must be one of"),
                           (dict(dual_lr=-1.0), "dual_lr must be a finite number >= 0"),
                           (dict(init_lambda=-0.1), "init_lambda must be >= 0"),
                           (dict(dual_update="log_adam", init_lambda=0.0), "init_lambda must be >= 0"),
-                          (dict(dual_window=0), "dual_window must be >= 1")):
+                          (dict(dual_window=0), "dual_window must be >= 1"),
+                          (dict(dual_margin=-0.1), "dual_margin must be a finite number >= 0")):
     with pytest.raises(ValueError, match=message):
       TrainConfig(**kwargs).validate()
 
