@@ -5,8 +5,9 @@
     python train.py --resume runs/hopper-constrained-s0-...  # continue a run bit-for-bit
 
 A run directory holds config.json (the resolved config), metrics.jsonl and TensorBoard scalars,
-orbax checkpoints of the whole train state, and curves.png. Ctrl-C finishes the chunk in flight,
-saves a checkpoint and exits with code 130 (a second Ctrl-C aborts at once). Bad options are
+orbax checkpoints of the whole train state, and curves.png. Work runs in compiled calls of about
+--chunk-seconds each; Ctrl-C finishes the call in flight, saves a checkpoint and exits with code
+130 (a second Ctrl-C aborts at once). Bad options are
 refused with one line and exit code 2 before anything compiles.
 """
 
@@ -16,9 +17,7 @@ import datetime
 import json
 import math
 import pathlib
-import signal
 import sys
-import time
 from typing import Any, Literal, Optional
 
 import tyro
@@ -56,6 +55,12 @@ class Args:
   eval_every: int = 1
   """Evaluate the deterministic policy every this many chunks, and at the start and end of the
   run (0: never, which also skips compiling the evaluation)."""
+  chunk_seconds: float = 5.0
+  """Wall-clock seconds one compiled call should take: the host runs each chunk of
+  --iterations-per-chunk iterations (the unit of --eval-every and --checkpoint-every) in calls
+  sized from the measured time per iteration, and evaluations in segments sized the same way, so
+  progress shows and Ctrl-C acts within about this long. Results do not depend on it. 0: one call
+  per chunk, one per evaluation."""
   eval_every_env_steps: Optional[int] = None
   """Evaluate every this many env steps instead of --eval-every (rounded up to whole chunks)."""
   checkpoint_every: int = 5
@@ -138,19 +143,6 @@ def parse_args(argv: list[str]) -> Args:
 # -- validation (nothing here compiles) -----------------------------------------------------------
 
 
-@dataclasses.dataclass
-class Setup:
-  """Everything the loop needs, resolved and validated."""
-  args: Args
-  env: Any
-  config: TrainConfig
-  run_dir: pathlib.Path
-  resuming: bool
-  steps_per_chunk: int
-  eval_every_chunks: int
-  make_fns: tuple  # (init, train_chunk, evaluate), unjitted
-
-
 def env_overrides(args: Args) -> dict[str, Any]:
   """EnvConfig overrides from the time options (Δ directly or from a decision budget D)."""
   import envs
@@ -175,17 +167,21 @@ def _run_dir(args: Args) -> pathlib.Path:
   return pathlib.Path(args.log_dir) / name
 
 
-def prepare(args: Args) -> Setup:
-  """Builds and validates env, config and run directory; raises ValueError on bad input."""
+def prepare(args: Args):
+  """Builds and validates env, config and run directory (a ``ctc_jax.runner.Setup``); raises
+  ValueError on bad input."""
   import jax
   import envs
   from ctc_jax import checkpoint
-  from ctc_jax.evaluate import make_evaluate
+  from ctc_jax.evaluate import make_evaluation_steps
+  from ctc_jax.runner import Setup
   from ctc_jax.train import make_train
 
   for name in ("eval_every", "checkpoint_every"):
     if getattr(args, name) < 0:
       raise ValueError(f"{name} must be >= 0, got {getattr(args, name)}")
+  if not (math.isfinite(args.chunk_seconds) and args.chunk_seconds >= 0):
+    raise ValueError(f"chunk_seconds must be a finite number >= 0, got {args.chunk_seconds}")
   if args.eval_every_env_steps is not None and args.eval_every_env_steps < 1:
     raise ValueError(f"eval_every_env_steps must be >= 1, got {args.eval_every_env_steps}")
   if args.keep_checkpoints < 1:
@@ -193,7 +189,7 @@ def prepare(args: Args) -> Setup:
   env = envs.make(args.env, mode=args.mode, physics=args.physics, **env_overrides(args))
   config = args.train.validate(jax.device_count())
   init, train_chunk, _ = make_train(config, env)
-  evaluate = make_evaluate(config, env)
+  evaluation = make_evaluation_steps(config, env)
 
   run_dir = _run_dir(args)
   resuming = args.resume is not None
@@ -216,182 +212,7 @@ def prepare(args: Args) -> Setup:
     eval_every = max(1, math.ceil(args.eval_every_env_steps / steps_per_chunk))
   return Setup(args=args, env=env, config=config, run_dir=run_dir, resuming=resuming,
                steps_per_chunk=steps_per_chunk, eval_every_chunks=eval_every,
-               make_fns=(init, train_chunk, evaluate))
-
-
-def resolved(setup: Setup) -> dict[str, Any]:
-  """config.json: the CLI options, the resolved EnvConfig and TrainConfig, derived values."""
-  import jax
-  env, config = setup.env, setup.config
-  return {
-      "env": env.name,
-      "env_config": dataclasses.asdict(env.config),
-      "train": dataclasses.asdict(config),
-      "args": dataclasses.asdict(setup.args),
-      "derived": {
-          "steps_per_chunk": setup.steps_per_chunk, "num_chunks": config.num_chunks,
-          "eval_every_chunks": setup.eval_every_chunks,
-          "target_entropy": config.resolved_target_entropy(env.action_size, env.config.learns_dt),
-          "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
-          "observation_size": env.observation_size, "devices": jax.device_count(),
-          "backend": jax.default_backend(), "jax": jax.__version__,
-      },
-  }
-
-
-# -- the loop ------------------------------------------------------------------------------------
-
-
-class Interrupts:
-  """First SIGINT: finish the chunk in flight, then stop (checkpoint, exit 130). Second: abort."""
-
-  def __init__(self):
-    self.requested = False
-
-  def _handle(self, signum, frame):
-    if self.requested:
-      raise KeyboardInterrupt
-    self.requested = True
-    print("\ninterrupt: stopping after the chunk in flight (Ctrl-C again to abort)",
-          file=sys.stderr, flush=True)
-
-  def __enter__(self) -> "Interrupts":
-    self._previous = signal.signal(signal.SIGINT, self._handle)
-    return self
-
-  def __exit__(self, *exc) -> None:
-    signal.signal(signal.SIGINT, self._previous)
-
-
-def _fmt(value, spec: str) -> str:
-  return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) \
-      else format(value, spec)
-
-
-class Runner:
-  """The host loop: compiled chunks, logging, evaluation, checkpoints, progress."""
-
-  def __init__(self, setup: Setup):
-    import jax
-    from ctc_jax import checkpoint
-    from ctc_jax.logger import RunLogger
-    self.setup, self.config = setup, setup.config
-    init, train_chunk, evaluate = setup.make_fns
-    self.traces = 0
-
-    def counted_chunk(state):
-      self.traces += 1  # runs only while tracing: counts compilations of train_chunk
-      return train_chunk(state)
-
-    self.init = jax.jit(init)
-    self.chunk = jax.jit(counted_chunk)
-    self.evaluate = jax.jit(evaluate)
-    self.eval_key = jax.random.fold_in(jax.random.PRNGKey(self.config.seed), 0xE7A1)
-    self.ckpt = checkpoint.Checkpointer(setup.run_dir / "checkpoints",
-                                        checkpoint.resolved_config(self.config, setup.env),
-                                        keep=setup.args.keep_checkpoints)
-    self.resume_step = self.ckpt.latest_step() if setup.resuming else None
-    self.logger = RunLogger(setup.run_dir, resolved(setup), resume_step=self.resume_step)
-    self.last_eval: dict[str, float] = {}
-
-  def initial_state(self):
-    import jax
-    state = self.init(jax.random.PRNGKey(self.config.seed))
-    if self.setup.resuming:
-      state, step = self.ckpt.restore_newest_readable(state)
-      if step != self.resume_step:  # fell back past an unreadable newer checkpoint
-        from ctc_jax.logger import RunLogger
-        self.logger.close()
-        self.logger = RunLogger(self.setup.run_dir, resolved(self.setup), resume_step=step)
-        self.resume_step = step
-    return state
-
-  def run_eval(self, state, env_steps: int) -> None:
-    import jax
-    key = jax.random.fold_in(self.eval_key, env_steps)
-    metrics = jax.device_get(self.evaluate(state, key))
-    self.last_eval = self.logger.log("eval", env_steps, metrics)
-
-  def loop(self, state, interrupts: Interrupts, bar):
-    import jax
-    cfg, setup = self.config, self.setup
-    total = cfg.num_chunks * setup.steps_per_chunk
-    while int(state.env_steps) + setup.steps_per_chunk <= total and not interrupts.requested:
-      start = time.perf_counter()
-      state, metrics = self.chunk(state)
-      metrics = jax.device_get(metrics)
-      seconds = time.perf_counter() - start
-      env_steps = int(metrics["env_steps"])
-      record = self.logger.log("train", env_steps, {
-          **metrics, "chunk_seconds": seconds, "steps_per_second": setup.steps_per_chunk / seconds})
-      chunk_index = env_steps // setup.steps_per_chunk
-      if setup.eval_every_chunks and chunk_index % setup.eval_every_chunks == 0:
-        self.run_eval(state, env_steps)
-      if setup.args.checkpoint_every and chunk_index % setup.args.checkpoint_every == 0:
-        self.ckpt.save(state)
-      bar.update(setup.steps_per_chunk)
-      bar.set_postfix_str(
-          f"eval_ret={_fmt(self.last_eval.get('eval_return'), '.1f')} "
-          f"ret={_fmt(record.get('episode_return'), '.1f')} "
-          f"dt={_fmt(record.get('decision_dt'), '.4f')}s λ={_fmt(record.get('lam'), '.3g')}",
-          refresh=True)
-    return state
-
-  def close(self) -> None:
-    self.logger.close()
-    self.ckpt.close()  # waits for saves in flight: they complete (atomically) or never appear
-
-
-def run(setup: Setup) -> int:
-  """Trains to the budget (or a Ctrl-C); returns the exit code."""
-  from tqdm import tqdm
-  from ctc_jax.plot import plot_run
-  runner = Runner(setup)
-  cfg = setup.config
-  total = cfg.num_chunks * setup.steps_per_chunk
-  try:
-    with Interrupts() as interrupts:
-      state = runner.initial_state()
-      start_step = int(state.env_steps)
-      if setup.resuming:
-        print(f"resuming from env step {start_step} (checkpoint {runner.resume_step})", flush=True)
-      elif setup.eval_every_chunks:
-        runner.run_eval(state, start_step)  # the untrained policy: the curve's starting point
-      with tqdm(total=total, initial=min(start_step, total), unit="step", unit_scale=True,
-                dynamic_ncols=True, disable=not setup.args.progress, smoothing=0.3) as bar:
-        state = runner.loop(state, interrupts, bar)
-      env_steps = int(state.env_steps)
-      if setup.eval_every_chunks and not interrupts.requested \
-          and runner.last_eval.get("env_steps") != env_steps:
-        runner.run_eval(state, env_steps)
-      saved = runner.ckpt.save(state, wait=True)
-      runner.logger.log("event", env_steps, {
-          "event": "interrupted" if interrupts.requested else "finished",
-          "checkpoint_step": saved, "train_chunk_traces": runner.traces})
-  except BaseException as e:  # noqa: BLE001 - record why the run stopped, then re-raise
-    try:
-      runner.logger.log("event", -1, {"event": "error", "error": f"{type(e).__name__}: {e}"})
-    except Exception:  # noqa: BLE001 - never mask the original error
-      pass
-    raise
-  finally:
-    runner.close()
-  try:
-    plot_run(setup.run_dir)
-  except Exception as e:  # noqa: BLE001 - the run itself is done and saved
-    print(f"warning: could not draw curves.png: {e}", file=sys.stderr)
-  if runner.traces > 1:
-    print(f"warning: train_chunk was traced {runner.traces} times (expected 1)", file=sys.stderr)
-  ev = runner.last_eval
-  print(f"{'interrupted' if interrupts.requested else 'done'}: {env_steps} env steps, last "
-        f"eval return {_fmt(ev.get('eval_return'), '.2f')}, decisions/episode "
-        f"{_fmt(ev.get('eval_decisions'), '.1f')}, mean decision time "
-        f"{_fmt(ev.get('eval_decision_dt'), '.4f')} s; checkpoint {saved} in {setup.run_dir}",
-        flush=True)
-  if interrupts.requested:
-    print(f"resume with: python train.py --resume {setup.run_dir}", flush=True)
-    return 130
-  return 0
+               make_fns=(init, train_chunk, evaluation))
 
 
 def main(argv: Optional[list[str]] = None) -> int:
@@ -403,6 +224,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     return 2
   print(f"run dir: {setup.run_dir}", flush=True)
   from ctc_jax.checkpoint import CheckpointError
+  from ctc_jax.runner import run
   try:
     return run(setup)
   except CheckpointError as e:  # e.g. --resume where no checkpoint restores: already logged

@@ -4,7 +4,7 @@ action by ``TrainConfig.eval_time_action`` (the stochastic policy's expected δ,
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -58,11 +58,26 @@ def make_evaluate(config: TrainConfig, env, devices=None) -> Callable:
 def make_evaluate_policy(config: TrainConfig, env, devices=None) -> Callable:
   """``evaluate(policy, key) -> metrics`` for ``policy = {"normalizer", "actor_params"}`` (what
   experiments/train_modes.py saves); see ``make_evaluate``."""
+  steps = make_evaluation_steps(config, env, devices)
+  return lambda policy, key: steps.finish(steps.advance(policy, steps.start(key), steps.limit))
+
+
+class EvaluationSteps(NamedTuple):
+  """One evaluation in pieces, so a host can run it in segments (progress, Ctrl-C between them):
+  ``finish(advance(policy, start(key), limit))`` is the whole evaluation, and splitting ``limit``
+  over several ``advance`` calls gives the same result. ``num_decisions`` may be a traced int32."""
+  start: Callable  # key -> carry
+  advance: Callable  # (policy, carry, num_decisions) -> carry
+  finish: Callable  # carry -> metrics
+  done: Callable  # carry -> bool: every episode finished (or the step bound reached)
+  limit: int  # decisions after which every episode has ended (H / shortest decision, + 1)
+
+
+def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationSteps:
   placement = Placement(devices)
   config.validate(placement.num_devices)
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   limit = max_decisions(env.config)
-
   env_config = env.config
 
   def act(policy, obs):
@@ -72,15 +87,18 @@ def make_evaluate_policy(config: TrainConfig, env, devices=None) -> Callable:
     mean, log_std = networks.actor_apply(policy["actor_params"], obs.astype(jnp.float32))
     return deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
 
-  def evaluate(policy, key: jax.Array):
+  def start(key: jax.Array):
     env_state = placement.split(jax.vmap(env.reset)(jax.random.split(key, config.eval_envs)))
     finished = jnp.zeros((config.eval_envs,), bool)
-    first = env_state.last_episode
     rule_sums = jnp.zeros((3,), jnp.float32)  # Σ n·δ of each time rule, and states, visited
+    return jnp.zeros((), jnp.int32), env_state, finished, env_state.last_episode, rule_sums
 
-    def cond(carry):
-      t, _, finished, _, _ = carry
-      return (t < limit) & ~jnp.all(finished)
+  def done(carry):
+    t, _, finished, _, _ = carry
+    return (t >= limit) | jnp.all(finished)
+
+  def advance(policy, carry, num_decisions):
+    stop = jnp.minimum(carry[0] + jnp.asarray(num_decisions, jnp.int32), limit)
 
     def body(carry):
       t, env_state, finished, first, rule_sums = carry
@@ -92,8 +110,10 @@ def make_evaluate_policy(config: TrainConfig, env, devices=None) -> Callable:
       first = jax.tree.map(lambda new, old: jnp.where(newly, new, old), env_state.last_episode, first)
       return t + 1, env_state, finished | env_state.done, first, rule_sums
 
-    _, _, finished, first, rule_sums = jax.lax.while_loop(
-        cond, body, (jnp.zeros((), jnp.int32), env_state, finished, first, rule_sums))
+    return jax.lax.while_loop(lambda c: (c[0] < stop) & ~done(c), body, carry)
+
+  def finish(carry):
+    _, _, finished, first, rule_sums = carry
     decisions = jnp.maximum(jnp.sum(first.decisions), 1).astype(jnp.float32)
     states = jnp.maximum(rule_sums[2], 1.0)
     return {"eval_return": jnp.mean(first.ret), "eval_decisions": jnp.mean(first.decisions.astype(jnp.float32)),
@@ -104,4 +124,4 @@ def make_evaluate_policy(config: TrainConfig, env, devices=None) -> Callable:
             "eval_rule_decision_dt_tanh_mean": rule_sums[1] / states,
             "eval_finished": jnp.mean(finished.astype(jnp.float32))}
 
-  return evaluate
+  return EvaluationSteps(start=start, advance=advance, finish=finish, done=done, limit=limit)

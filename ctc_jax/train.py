@@ -294,7 +294,7 @@ class _Trainer:
   def gradient_step(self, learner: Learner, normalizer, buffer, measured_decision_dt, key):
     """One SGD step of every quantity; ``measured_decision_dt`` feeds the dual unless it samples π."""
     cfg = self.config
-    key_sample, key_next, key_actor = jax.random.split(key, 3)
+    key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)
     batch = replay.sample(buffer, key_sample, cfg.batch_size, self.placement.num_devices)
     batch = self.placement.split(batch)
     obs, next_obs = self.normalize(normalizer, batch.obs), self.normalize(normalizer, batch.next_obs)
@@ -303,6 +303,8 @@ class _Trainer:
     learner, alpha_loss = self.temperature_update(learner, log_prob)
     if cfg.dual_estimator == "policy":
       mean_penalty = jnp.mean(penalty)
+    elif cfg.dual_estimator == "recent":
+      mean_penalty = self.recent_penalty(learner.actor_params, normalizer, buffer, key_recent)
     else:
       mean_penalty = losses.time_penalty(measured_decision_dt, self.env_config.target_decision_dt)
     learner, dual_loss = self.dual_update(learner, mean_penalty)
@@ -311,6 +313,19 @@ class _Trainer:
                "dual_loss": dual_loss, "entropy": -jnp.mean(log_prob),
                "policy_penalty": jnp.mean(penalty), "dual_penalty": mean_penalty}
     return learner, metrics
+
+  def recent_penalty(self, actor_params, normalizer, buffer, key) -> jax.Array:
+    """``dual_estimator=recent``: mean penalty n·δ/Δ − 1 of the current policy on states of the
+    last ``dual_window`` iterations, the smaller of the sampled δ's and the deployed rule's."""
+    cfg = self.config
+    key_batch, key_policy = jax.random.split(key)
+    batch = replay.sample_recent(buffer, key_batch, cfg.batch_size, cfg.dual_window,
+                                 self.placement.num_devices)
+    mean, log_std = self.networks.actor_apply(actor_params, self.normalize(normalizer, batch.obs))
+    sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)
+    deployed, _ = deterministic_policy_action(self.env_config, cfg.eval_time_action, mean, log_std)
+    return jax.lax.stop_gradient(jnp.minimum(jnp.mean(self.penalty(sampled)),
+                                             jnp.mean(self.penalty(deployed))))
 
   def measured_decision_dt(self, ts: TrainState) -> jax.Array:
     """The mean decision time an on-policy dual estimator sees (unused by ``policy``)."""
@@ -349,15 +364,29 @@ class _Trainer:
         **collect_metrics, **update_metrics, "pooled_decision_dt": pooled[0],
         "pooled_deterministic_decision_dt": pooled[1]}
 
-  def train_chunk(self, ts: TrainState):
-    """``iterations_per_chunk`` iterations; returns the state and this chunk's metrics."""
-    ts, per_iter = jax.lax.scan(self.iteration, ts, None, length=self.config.iterations_per_chunk)
-    return ts, self._chunk_metrics(ts, per_iter)
+  def train_chunk(self, ts: TrainState, num_iterations=None):
+    """``num_iterations`` iterations (default ``iterations_per_chunk``); returns the state and the
+    chunk's metrics. ``num_iterations`` may be a traced int32 (a jit argument): the host then picks
+    each chunk's length without recompiling. The iterations, hence the trained state, do not depend
+    on where chunks end."""
+    if num_iterations is None:
+      num_iterations = self.config.iterations_per_chunk
+    shapes = jax.eval_shape(self.iteration, ts, None)[1]
+    sums = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+    def body(carry):
+      i, ts, sums = carry
+      ts, metrics = self.iteration(ts, None)
+      return i + 1, ts, jax.tree.map(jnp.add, sums, metrics)
+
+    count = jnp.asarray(num_iterations, jnp.int32)
+    _, ts, sums = jax.lax.while_loop(lambda c: c[0] < count, body, (jnp.zeros((), jnp.int32), ts, sums))
+    return ts, self._chunk_metrics(ts, sums, jnp.maximum(count, 1).astype(jnp.float32))
 
   @staticmethod
-  def _episode_summary(per_iter, prefix: str = "") -> dict[str, jax.Array]:
+  def _episode_summary(sums, prefix: str = "") -> dict[str, jax.Array]:
     """Per-episode means over the chunk's finished episodes (NaN if none finished)."""
-    sums = {name: jnp.sum(per_iter[prefix + name]) for name in
+    sums = {name: sums[prefix + name] for name in
             ("episodes", "episode_return_sum", "episode_decisions_sum", "episode_seconds_sum",
              "episode_decision_dt_sum")}
     episodes = sums["episodes"]
@@ -369,15 +398,16 @@ class _Trainer:
     out["episodes"] = episodes
     return {prefix + k: v for k, v in out.items()}
 
-  def _chunk_metrics(self, ts: TrainState, per_iter) -> dict[str, jax.Array]:
-    """Means over the chunk; finished-episode stats are per episode (NaN if none finished)."""
-    metrics = {name: jnp.mean(per_iter[name]) for name in
+  def _chunk_metrics(self, ts: TrainState, sums, iterations) -> dict[str, jax.Array]:
+    """Means over the chunk's ``iterations`` from the per-iteration ``sums``; finished-episode
+    stats are per episode (NaN if none finished)."""
+    metrics = {name: sums[name] / iterations for name in
                ("reward", "decision_dt", "pooled_decision_dt", "deterministic_decision_dt",
                 "pooled_deterministic_decision_dt", "critic_loss", "actor_loss", "alpha_loss",
                 "dual_loss", "entropy", "policy_penalty", "dual_penalty")}
-    metrics.update(self._episode_summary(per_iter))
+    metrics.update(self._episode_summary(sums))
     if self.config.deterministic_envs:
-      metrics.update(self._episode_summary(per_iter, "deterministic_"))
+      metrics.update(self._episode_summary(sums, "deterministic_"))
     metrics.update(
         episode_decision_dt_ema=ts.episode_decision_dt,
         alpha=jnp.exp(ts.learner.log_alpha), lam=self.lam(ts.learner),
@@ -394,7 +424,7 @@ class _Trainer:
 def make_train(config: TrainConfig, env, devices=None) -> tuple[Callable, Callable, Callable]:
   """(init, train_chunk, train) for ``env`` (its ``config.mode`` picks mdp / ctc / constrained).
 
-  ``init(key) -> TrainState``; ``train_chunk(state) -> (state, metrics)``;
+  ``init(key) -> TrainState``; ``train_chunk(state, num_iterations=None) -> (state, metrics)``;
   ``train(key) -> (state, metrics stacked over chunks)``. All pure and unjitted: wrap them in
   ``jax.jit`` (and ``jax.vmap`` over keys for several seeds). With more than one device visible
   (or ``devices`` given), the env batch, replay columns and gradient batches are split over them;

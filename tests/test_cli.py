@@ -30,9 +30,9 @@ CHUNK = 4 * 25  # env steps per chunk of TINY
 TINY = ["--num-envs", "4", "--iterations-per-chunk", "25", "--batch-size", "16",
         "--updates-per-step", "2", "--buffer-size", "1000", "--learning-starts", "100",
         "--actor-hidden", "16", "16", "--critic-hidden", "16", "16", "--eval-envs", "2",
-        "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress"]
+        "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress", "--chunk-seconds", "0"]
 REFERENCE_CHUNKS = 6
-TIMING = ("time", "chunk_seconds", "steps_per_second")
+TIMING = ("time", "chunk_seconds", "steps_per_second", "chunk_calls", "eval_wall_seconds")
 
 
 def _env() -> dict:
@@ -210,6 +210,56 @@ def test_resume_continues_bit_for_bit_from_the_saved_step(runs, interrupted):
   reference, resumed = read_metrics(runs["hopper"][1]), read_metrics(run_dir)
   assert len(resumed["train"]) == REFERENCE_CHUNKS
   assert _untimed(resumed["train"]) == _untimed(reference["train"])
+
+
+def test_paced_calls_log_the_same_chunks_as_one_call_per_chunk(runs, tmp_path):
+  """--chunk-seconds splits chunks and evaluations into calls sized by wall-clock; the logged
+  chunks and evaluations are the unpaced reference's (up to float rounding of the merge)."""
+  result = _run("--env", "hopper", *TINY, "--total-env-steps", str(REFERENCE_CHUNKS * CHUNK),
+                "--chunk-seconds", "0.001", "--log-dir", str(tmp_path), "--run-name", "paced")
+  assert result.returncode == 0, result.stderr[-3000:]
+  paced, reference = read_metrics(tmp_path / "paced"), read_metrics(runs["hopper"][1])
+  assert max(r["chunk_calls"] for r in paced["train"]) > 1
+  for kind in ("train", "eval"):
+    assert [r["env_steps"] for r in paced[kind]] == [r["env_steps"] for r in reference[kind]]
+    for got, want in zip(_untimed(paced[kind]), _untimed(reference[kind])):
+      for name, value in want.items():
+        if isinstance(value, float):
+          np.testing.assert_allclose(got[name], value, rtol=1e-4, atol=1e-6, err_msg=name)
+        else:
+          assert got[name] == value, name
+
+
+def test_sigint_inside_a_long_chunk_stops_within_seconds_and_resumes(runs, tmp_path):
+  """A chunk of 10^5 iterations run in calls of about 0.3 s: Ctrl-C is answered at the end of the
+  call in flight, the part of the chunk done is logged and checkpointed, and --resume finishes it."""
+  args = ["--env", "hopper", *TINY, "--iterations-per-chunk", "100000", "--total-env-steps",
+          str(4 * 100_000), "--eval-every", "0", "--chunk-seconds", "0.3"]
+  proc = _start(*args, "--log-dir", str(tmp_path), "--run-name", "long")
+  deadline = time.monotonic() + 300
+  line = ""
+  while not line.startswith("compiled in"):
+    assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+    line = proc.stdout.readline()
+  time.sleep(3.0)
+  proc.send_signal(signal.SIGINT)
+  sent = time.monotonic()
+  out, err = proc.communicate(timeout=120)
+  assert proc.returncode == 130, err[-3000:]
+  assert time.monotonic() - sent < 15.0
+  records = _lines(tmp_path / "long")
+  train = [r for r in records if r["kind"] == "train"]
+  assert len(train) == 1 and 0 < train[0]["env_steps"] < 4 * 100_000
+  assert records[-1]["event"] == "interrupted" and records[-1]["checkpoint_step"] == train[0]["env_steps"]
+  # Resume with chunks that end 2 iterations after the saved step (chunking may change on resume).
+  saved = train[0]["env_steps"]
+  end = saved // 4 + 2
+  result = _run("--resume", str(tmp_path / "long"), "--iterations-per-chunk", str(end),
+                "--total-env-steps", str(4 * end), timeout=300)
+  assert result.returncode == 0, result.stderr[-3000:]
+  records = _lines(tmp_path / "long")
+  assert [r["env_steps"] for r in records if r["kind"] == "train"] == [saved, 4 * end]
+  assert records[-1]["event"] == "finished" and records[-1]["checkpoint_step"] == 4 * end
 
 
 def test_resume_with_an_incompatible_option_is_refused_naming_it(interrupted):

@@ -43,6 +43,28 @@ def test_train_chunk_compiles_once_across_chunks():
   assert int(metrics["grad_steps"]) == (3 * 20 - 9) * 2  # updates start once 40 env steps are in
 
 
+def test_a_chunk_split_over_calls_of_any_length_is_the_chunk_in_one_call():
+  """The host paces chunks (ctc_jax/pacing.py): the length is a traced argument, so 3 + 8 + 9
+  iterations compile once and give the 20-iteration chunk's state exactly, and merged metrics
+  equal its metrics up to float rounding."""
+  from ctc_jax.pacing import merge_chunk_metrics
+  init, train_chunk, _ = make_train(TINY, TrackingProbe("constrained"))
+  chunk = jax.jit(train_chunk)
+  state = init(jax.random.PRNGKey(3))
+  whole, whole_metrics = chunk(state, jnp.int32(20))
+  parts, split = [], state
+  for n in (3, 8, 9):
+    split, metrics = chunk(split, jnp.int32(n))
+    parts.append((n, jax.device_get(metrics)))
+  assert chunk._cache_size() == 1
+  for x, y in zip(jax.tree.leaves(whole), jax.tree.leaves(split)):
+    np.testing.assert_array_equal(x, y)
+  merged, expected = merge_chunk_metrics(parts), jax.device_get(whole_metrics)
+  assert set(merged) == set(expected) and expected["episodes"] > 0
+  for name, value in expected.items():
+    np.testing.assert_allclose(merged[name], value, rtol=2e-5, atol=1e-7, err_msg=name)
+
+
 def test_train_chunk_is_deterministic_given_the_state():
   init, train_chunk, _ = make_train(TINY, TrackingProbe("constrained"))
   chunk = jax.jit(train_chunk)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from conftest import FLOAT, GYM_IDS, X64, compiled
 from gym_reference import Trajectory, rollout

@@ -1,0 +1,85 @@
+"""Wall-clock pacing of the host loop: how many iterations (or evaluation decisions) one compiled
+call runs, so that each call takes about ``target_seconds`` on whatever device runs it.
+
+The compiled chunk and evaluation segment take their length as an argument (``train_chunk(state,
+n)``, ``EvaluationSteps.advance(policy, carry, n)``), so changing it does not recompile. A call
+that takes a few seconds keeps progress visible and lets Ctrl-C act within a few seconds; the
+result of the run does not depend on where the calls end.
+"""
+
+from __future__ import annotations
+
+
+class Pacer:
+  """Sizes each call from the measured time per unit of the calls before it.
+
+  ``target_seconds = 0`` turns pacing off: every call runs ``max_units``. Otherwise the first
+  call runs ``first`` units, and each later one ``target_seconds`` / (seconds per unit measured last),
+  at most ``growth`` times the previous size and within [1, ``max_units``].
+  """
+
+  def __init__(self, target_seconds: float, max_units: int, first: int = 4, growth: float = 4.0):
+    if not target_seconds >= 0:
+      raise ValueError(f"target_seconds must be >= 0, got {target_seconds}")
+    if max_units < 1:
+      raise ValueError(f"max_units must be >= 1, got {max_units}")
+    self.target_seconds, self.max_units, self.growth = target_seconds, max_units, growth
+    self.first = max(1, min(first, max_units))
+    self.current = self.first if target_seconds else max_units
+
+  def size(self, remaining: int) -> int:
+    """Units for the next call, at most ``remaining`` (the distance to the next boundary)."""
+    return max(1, min(self.current, remaining))
+
+  def observe(self, units: int, seconds: float) -> None:
+    """Records that the last call ran ``units`` in ``seconds``."""
+    if not self.target_seconds or units < 1:
+      return
+    per_unit = max(seconds, 1e-6) / units
+    wanted = int(self.target_seconds / per_unit)
+    self.current = max(1, min(wanted, int(self.current * self.growth), self.max_units))
+
+  def restart(self) -> None:
+    """Back to the first size (the cost per unit is about to change, e.g. gradient steps start)."""
+    if self.target_seconds:
+      self.current = self.first
+
+
+# Chunk metrics that are the train state's value at the call's end (the last call's is the chunk's).
+STATE_METRICS = ("episode_decision_dt_ema", "alpha", "lam", "blowups", "env_steps", "grad_steps",
+                 "sim_seconds")
+_EPISODE_GROUPS = ("", "deterministic_")
+
+
+def merge_chunk_metrics(parts: list[tuple[int, dict]]) -> dict:
+  """One chunk's metrics from the metrics of the calls it ran in, ``[(iterations, metrics)]``.
+
+  Per-iteration means are weighted by iterations; per-episode means by the episodes that finished
+  in each call (a call with none, whose value is NaN, has weight 0); the pooled episode decision
+  time by the decisions of those episodes; episode counts add up; state values are the last call's.
+  Equal, up to float rounding, to the metrics of the chunk run in one call.
+  """
+  if len(parts) == 1:
+    return dict(parts[0][1])
+  names = parts[-1][1].keys()
+  out = {}
+  for name in names:
+    values = [float(m[name]) for _, m in parts]
+    if name in STATE_METRICS:
+      out[name] = parts[-1][1][name]
+      continue
+    group = next((g for g in _EPISODE_GROUPS[::-1] if name.startswith(g + "episode")), None)
+    if group is None:
+      weights = [n for n, _ in parts]
+    elif name == group + "episodes":
+      out[name] = sum(values)
+      continue
+    else:
+      episodes = [float(m[group + "episodes"]) for _, m in parts]
+      if name == group + "episode_pooled_decision_dt":
+        episodes = [e * float(m[group + "episode_decisions"]) if e else 0.0
+                    for e, (_, m) in zip(episodes, parts)]
+      weights = episodes
+    total = sum(weights)
+    out[name] = (sum(w * v for w, v in zip(weights, values) if w) / total) if total else float("nan")
+  return out

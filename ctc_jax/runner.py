@@ -1,0 +1,271 @@
+"""The host loop of a training run: compiled chunks in paced calls, logging, evaluation,
+checkpoints, progress, Ctrl-C. ``train.py`` builds a ``Setup`` from its options and calls ``run``."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import signal
+import sys
+import time
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+from tqdm import tqdm
+
+from ctc_jax import checkpoint
+from ctc_jax.config import TrainConfig
+from ctc_jax.logger import RunLogger
+from ctc_jax.pacing import Pacer, merge_chunk_metrics
+from ctc_jax.plot import plot_run
+
+
+@dataclasses.dataclass
+class Setup:
+  """Everything the loop needs, resolved and validated."""
+  args: Any  # train.py's Args: the command-line options
+  env: Any
+  config: TrainConfig
+  run_dir: pathlib.Path
+  resuming: bool
+  steps_per_chunk: int
+  eval_every_chunks: int
+  make_fns: tuple  # (init, train_chunk, EvaluationSteps), unjitted
+
+
+def resolved(setup: Setup) -> dict[str, Any]:
+  """config.json: the CLI options, the resolved EnvConfig and TrainConfig, derived values."""
+  env, config = setup.env, setup.config
+  return {
+      "env": env.name,
+      "env_config": dataclasses.asdict(env.config),
+      "train": dataclasses.asdict(config),
+      "args": dataclasses.asdict(setup.args),
+      "derived": {
+          "steps_per_chunk": setup.steps_per_chunk, "num_chunks": config.num_chunks,
+          "eval_every_chunks": setup.eval_every_chunks,
+          "target_entropy": config.resolved_target_entropy(env.action_size, env.config.learns_dt),
+          "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
+          "observation_size": env.observation_size, "devices": jax.device_count(),
+          "backend": jax.default_backend(), "jax": jax.__version__,
+      },
+  }
+
+
+
+class Interrupts:
+  """First SIGINT: finish the chunk in flight, then stop (checkpoint, exit 130). Second: abort."""
+
+  def __init__(self):
+    self.requested = False
+
+  def _handle(self, signum, frame):
+    if self.requested:
+      raise KeyboardInterrupt
+    self.requested = True
+    print("\ninterrupt: stopping after the chunk in flight (Ctrl-C again to abort)",
+          file=sys.stderr, flush=True)
+
+  def __enter__(self) -> "Interrupts":
+    self._previous = signal.signal(signal.SIGINT, self._handle)
+    return self
+
+  def __exit__(self, *exc) -> None:
+    signal.signal(signal.SIGINT, self._previous)
+
+
+def _fmt(value, spec: str) -> str:
+  return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) \
+      else format(value, spec)
+
+
+class Runner:
+  """The host loop: compiled chunks, logging, evaluation, checkpoints, progress."""
+
+  def __init__(self, setup: Setup):
+    self.setup, self.config = setup, setup.config
+    init, train_chunk, evaluation = setup.make_fns
+    self.traces = 0
+
+    def counted_chunk(state, num_iterations):
+      self.traces += 1  # runs only while tracing: counts compilations of train_chunk
+      return train_chunk(state, num_iterations)
+
+    self.init = jax.jit(init)
+    self.chunk = jax.jit(counted_chunk)
+    self.evaluation = evaluation
+    self.eval_start, self.eval_finish = jax.jit(evaluation.start), jax.jit(evaluation.finish)
+    self.eval_advance, self.eval_done = jax.jit(evaluation.advance), jax.jit(evaluation.done)
+    self.eval_key = jax.random.fold_in(jax.random.PRNGKey(self.config.seed), 0xE7A1)
+    seconds = setup.args.chunk_seconds
+    self.chunk_pacer = Pacer(seconds, self.config.iterations_per_chunk)
+    self.eval_pacer = Pacer(seconds, evaluation.limit, first=16)
+    # the first iteration with gradient steps: the cost per iteration changes there
+    self.first_update = max(0, -(-self.config.learning_starts // self.config.num_envs) - 1)
+    self.ckpt = checkpoint.Checkpointer(setup.run_dir / "checkpoints",
+                                        checkpoint.resolved_config(self.config, setup.env),
+                                        keep=setup.args.keep_checkpoints)
+    self.resume_step = self.ckpt.latest_step() if setup.resuming else None
+    self.logger = RunLogger(setup.run_dir, resolved(setup), resume_step=self.resume_step)
+    self.last_eval: dict[str, float] = {}
+
+  def initial_state(self):
+    state = self.init(jax.random.PRNGKey(self.config.seed))
+    if self.setup.resuming:
+      state, step = self.ckpt.restore_newest_readable(state)
+      if step != self.resume_step:  # fell back past an unreadable newer checkpoint
+        self.logger.close()
+        self.logger = RunLogger(self.setup.run_dir, resolved(self.setup), resume_step=step)
+        self.resume_step = step
+    return state
+
+  def compile(self, state) -> float:
+    """Compiles the chunk (and the evaluation) ahead of the first call; returns the seconds."""
+    start = time.perf_counter()
+    self.chunk = self.chunk.lower(state, jnp.int32(1)).compile()
+    if self.setup.eval_every_chunks:
+      carry = self.eval_start(self.eval_key)
+      self.eval_advance = self.eval_advance.lower(self._policy(state), carry, jnp.int32(1)).compile()
+      jax.block_until_ready(self.eval_finish(carry))
+      self.eval_done(carry)
+    return time.perf_counter() - start
+
+  @staticmethod
+  def _policy(state) -> dict:
+    return {"normalizer": state.normalizer, "actor_params": state.learner.actor_params}
+
+  def run_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
+    """One evaluation in paced segments (shown on the bar); abandoned if Ctrl-C comes."""
+    start, limit = time.perf_counter(), self.evaluation.limit
+    policy, carry = self._policy(state), self.eval_start(jax.random.fold_in(self.eval_key, env_steps))
+    while True:
+      n = self.eval_pacer.size(limit)
+      segment = time.perf_counter()
+      carry = self.eval_advance(policy, carry, jnp.int32(n))
+      finished = bool(self.eval_done(carry))
+      self.eval_pacer.observe(n, time.perf_counter() - segment)
+      bar.set_postfix_str(f"evaluating: {int(carry[0])}/{limit} decisions", refresh=True)
+      if finished:
+        break
+      if interrupts.requested:
+        self.logger.log("event", env_steps, {"event": "evaluation abandoned (interrupt)",
+                                             "eval_decisions_done": int(carry[0])})
+        return
+    metrics = jax.device_get(self.eval_finish(carry))
+    self.last_eval = self.logger.log("eval", env_steps, {
+        **metrics, "eval_wall_seconds": time.perf_counter() - start})
+    self._show(bar)
+
+  def _show(self, bar, record: Optional[dict] = None) -> None:
+    record = record or {}
+    bar.set_postfix_str(
+        f"eval_ret={_fmt(self.last_eval.get('eval_return'), '.1f')} "
+        f"({_fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "
+        f"ret={_fmt(record.get('episode_return'), '.1f')} "
+        f"dt={_fmt(record.get('decision_dt'), '.4f')}s λ={_fmt(record.get('lam'), '.3g')}",
+        refresh=True)
+
+  def _boundary(self, iteration: int) -> int:
+    """The next iteration a call must stop at: the end of the chunk, or the first gradient step."""
+    cfg = self.config
+    end = min((iteration // cfg.iterations_per_chunk + 1) * cfg.iterations_per_chunk,
+              cfg.iterations)
+    return self.first_update if iteration < self.first_update < end else end
+
+  def loop(self, state, interrupts: Interrupts, bar):
+    """Chunks of ``iterations_per_chunk`` iterations, each run in paced calls; one train record
+    per chunk (and one for the part of a chunk a Ctrl-C cut short)."""
+    cfg, setup = self.config, self.setup
+    iteration = int(state.iteration)
+    parts, seconds = [], 0.0
+    while iteration < cfg.iterations and not interrupts.requested:
+      n = self.chunk_pacer.size(self._boundary(iteration) - iteration)
+      start = time.perf_counter()
+      state, metrics = self.chunk(state, jnp.int32(n))
+      metrics = jax.device_get(metrics)
+      elapsed = time.perf_counter() - start
+      self.chunk_pacer.observe(n, elapsed)
+      if iteration < self.first_update <= iteration + n:
+        self.chunk_pacer.restart()
+      iteration += n
+      parts.append((n, metrics))
+      seconds += elapsed
+      bar.update(n * cfg.num_envs)
+      self._show(bar, metrics)
+      chunk_end = iteration % cfg.iterations_per_chunk == 0
+      if not (chunk_end or interrupts.requested or iteration >= cfg.iterations):
+        continue
+      steps = sum(k for k, _ in parts) * cfg.num_envs
+      record = self.logger.log("train", int(metrics["env_steps"]), {
+          **merge_chunk_metrics(parts), "chunk_calls": len(parts), "chunk_seconds": seconds,
+          "steps_per_second": steps / seconds})
+      parts, seconds = [], 0.0
+      self._show(bar, record)
+      if not chunk_end:
+        break
+      chunk_index = iteration // cfg.iterations_per_chunk
+      if setup.eval_every_chunks and chunk_index % setup.eval_every_chunks == 0:
+        self.run_eval(state, record["env_steps"], interrupts, bar)
+      if setup.args.checkpoint_every and chunk_index % setup.args.checkpoint_every == 0:
+        self.ckpt.save(state)
+    return state
+
+  def close(self) -> None:
+    self.logger.close()
+    self.ckpt.close()  # waits for saves in flight: they complete (atomically) or never appear
+
+
+def run(setup: Setup) -> int:
+  """Trains to the budget (or a Ctrl-C); returns the exit code."""
+  runner = Runner(setup)
+  cfg = setup.config
+  total = cfg.iterations * cfg.num_envs
+  try:
+    with Interrupts() as interrupts:
+      state = runner.initial_state()
+      start_step = int(state.env_steps)
+      if setup.resuming:
+        print(f"resuming from env step {start_step} (checkpoint {runner.resume_step})", flush=True)
+      print(f"compiling (chunks of up to {cfg.iterations_per_chunk} iterations x {cfg.num_envs} envs"
+            f"{', evaluation of ' + str(cfg.eval_envs) + ' episodes' if setup.eval_every_chunks else ''})",
+            flush=True)
+      print(f"compiled in {runner.compile(state):.0f} s", flush=True)
+      with tqdm(total=total, initial=min(start_step, total), unit="step", unit_scale=True,
+                dynamic_ncols=True, disable=not setup.args.progress, smoothing=0.3) as bar:
+        if setup.eval_every_chunks and not setup.resuming:
+          runner.run_eval(state, start_step, interrupts, bar)  # the untrained policy: the curve's start
+        state = runner.loop(state, interrupts, bar)
+        env_steps = int(state.env_steps)
+        if setup.eval_every_chunks and not interrupts.requested \
+            and runner.last_eval.get("env_steps") != env_steps:
+          runner.run_eval(state, env_steps, interrupts, bar)
+      saved = runner.ckpt.save(state, wait=True)
+      runner.logger.log("event", env_steps, {
+          "event": "interrupted" if interrupts.requested else "finished",
+          "checkpoint_step": saved, "train_chunk_traces": runner.traces})
+  except BaseException as e:  # noqa: BLE001 - record why the run stopped, then re-raise
+    try:
+      runner.logger.log("event", -1, {"event": "error", "error": f"{type(e).__name__}: {e}"})
+    except Exception:  # noqa: BLE001 - never mask the original error
+      pass
+    raise
+  finally:
+    runner.close()
+  try:
+    plot_run(setup.run_dir)
+  except Exception as e:  # noqa: BLE001 - the run itself is done and saved
+    print(f"warning: could not draw curves.png: {e}", file=sys.stderr)
+  if runner.traces > 1:
+    print(f"warning: train_chunk was traced {runner.traces} times (expected 1)", file=sys.stderr)
+  ev = runner.last_eval
+  print(f"{'interrupted' if interrupts.requested else 'done'}: {env_steps} env steps, last "
+        f"eval return {_fmt(ev.get('eval_return'), '.2f')}, decisions/episode "
+        f"{_fmt(ev.get('eval_decisions'), '.1f')}, mean decision time "
+        f"{_fmt(ev.get('eval_decision_dt'), '.4f')} s; checkpoint {saved} in {setup.run_dir}",
+        flush=True)
+  if interrupts.requested:
+    print(f"resume with: python train.py --resume {setup.run_dir}", flush=True)
+    return 130
+  return 0

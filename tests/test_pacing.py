@@ -1,0 +1,52 @@
+"""The host's wall-clock pacing of compiled calls (ctc_jax/pacing.py)."""
+
+import math
+
+import pytest
+
+from ctc_jax.pacing import Pacer, merge_chunk_metrics
+
+
+def test_pacer_sizes_calls_to_the_target_with_bounded_growth():
+  pacer = Pacer(target_seconds=2.0, max_units=1000, first=4)
+  assert pacer.size(1000) == 4
+  pacer.observe(4, 0.04)  # 10 ms per unit: 200 wanted, growth caps at 4 x 4
+  assert pacer.size(1000) == 16
+  pacer.observe(16, 0.16)
+  assert pacer.size(1000) == 64
+  pacer.observe(64, 0.64)
+  assert pacer.size(1000) == 200 and pacer.size(30) == 30  # never past the next boundary
+  pacer.observe(200, 8.0)  # 40 ms per unit now: shrinks at once
+  assert pacer.size(1000) == 50
+  pacer.observe(50, 500.0)
+  assert pacer.size(1000) == 1
+  pacer.restart()
+  assert pacer.size(1000) == 4
+
+
+def test_pacer_off_runs_the_whole_chunk_and_rejects_bad_settings():
+  pacer = Pacer(target_seconds=0.0, max_units=250)
+  pacer.observe(250, 100.0)
+  assert pacer.size(250) == 250 and pacer.size(100) == 100
+  with pytest.raises(ValueError, match="target_seconds"):
+    Pacer(-1.0, 10)
+  with pytest.raises(ValueError, match="max_units"):
+    Pacer(1.0, 0)
+
+
+def test_merged_metrics_weight_iterations_episodes_and_keep_the_last_state():
+  a = {"reward": 1.0, "episodes": 2.0, "episode_return": 10.0, "episode_decisions": 100.0,
+       "episode_pooled_decision_dt": 0.01, "lam": 0.5, "env_steps": 40,
+       "deterministic_episodes": 0.0, "deterministic_episode_return": math.nan}
+  b = {"reward": 4.0, "episodes": 1.0, "episode_return": 40.0, "episode_decisions": 200.0,
+       "episode_pooled_decision_dt": 0.02, "lam": 0.7, "env_steps": 160,
+       "deterministic_episodes": 1.0, "deterministic_episode_return": 5.0}
+  merged = merge_chunk_metrics([(1, a), (3, b)])
+  assert merged["reward"] == pytest.approx((1 * 1.0 + 3 * 4.0) / 4)
+  assert merged["episodes"] == 3.0 and merged["episode_return"] == pytest.approx(20.0)
+  # Σ seconds / Σ decisions: (2·100·0.01 + 200·0.02) / 400
+  assert merged["episode_pooled_decision_dt"] == pytest.approx(6.0 / 400)
+  assert merged["deterministic_episode_return"] == 5.0  # the call without episodes has no weight
+  assert (merged["lam"], merged["env_steps"]) == (0.7, 160)
+  none = merge_chunk_metrics([(1, a), (1, dict(a))])
+  assert math.isnan(none["deterministic_episode_return"])
