@@ -101,6 +101,12 @@ class TrainConfig:
     return self.num_chunks * self.iterations_per_chunk
 
   @property
+  def prefill_iterations(self) -> int:
+    """Iterations before the first gradient step: updates start in the iteration whose
+    collection brings the env steps to ``learning_starts``."""
+    return max(0, -(-self.learning_starts // self.num_envs) - 1)
+
+  @property
   def num_chunks(self) -> int:
     return self.total_env_steps // (self.num_envs * self.iterations_per_chunk)
 

@@ -49,14 +49,15 @@ def resolved(setup: Setup) -> dict[str, Any]:
           "target_entropy": config.resolved_target_entropy(env.action_size, env.config.learns_dt),
           "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
           "observation_size": env.observation_size, "devices": jax.device_count(),
-          "backend": jax.default_backend(), "jax": jax.__version__,
+          "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
+          "jax": jax.__version__,
       },
   }
 
 
 
 class Interrupts:
-  """First SIGINT: finish the chunk in flight, then stop (checkpoint, exit 130). Second: abort."""
+  """First SIGINT: finish the compiled call in flight, then stop (checkpoint, exit 130). Second: abort."""
 
   def __init__(self):
     self.requested = False
@@ -65,7 +66,7 @@ class Interrupts:
     if self.requested:
       raise KeyboardInterrupt
     self.requested = True
-    print("\ninterrupt: stopping after the chunk in flight (Ctrl-C again to abort)",
+    print("\ninterrupt: stopping after the call in flight (about --chunk-seconds; Ctrl-C again to abort)",
           file=sys.stderr, flush=True)
 
   def __enter__(self) -> "Interrupts":
@@ -89,9 +90,9 @@ class Runner:
     init, train_chunk, evaluation = setup.make_fns
     self.traces = 0
 
-    def counted_chunk(state, num_iterations):
+    def counted_chunk(state, num_iterations, first_iteration):
       self.traces += 1  # runs only while tracing: counts compilations of train_chunk
-      return train_chunk(state, num_iterations)
+      return train_chunk(state, num_iterations, first_iteration)
 
     self.init = jax.jit(init)
     self.chunk = jax.jit(counted_chunk)
@@ -102,8 +103,7 @@ class Runner:
     seconds = setup.args.chunk_seconds
     self.chunk_pacer = Pacer(seconds, self.config.iterations_per_chunk)
     self.eval_pacer = Pacer(seconds, evaluation.limit, first=16)
-    # the first iteration with gradient steps: the cost per iteration changes there
-    self.first_update = max(0, -(-self.config.learning_starts // self.config.num_envs) - 1)
+    self.first_update = self.config.prefill_iterations  # the cost per iteration changes there
     self.ckpt = checkpoint.Checkpointer(setup.run_dir / "checkpoints",
                                         checkpoint.resolved_config(self.config, setup.env),
                                         keep=setup.args.keep_checkpoints)
@@ -124,7 +124,7 @@ class Runner:
   def compile(self, state) -> float:
     """Compiles the chunk (and the evaluation) ahead of the first call; returns the seconds."""
     start = time.perf_counter()
-    self.chunk = self.chunk.lower(state, jnp.int32(1)).compile()
+    self.chunk = self.chunk.lower(state, jnp.int32(1), jnp.int32(0)).compile()
     if self.setup.eval_every_chunks:
       carry = self.eval_start(self.eval_key)
       self.eval_advance = self.eval_advance.lower(self._policy(state), carry, jnp.int32(1)).compile()
@@ -183,7 +183,7 @@ class Runner:
     while iteration < cfg.iterations and not interrupts.requested:
       n = self.chunk_pacer.size(self._boundary(iteration) - iteration)
       start = time.perf_counter()
-      state, metrics = self.chunk(state, jnp.int32(n))
+      state, metrics = self.chunk(state, jnp.int32(n), jnp.int32(iteration))
       metrics = jax.device_get(metrics)
       elapsed = time.perf_counter() - start
       self.chunk_pacer.observe(n, elapsed)

@@ -8,60 +8,23 @@ bit-for-bit. What the dual measures and why: ``TrainConfig.dual_estimator`` and 
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Callable
 
-import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ctc_jax import buffer as replay
 from ctc_jax import dual as dual_lib
-from ctc_jax import losses
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
 from ctc_jax.evaluate import deterministic_policy_action
 from ctc_jax.networks import Networks, make_networks, sample_tanh_gaussian
 from ctc_jax.sharding import Placement
+from ctc_jax.state import Learner, TrainState
+from ctc_jax.updates import Optimisers, Terms, make_gradient_step
 
-
-@flax.struct.dataclass
-class Learner:
-  """Parameters and optimiser states of every trained quantity."""
-  actor_params: Any
-  critic_params: Any
-  target_critic_params: Any
-  actor_opt_state: Any
-  critic_opt_state: Any
-  alpha_opt_state: Any
-  log_alpha: jax.Array
-  dual: dual_lib.DualState  # unused (λ ≡ 0) outside the constrained mode
-
-
-@flax.struct.dataclass
-class TrainState:
-  """Everything ``train_chunk`` reads and writes: a single pytree (checkpoint it whole)."""
-  learner: Learner
-  normalizer: obs_norm.NormalizerState
-  buffer: replay.BufferState
-  env_state: Any  # batched EnvState, leaves (num_envs, ...)
-  key: jax.Array
-  iteration: jax.Array  # int32
-  env_steps: jax.Array  # int32: decisions taken, summed over environments
-  grad_steps: jax.Array  # int32
-  sim_seconds: jax.Array  # float32: physical time simulated, summed over environments
-  episode_decision_dt: jax.Array  # float32: EMA of finished episodes' mean decision time (s)
-  dt_window: jax.Array  # (dual_window, 2) float32: recent iterations' mean decision time (s) of
-  # the sampling envs and of the deterministic ones
-  dt_window_count: jax.Array  # int32: iterations written into dt_window so far
-
-
-class _Optimisers:
-  def __init__(self, config: TrainConfig):
-    self.actor = optax.adam(config.actor_lr)
-    self.critic = optax.adam(config.critic_lr)
-    self.alpha = optax.adam(config.alpha_lr)
+__all__ = ["Learner", "TrainState", "make_train"]
 
 
 def _f32(x) -> jax.Array:
@@ -82,36 +45,13 @@ class _Trainer:
     self.mode = env.config.mode
     self.constrained = self.mode == "constrained"
     self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
-    self.opt = _Optimisers(config)
+    self.opt = Optimisers.of(config)
+    self.terms = Terms(self.config, env.config, self.constrained)
     self.target_entropy = config.resolved_target_entropy(env.action_size, env.config.learns_dt)
+    self.gradient_step = make_gradient_step(self.config, self.terms, self.networks, self.opt,
+                                            self.target_entropy, self.placement)
     # static: which envs act with the deployed policy (the last ``deterministic_envs``)
     self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
-
-  # -- helpers ----------------------------------------------------------------------------------
-
-  def normalize(self, normalizer, obs):
-    if not self.config.normalize_observations:
-      return obs.astype(jnp.float32)
-    return obs_norm.normalize(normalizer, obs)
-
-  def penalty(self, action: jax.Array) -> jax.Array:
-    """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
-    if not self.env_config.learns_dt:
-      return jnp.zeros(action.shape[:-1], jnp.float32)
-    return losses.time_penalty(self.env_config.decision_dt(action), self.env_config.target_decision_dt)
-
-  def entropy_weight(self, action: jax.Array):
-    """w in −w·α·logπ: n·δ/Δ_ref per unit of time (``entropy_per_time``), else 1 per decision."""
-    if not (self.config.entropy_per_time and self.env_config.learns_dt):
-      return 1.0
-    return self.env_config.decision_dt(action) / self.env_config.decision_dt_ori
-
-  def lam(self, learner: Learner) -> jax.Array:
-    return learner.dual.lam if self.constrained else _f32(0.0)
-
-  def policy(self, actor_params, obs, key):
-    mean, log_std = self.networks.actor_apply(actor_params, obs)
-    return sample_tanh_gaussian(key, mean, log_std)
 
   # -- init -------------------------------------------------------------------------------------
 
@@ -161,7 +101,7 @@ class _Trainer:
     key_policy, key_random = jax.random.split(key)
     obs = ts.env_state.obs
     normalizer = obs_norm.update(ts.normalizer, obs) if cfg.normalize_observations else ts.normalizer
-    mean, log_std = self.networks.actor_apply(ts.learner.actor_params, self.normalize(normalizer, obs))
+    mean, log_std = self.networks.actor_apply(ts.learner.actor_params, self.terms.normalize(normalizer, obs))
     policy_action, _ = sample_tanh_gaussian(key_policy, mean, log_std)
     if cfg.deterministic_envs:
       deployed, _ = deterministic_policy_action(self.env_config, cfg.eval_time_action, mean, log_std)
@@ -233,109 +173,16 @@ class _Trainer:
 
   # -- learning ---------------------------------------------------------------------------------
 
-  def critic_update(self, learner: Learner, batch: replay.Transition, obs, next_obs, key):
-    """Eqs. 11-12 on one batch."""
-    cfg, env_cfg = self.config, self.env_config
-    alpha, lam = jnp.exp(learner.log_alpha), self.lam(learner)
-    next_action, next_log_prob = self.policy(learner.actor_params, next_obs, key)
-    next_q = self.networks.critic_apply(learner.target_critic_params, next_obs, next_action).min(0)
-    discount = losses.decision_discount(cfg.gamma, batch.decision_dt, env_cfg.decision_dt_ori,
-                                        env_cfg.learns_dt)
-    target = losses.critic_target(cfg.reward_scale * batch.reward, batch.terminal, discount, next_q,
-                                  next_log_prob, self.penalty(next_action), alpha, lam,
-                                  self.entropy_weight(next_action))
-
-    def loss_fn(critic_params):
-      return losses.critic_loss(self.networks.critic_apply(critic_params, obs, batch.action), target)
-
-    loss, grads = jax.value_and_grad(loss_fn)(learner.critic_params)
-    updates, opt_state = self.opt.critic.update(grads, learner.critic_opt_state)
-    learner = learner.replace(critic_params=optax.apply_updates(learner.critic_params, updates),
-                              critic_opt_state=opt_state)
-    return learner, loss
-
-  def actor_update(self, learner: Learner, obs, key):
-    """Eq. 13, pathwise through (a, δ); returns the batch's log-probs and penalties as aux."""
-    alpha, lam = jnp.exp(learner.log_alpha), self.lam(learner)
-
-    def loss_fn(actor_params):
-      action, log_prob = self.policy(actor_params, obs, key)
-      q_min = self.networks.critic_apply(learner.critic_params, obs, action).min(0)
-      penalty = self.penalty(action)
-      loss = losses.actor_loss(q_min, log_prob, penalty, alpha, lam, self.entropy_weight(action))
-      return loss, (log_prob, penalty)
-
-    (loss, (log_prob, penalty)), grads = jax.value_and_grad(loss_fn, has_aux=True)(learner.actor_params)
-    updates, opt_state = self.opt.actor.update(grads, learner.actor_opt_state)
-    learner = learner.replace(actor_params=optax.apply_updates(learner.actor_params, updates),
-                              actor_opt_state=opt_state)
-    return learner, loss, log_prob, penalty
-
-  def temperature_update(self, learner: Learner, log_prob):
-    loss, grad = jax.value_and_grad(losses.temperature_loss)(learner.log_alpha, log_prob,
-                                                            self.target_entropy)
-    updates, opt_state = self.opt.alpha.update(grad, learner.alpha_opt_state)
-    return learner.replace(log_alpha=optax.apply_updates(learner.log_alpha, updates),
-                           alpha_opt_state=opt_state), loss
-
-  def dual_update(self, learner: Learner, mean_penalty):
-    """Eq. 14 (skipped statically outside the constrained mode)."""
-    if not self.constrained:
-      return learner, _f32(0.0)
-    loss = dual_lib.loss(learner.dual.lam, mean_penalty)
-    return learner.replace(dual=dual_lib.update(self.config, learner.dual, mean_penalty)), loss
-
-  def polyak(self, learner: Learner) -> Learner:
-    tau = self.config.tau
-    target = jax.tree.map(lambda t, p: (1.0 - tau) * t + tau * p, learner.target_critic_params,
-                          learner.critic_params)
-    return learner.replace(target_critic_params=target)
-
-  def gradient_step(self, learner: Learner, normalizer, buffer, measured_decision_dt, key):
-    """One SGD step of every quantity; ``measured_decision_dt`` feeds the dual unless it samples π."""
-    cfg = self.config
-    key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)
-    batch = replay.sample(buffer, key_sample, cfg.batch_size, self.placement.num_devices)
-    batch = self.placement.split(batch)
-    obs, next_obs = self.normalize(normalizer, batch.obs), self.normalize(normalizer, batch.next_obs)
-    learner, critic_loss = self.critic_update(learner, batch, obs, next_obs, key_next)
-    learner, actor_loss, log_prob, penalty = self.actor_update(learner, obs, key_actor)
-    learner, alpha_loss = self.temperature_update(learner, log_prob)
-    if cfg.dual_estimator == "policy":
-      mean_penalty = jnp.mean(penalty)
-    elif cfg.dual_estimator == "recent":
-      mean_penalty = self.recent_penalty(learner.actor_params, normalizer, buffer, key_recent)
-    else:
-      mean_penalty = losses.time_penalty(measured_decision_dt, self.env_config.target_decision_dt)
-    learner, dual_loss = self.dual_update(learner, mean_penalty)
-    learner = self.polyak(learner)
-    metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
-               "dual_loss": dual_loss, "entropy": -jnp.mean(log_prob),
-               "policy_penalty": jnp.mean(penalty), "dual_penalty": mean_penalty}
-    return learner, metrics
-
-  def recent_penalty(self, actor_params, normalizer, buffer, key) -> jax.Array:
-    """``dual_estimator=recent``: mean penalty n·δ/Δ − 1 of the current policy on states of the
-    last ``dual_window`` iterations, the smaller of the sampled δ's and the deployed rule's."""
-    cfg = self.config
-    key_batch, key_policy = jax.random.split(key)
-    batch = replay.sample_recent(buffer, key_batch, cfg.batch_size, cfg.dual_window,
-                                 self.placement.num_devices)
-    mean, log_std = self.networks.actor_apply(actor_params, self.normalize(normalizer, batch.obs))
-    sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)
-    deployed, _ = deterministic_policy_action(self.env_config, cfg.eval_time_action, mean, log_std)
-    return jax.lax.stop_gradient(jnp.minimum(jnp.mean(self.penalty(sampled)),
-                                             jnp.mean(self.penalty(deployed))))
-
   def measured_decision_dt(self, ts: TrainState) -> jax.Array:
     """The mean decision time an on-policy dual estimator sees (unused by ``policy``)."""
     if self.config.dual_estimator == "collected":
       return jnp.min(self.pooled_decision_dt(ts))  # the budget holds for both groups
     return ts.episode_decision_dt
 
-  def update(self, ts: TrainState, key: jax.Array):
-    """G gradient steps once ``learning_starts`` env steps are in the buffer (else none)."""
-
+  def update(self, ts: TrainState, key: jax.Array, learn=None):
+    """G gradient steps, or none during the prefill phase (until ``learning_starts`` env steps
+    are in). ``learn`` None reads the phase from the state (a batched predicate under ``vmap``,
+    where both branches then run); an unbatched bool says it, and only one branch runs."""
     measured_decision_dt = self.measured_decision_dt(ts)
 
     def run(learner):
@@ -348,40 +195,51 @@ class _Trainer:
       shapes = jax.eval_shape(run, learner)[1]
       return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-    ready = ts.env_steps >= self.config.learning_starts
+    ready = ts.env_steps >= self.config.learning_starts if learn is None else jnp.asarray(learn)
     learner, metrics = jax.lax.cond(ready, run, skip, ts.learner)
     steps = jnp.where(ready, self.config.updates_per_step, 0).astype(jnp.int32)
     return ts.replace(learner=learner, grad_steps=ts.grad_steps + steps), metrics
 
   # -- loops ------------------------------------------------------------------------------------
 
-  def iteration(self, ts: TrainState, _):
+  def iteration(self, ts: TrainState, learn=None):
     key, key_collect, key_update = jax.random.split(ts.key, 3)
     ts, collect_metrics = self.collect(ts.replace(key=key), key_collect)
-    ts, update_metrics = self.update(ts, key_update)
+    ts, update_metrics = self.update(ts, key_update, learn)
     pooled = self.pooled_decision_dt(ts)
     return ts.replace(iteration=ts.iteration + 1), {
         **collect_metrics, **update_metrics, "pooled_decision_dt": pooled[0],
         "pooled_deterministic_decision_dt": pooled[1]}
 
-  def train_chunk(self, ts: TrainState, num_iterations=None):
-    """``num_iterations`` iterations (default ``iterations_per_chunk``); returns the state and the
-    chunk's metrics. ``num_iterations`` may be a traced int32 (a jit argument): the host then picks
-    each chunk's length without recompiling. The iterations, hence the trained state, do not depend
-    on where chunks end."""
-    if num_iterations is None:
-      num_iterations = self.config.iterations_per_chunk
-    shapes = jax.eval_shape(self.iteration, ts, None)[1]
-    sums = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+  def _zero_sums(self, ts: TrainState):
+    shapes = jax.eval_shape(self.iteration, ts)[1]
+    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
+  def _iterations(self, ts: TrainState, sums, count, first_iteration=None):
+    """``count`` iterations (a traced int32 is fine), adding their metrics to ``sums``.
+    ``first_iteration``: the index of the first of them, known to the caller and unbatched under
+    ``vmap`` (None: read from the state, batched)."""
     def body(carry):
       i, ts, sums = carry
-      ts, metrics = self.iteration(ts, None)
+      learn = None if first_iteration is None else first_iteration + i >= self.config.prefill_iterations
+      ts, metrics = self.iteration(ts, learn)
       return i + 1, ts, jax.tree.map(jnp.add, sums, metrics)
 
-    count = jnp.asarray(num_iterations, jnp.int32)
+    count = jnp.asarray(count, jnp.int32)
     _, ts, sums = jax.lax.while_loop(lambda c: c[0] < count, body, (jnp.zeros((), jnp.int32), ts, sums))
-    return ts, self._chunk_metrics(ts, sums, jnp.maximum(count, 1).astype(jnp.float32))
+    return ts, sums
+
+  def train_chunk(self, ts: TrainState, num_iterations=None, first_iteration=None):
+    """``num_iterations`` iterations (default ``iterations_per_chunk``); returns the state and the
+    chunk's metrics. ``num_iterations`` may be a traced int32 (a jit argument): the host then picks
+    each chunk's length without recompiling. ``first_iteration`` (= ``state.iteration``, passed
+    by a host that knows it; unbatched under ``vmap(train_chunk, in_axes=(0, None, None))``)
+    decides prefill per iteration without reading the batched state, so during prefill no
+    gradient step is computed and thrown away. The iterations, hence the trained state, do not
+    depend on where chunks end or on whether ``first_iteration`` is given."""
+    count = self.config.iterations_per_chunk if num_iterations is None else num_iterations
+    ts, sums = self._iterations(ts, self._zero_sums(ts), count, first_iteration)
+    return ts, self._chunk_metrics(ts, sums, jnp.maximum(jnp.asarray(count), 1).astype(jnp.float32))
 
   @staticmethod
   def _episode_summary(sums, prefix: str = "") -> dict[str, jax.Array]:
@@ -410,21 +268,24 @@ class _Trainer:
       metrics.update(self._episode_summary(sums, "deterministic_"))
     metrics.update(
         episode_decision_dt_ema=ts.episode_decision_dt,
-        alpha=jnp.exp(ts.learner.log_alpha), lam=self.lam(ts.learner),
+        alpha=jnp.exp(ts.learner.log_alpha), lam=self.terms.lam(ts.learner),
         blowups=jnp.sum(ts.env_state.blowups), env_steps=ts.env_steps, grad_steps=ts.grad_steps,
         sim_seconds=ts.sim_seconds)
     return metrics
 
   def train(self, key: jax.Array):
-    """The whole budget: ``num_chunks`` chunks; metrics stacked over chunks."""
-    ts = self.init(key)
-    return jax.lax.scan(lambda s, _: self.train_chunk(s), ts, None, length=self.config.num_chunks)
+    """The whole budget: ``num_chunks`` chunks; metrics stacked over chunks. The prefill phase is
+    known from the (unbatched) chunk index, so under ``vmap`` no gradient step runs during it."""
+    ipc = self.config.iterations_per_chunk
+    return jax.lax.scan(lambda ts, index: self.train_chunk(ts, ipc, index * ipc), self.init(key),
+                        jnp.arange(self.config.num_chunks, dtype=jnp.int32))
 
 
 def make_train(config: TrainConfig, env, devices=None) -> tuple[Callable, Callable, Callable]:
   """(init, train_chunk, train) for ``env`` (its ``config.mode`` picks mdp / ctc / constrained).
 
-  ``init(key) -> TrainState``; ``train_chunk(state, num_iterations=None) -> (state, metrics)``;
+  ``init(key) -> TrainState``; ``train_chunk(state, num_iterations=None, first_iteration=None)
+  -> (state, metrics)``;
   ``train(key) -> (state, metrics stacked over chunks)``. All pure and unjitted: wrap them in
   ``jax.jit`` (and ``jax.vmap`` over keys for several seeds). With more than one device visible
   (or ``devices`` given), the env batch, replay columns and gradient batches are split over them;

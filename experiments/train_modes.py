@@ -30,6 +30,7 @@ import time
 
 import flax.serialization
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -136,7 +137,10 @@ def run_mode(args, mode: str, config: TrainConfig, writer, csv_file, progress) -
 
   start = time.perf_counter()
   state = jax.jit(jax.vmap(init))(keys)
-  chunk_compiled = jax.jit(jax.vmap(train_chunk)).lower(state).compile()
+  # the iteration count is passed unbatched, so no gradient step is computed during prefill
+  ipc = jnp.int32(config.iterations_per_chunk)
+  chunk_compiled = jax.jit(jax.vmap(train_chunk, in_axes=(0, None, None))).lower(
+      state, ipc, jnp.int32(0)).compile()
   eval_keys = lambda c: jax.random.split(jax.random.PRNGKey(10_000 + c), args.seeds)
   evaluate = jax.jit(jax.vmap(make_evaluate(config, env))).lower(state, eval_keys(0)).compile()
   compile_seconds = time.perf_counter() - start
@@ -149,7 +153,7 @@ def run_mode(args, mode: str, config: TrainConfig, writer, csv_file, progress) -
   budget = None if args.max_minutes is None else 60.0 * args.max_minutes
   start = time.perf_counter()
   for c in range(config.num_chunks):
-    state, metrics = chunk_compiled(state)
+    state, metrics = chunk_compiled(state, ipc, jnp.int32(c * config.iterations_per_chunk))
     out_of_time = budget is not None and time.perf_counter() - start >= budget
     last = c + 1 == config.num_chunks or out_of_time
     evals = {}

@@ -96,7 +96,7 @@ def test_from_lambda_1e_10_and_decisions_20_percent_short_the_budget_is_restored
   a = scenario["A_violated_from_frozen"]
   assert a["grad_steps_to_reach_0.97"] is not None and a["grad_steps_to_reach_0.97"] <= BOUND
   assert a["pooled_mean_after_reach"] >= MEAN_AFTER * a["target_decision_dt"]
-  assert a["lam_last"] > 0.1
+  assert a["lam_max"] > 0.1  # from 1e-10: λ rose by 9 orders of magnitude (log-Adam: none)
 
 
 def test_after_a_slack_phase_a_new_violation_is_answered_within_the_same_bound(scenario):

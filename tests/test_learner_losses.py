@@ -8,6 +8,7 @@ import pytest
 from ctc_jax import losses
 from ctc_jax.config import TrainConfig
 from ctc_jax.train import _Trainer
+from ctc_jax.updates import Terms
 from envs.probe import TrackingProbe
 
 
@@ -67,11 +68,11 @@ def test_actor_loss_includes_lambda_times_penalty():
   np.testing.assert_allclose(grad_pen, [-1.0, -1.0])  # descent lengthens decisions when λ > 0
 
 
-def test_trainer_penalty_maps_time_action_to_decision_time_over_target():
-  trainer = _Trainer(TrainConfig(num_envs=2, total_env_steps=2, iterations_per_chunk=1), TrackingProbe("constrained"))
+def test_penalty_maps_time_action_to_decision_time_over_target():
+  terms = Terms(TrainConfig(), TrackingProbe("constrained").config, constrained=True)
   # Probe: n=4, δ ∈ [0.005, 0.05], Δ = 0.1, log map centred on Δ/n = 0.025:
   # u=-1: 0.02/0.1-1; u=0: 0.1/0.1-1; u=1/2: 4·sqrt(0.025·0.05)/0.1-1; u=+1: 0.2/0.1-1.
-  pen = trainer.penalty(jnp.array([[0.0, -1.0], [0.0, 0.0], [0.0, 0.5], [0.0, 1.0]]))
+  pen = terms.penalty(jnp.array([[0.0, -1.0], [0.0, 0.0], [0.0, 0.5], [0.0, 1.0]]))
   np.testing.assert_allclose(pen, [-0.8, 0.0, 4 * np.sqrt(0.025 * 0.05) / 0.1 - 1, 1.0], rtol=1e-5, atol=1e-6)
 
 

@@ -59,6 +59,17 @@ def test_a_chunk_split_over_calls_of_any_length_is_the_chunk_in_one_call():
   assert chunk._cache_size() == 1
   for x, y in zip(jax.tree.leaves(whole), jax.tree.leaves(split)):
     np.testing.assert_array_equal(x, y)
+  # Under vmap over seeds, a host may say where the calls start (so prefill needs no batched
+  # predicate): the same state as reading the phase from the state, up to XLA's rounding (the two
+  # graphs fuse differently).
+  stacked = jax.tree.map(lambda x: jnp.stack([x, x]), state)
+  read, _ = jax.jit(jax.vmap(train_chunk, in_axes=(0, None)))(stacked, jnp.int32(20))
+  told = jax.jit(jax.vmap(train_chunk, in_axes=(0, None, None)))
+  first, _ = told(stacked, jnp.int32(7), jnp.int32(0))  # prefill ends inside the next call
+  second, _ = told(first, jnp.int32(13), jnp.int32(7))
+  for x, y, z in zip(jax.tree.leaves(read), jax.tree.leaves(second), jax.tree.leaves(whole)):
+    np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(z, y[1], rtol=1e-4, atol=1e-5)
   merged, expected = merge_chunk_metrics(parts), jax.device_get(whole_metrics)
   assert set(merged) == set(expected) and expected["episodes"] > 0
   for name, value in expected.items():

@@ -1,0 +1,153 @@
+"""One gradient step of every trained quantity: twin critics (Eqs. 11-12), actor (Eq. 13),
+entropy temperature, the dual λ (Eq. 14) and the Polyak average of the target critics.
+
+``make_gradient_step`` builds the step from loss closures and one gradient-update helper; the
+loss arithmetic itself is ``ctc_jax/losses.py``, the λ update ``ctc_jax/dual.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from ctc_jax import buffer as replay
+from ctc_jax import dual as dual_lib
+from ctc_jax import losses
+from ctc_jax import normalizer as obs_norm
+from ctc_jax.config import TrainConfig
+from ctc_jax.evaluate import deterministic_policy_action
+from ctc_jax.networks import Networks, sample_tanh_gaussian
+from ctc_jax.sharding import Placement
+from ctc_jax.state import Learner
+
+
+@dataclasses.dataclass(frozen=True)
+class Optimisers:
+  actor: optax.GradientTransformation
+  critic: optax.GradientTransformation
+  alpha: optax.GradientTransformation
+
+  @classmethod
+  def of(cls, config: TrainConfig) -> "Optimisers":
+    return cls(actor=optax.adam(config.actor_lr), critic=optax.adam(config.critic_lr),
+               alpha=optax.adam(config.alpha_lr))
+
+
+def gradient_update(loss_fn: Callable, optimiser: optax.GradientTransformation, params, opt_state,
+                    *args):
+  """(loss, aux, new params, new optimiser state) of one step on ``loss_fn(params, *args) ->
+  (loss, aux)``."""
+  (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+  updates, opt_state = optimiser.update(grads, opt_state)
+  return loss, aux, optax.apply_updates(params, updates), opt_state
+
+
+class Terms:
+  """What the losses need from the env and the mode: penalty(δ), entropy weight, λ, normalising."""
+
+  def __init__(self, config: TrainConfig, env_config, constrained: bool):
+    self.config, self.env_config, self.constrained = config, env_config, constrained
+
+  def normalize(self, normalizer, obs):
+    if not self.config.normalize_observations:
+      return obs.astype(jnp.float32)
+    return obs_norm.normalize(normalizer, obs)
+
+  def penalty(self, action: jax.Array) -> jax.Array:
+    """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
+    if not self.env_config.learns_dt:
+      return jnp.zeros(action.shape[:-1], jnp.float32)
+    return losses.time_penalty(self.env_config.decision_dt(action), self.env_config.target_decision_dt)
+
+  def entropy_weight(self, action: jax.Array):
+    """w in −w·α·logπ: n·δ/Δ_ref per unit of time (``entropy_per_time``), else 1 per decision."""
+    if not (self.config.entropy_per_time and self.env_config.learns_dt):
+      return 1.0
+    return self.env_config.decision_dt(action) / self.env_config.decision_dt_ori
+
+  def lam(self, learner: Learner) -> jax.Array:
+    return learner.dual.lam if self.constrained else jnp.zeros((), jnp.float32)
+
+
+def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, opt: Optimisers,
+                       target_entropy: float, placement: Placement) -> Callable:
+  """``step(learner, normalizer, buffer, measured_decision_dt, key) -> (learner, metrics)``;
+  ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π itself."""
+  env_config = terms.env_config
+
+  def policy(actor_params, obs, key):
+    mean, log_std = networks.actor_apply(actor_params, obs)
+    return sample_tanh_gaussian(key, mean, log_std)
+
+  def critic_loss(critic_params, learner, batch, obs, next_obs, key):
+    """Eqs. 11-12 on one batch."""
+    alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
+    next_action, next_log_prob = policy(learner.actor_params, next_obs, key)
+    next_q = networks.critic_apply(learner.target_critic_params, next_obs, next_action).min(0)
+    discount = losses.decision_discount(config.gamma, batch.decision_dt, env_config.decision_dt_ori,
+                                        env_config.learns_dt)
+    target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, discount, next_q,
+                                  next_log_prob, terms.penalty(next_action), alpha, lam,
+                                  terms.entropy_weight(next_action))
+    return losses.critic_loss(networks.critic_apply(critic_params, obs, batch.action), target), ()
+
+  def actor_loss(actor_params, learner, obs, key):
+    """Eq. 13, pathwise through (a, δ); aux: the batch's log-probs and penalties."""
+    alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
+    action, log_prob = policy(actor_params, obs, key)
+    q_min = networks.critic_apply(learner.critic_params, obs, action).min(0)
+    penalty = terms.penalty(action)
+    loss = losses.actor_loss(q_min, log_prob, penalty, alpha, lam, terms.entropy_weight(action))
+    return loss, (log_prob, penalty)
+
+  def alpha_loss(log_alpha, log_prob):
+    return losses.temperature_loss(log_alpha, log_prob, target_entropy), ()
+
+  def recent_penalty(actor_params, normalizer, buffer, key) -> jax.Array:
+    """``dual_estimator=recent``: mean penalty of the current policy on states of the last
+    ``dual_window`` iterations, the smaller of the sampled δ's and the deployed rule's."""
+    key_batch, key_policy = jax.random.split(key)
+    batch = replay.sample_recent(buffer, key_batch, config.batch_size, config.dual_window,
+                                 placement.num_devices)
+    mean, log_std = networks.actor_apply(actor_params, terms.normalize(normalizer, batch.obs))
+    sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)
+    deployed, _ = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
+    return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
+                                             jnp.mean(terms.penalty(deployed))))
+
+  def step(learner: Learner, normalizer, buffer, measured_decision_dt, key):
+    key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)
+    batch = placement.split(replay.sample(buffer, key_sample, config.batch_size, placement.num_devices))
+    obs, next_obs = terms.normalize(normalizer, batch.obs), terms.normalize(normalizer, batch.next_obs)
+    c_loss, _, critic_params, critic_opt = gradient_update(
+        critic_loss, opt.critic, learner.critic_params, learner.critic_opt_state, learner, batch,
+        obs, next_obs, key_next)
+    learner = learner.replace(critic_params=critic_params, critic_opt_state=critic_opt)
+    a_loss, (log_prob, penalty), actor_params, actor_opt = gradient_update(
+        actor_loss, opt.actor, learner.actor_params, learner.actor_opt_state, learner, obs, key_actor)
+    learner = learner.replace(actor_params=actor_params, actor_opt_state=actor_opt)
+    t_loss, _, log_alpha, alpha_opt = gradient_update(
+        alpha_loss, opt.alpha, learner.log_alpha, learner.alpha_opt_state, log_prob)
+    learner = learner.replace(log_alpha=log_alpha, alpha_opt_state=alpha_opt)
+    if config.dual_estimator == "policy":
+      mean_penalty = jnp.mean(penalty)
+    elif config.dual_estimator == "recent":
+      mean_penalty = recent_penalty(learner.actor_params, normalizer, buffer, key_recent)
+    else:
+      mean_penalty = losses.time_penalty(measured_decision_dt, env_config.target_decision_dt)
+    d_loss = jnp.zeros((), jnp.float32)
+    if terms.constrained:  # static: λ stays put outside the constrained mode
+      d_loss = dual_lib.loss(learner.dual.lam, mean_penalty)
+      learner = learner.replace(dual=dual_lib.update(config, learner.dual, mean_penalty))
+    learner = learner.replace(target_critic_params=optax.incremental_update(
+        learner.critic_params, learner.target_critic_params, config.tau))
+    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
+               "dual_loss": d_loss, "entropy": -jnp.mean(log_prob),
+               "policy_penalty": jnp.mean(penalty), "dual_penalty": mean_penalty}
+    return learner, metrics
+
+  return step
