@@ -11,6 +11,8 @@ import jax
 import numpy as np
 import pytest
 
+from envs.reference import GYM_IDS  # noqa: F401 - re-exported for the tests
+
 _CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR",
                         str(pathlib.Path(__file__).resolve().parent.parent / ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)
@@ -18,7 +20,6 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 
 ENV_NAMES = ("hopper", "walker2d", "ant")
-GYM_IDS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "ant": "Ant-v5"}
 
 
 # Precision is per process (jax's x64 flag cannot be mixed safely inside one process): the suite

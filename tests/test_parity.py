@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from conftest import FLOAT, GYM_IDS, X64, compiled
-from gym_reference import Trajectory, rollout
+from envs.reference import Trajectory, rollout
 
 # Largest |error| allowed per quantity: {precision: (observation, reward)}.
 ONE_DECISION_TOL = {True: (1e-9, 1e-9), False: (2e-4, 2e-4)}

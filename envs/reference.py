@@ -1,10 +1,17 @@
-"""Trajectories of Gymnasium's own (C MuJoCo) environments, the reference for the parity tests."""
+"""Gymnasium's own (C MuJoCo, float64) environments as the reference for our MJX ports: random
+rollouts for the parity tests, and CTC episodes (per-decision timestep) for policy transfer.
+
+Needs gymnasium[mujoco] (the ``test`` extra); imported only by tests and experiments.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable
 
 import numpy as np
+
+GYM_IDS = {"hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "ant": "Ant-v5"}
 
 
 @dataclasses.dataclass
@@ -61,3 +68,30 @@ def rollout(gym_id: str, steps: int, seed: int = 0, action_scale: float = 1.0,
       break
   n = len(rec["rewards"])
   return Trajectory(actions=np.asarray(actions[:n]), **{k: np.asarray(v) for k, v in rec.items()})
+
+
+def ctc_episode(env_name: str, env_config, act: Callable[[np.ndarray], tuple[np.ndarray, float]],
+                seed: int) -> dict[str, float]:
+  """One episode of Gymnasium's env run as the CTC-MDP of ``env_config`` (envs/ctc.py's rules):
+  per decision, ``act(obs) -> (torques, δ)`` sets ``opt.timestep = δ`` for Gymnasium's
+  ``frame_skip`` steps; the reward is Gymnasium's r_ori·δ/δ_ori (its velocities already use the
+  real duration, since its ``dt`` reads ``opt.timestep``); the episode ends on Gymnasium's
+  ``terminated`` or once physical time reaches H. Returns return, decisions, seconds, mean
+  decision time."""
+  env = make_gym(GYM_IDS[env_name])
+  if env.frame_skip != env_config.frame_skip:
+    raise ValueError(f"{env_name}: Gymnasium's frame_skip {env.frame_skip} != ours {env_config.frame_skip}")
+  obs, _ = env.reset(seed=seed)
+  ret, seconds, decisions = 0.0, 0.0, 0
+  while True:
+    torques, sim_dt = act(np.asarray(obs, np.float32))
+    env.model.opt.timestep = float(sim_dt)
+    obs, r_ori, terminated, _, _ = env.step(np.asarray(torques, np.float64))
+    ret += float(r_ori) * float(sim_dt) / env_config.sim_dt_ori
+    seconds += env_config.frame_skip * float(sim_dt)
+    decisions += 1
+    if terminated or not np.all(np.isfinite(obs)) or env_config.time_limit_reached(seconds):
+      break
+  env.close()
+  return {"return": ret, "decisions": float(decisions), "seconds": seconds,
+          "decision_dt": seconds / decisions}
