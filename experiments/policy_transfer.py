@@ -1,0 +1,167 @@
+"""Policy transfer across simulators: a saved deterministic policy's episodes in MJX with each physics
+profile and in Gymnasium's own env (C MuJoCo, float64, the simulator the paper used).
+
+A policy trained with ``fast`` physics is only useful if it scores the same under ``exact`` and in
+Gymnasium; the reverse check covers a policy trained with ``exact``. Per seed, the same number of
+episodes in every simulator; the difference of each simulator's mean return to the training
+simulator's is given with Welch's 95 % interval over episodes.
+
+Verdict per (seed, simulator): **holds** if the 95 % interval of the difference lies within
+±``margin`` × |training simulator's mean| (default 10 %); **fails** if the whole interval lies
+outside it; otherwise **not established**.
+
+    python experiments/policy_transfer.py --env hopper --tag gpu_ept0 --episodes 16
+Writes results/policy_transfer_<env>_<tag>.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+from scipy import stats
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import envs  # noqa: E402
+from ctc_jax import TrainConfig  # noqa: E402
+from ctc_jax import normalizer as obs_norm  # noqa: E402
+from ctc_jax.evaluate import deterministic_policy_action, make_evaluate_policy  # noqa: E402
+from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.networks import make_networks  # noqa: E402
+from envs import reference  # noqa: E402
+from eval_rules import load_policy  # noqa: E402
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+  env: str = "hopper"
+  tag: str = "gpu_ept0"
+  mode: str = "constrained"
+  episodes: int = 16
+  """Episodes per seed and simulator."""
+  simulators: tuple[str, ...] = ("exact", "fast", "gymnasium")
+  """MJX physics profiles, and ``gymnasium`` (C MuJoCo)."""
+  margin: float = 0.10
+  """Relative margin of the verdict (fraction of the training simulator's mean return)."""
+  results: pathlib.Path = RESULTS
+  out: str | None = None
+  """JSON path; default results/policy_transfer_<env>_<tag>.json."""
+
+
+def welch_interval(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
+  """Mean of a − b and its Welch 95 % interval (half-width); NaN when a sample has < 2 values."""
+  diff = float(np.mean(a) - np.mean(b))
+  va, vb = np.var(a, ddof=1) / len(a), np.var(b, ddof=1) / len(b)
+  if len(a) < 2 or len(b) < 2:
+    return diff, math.nan, math.nan
+  se = math.sqrt(va + vb)
+  if se == 0:
+    return diff, 0.0, math.inf
+  dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+  half = float(stats.t.ppf(0.975, dof) * se)
+  return diff, half, dof
+
+
+def verdict(diff: float, half: float, bound: float) -> str:
+  if not math.isfinite(half):
+    return "not established"
+  if abs(diff) + half <= bound:
+    return "holds"
+  if abs(diff) - half > bound:
+    return "fails"
+  return "not established"
+
+
+def mjx_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int) -> dict:
+  """Per-episode metrics (seeds, episodes) in MJX: one episode per evaluation key."""
+  evaluate = make_evaluate_policy(dataclasses.replace(config, eval_envs=1), env)
+  keys = jax.random.split(jax.random.PRNGKey(30_000), seeds * episodes).reshape(seeds, episodes, -1)
+  per_seed = jax.vmap(jax.vmap(evaluate, in_axes=(None, 0)), in_axes=(0, 0))
+  metrics = jax.device_get(jax.jit(per_seed)(policy, keys))
+  return {k: np.asarray(metrics[k]) for k in ("eval_return", "eval_decisions", "eval_decision_dt")}
+
+
+def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int) -> dict:
+  """The same in Gymnasium's env, the policy run on the host one decision at a time."""
+  networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
+  env_config = env.config
+
+  @jax.jit
+  def act(seed_policy, obs):
+    if config.normalize_observations:
+      obs = obs_norm.normalize(seed_policy["normalizer"], obs)
+    mean, log_std = networks.actor_apply(seed_policy["actor_params"], obs)
+    action, _ = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
+    if env_config.learns_dt:
+      return action[: env.action_size - 1], env_config.sim_dt_from_action(action[-1])
+    return action, jnp.asarray(env_config.sim_dt_ori, jnp.float32)
+
+  out = {k: np.zeros((seeds, episodes)) for k in ("eval_return", "eval_decisions", "eval_decision_dt")}
+  for s in range(seeds):
+    seed_policy = jax.tree.map(lambda x: x[s], policy)
+    step = lambda obs: tuple(np.asarray(v) for v in act(seed_policy, jnp.asarray(obs)))
+    for e in range(episodes):
+      ep = reference.ctc_episode(env.name, env_config, step, seed=40_000 + 1000 * s + e)
+      out["eval_return"][s, e], out["eval_decisions"][s, e] = ep["return"], ep["decisions"]
+      out["eval_decision_dt"][s, e] = ep["decision_dt"]
+  return out
+
+
+def main(args: Args) -> dict:
+  run = json.loads((args.results / f"run_{args.env}_{args.tag}.json").read_text())
+  fields = {f.name for f in dataclasses.fields(TrainConfig)}
+  train = {k: tuple(v) if isinstance(v, list) else v for k, v in run["train_config"].items() if k in fields}
+  config = TrainConfig(**train)
+  trained_with = run["args"].get("physics", "exact")
+  time_map = run["args"].get("time_map", "linear")
+  policy = load_policy(args.results / f"policy_{args.env}_{args.mode}_{args.tag}.msgpack")
+  seeds = jax.tree.leaves(policy)[0].shape[0]
+  out = {"env": args.env, "tag": args.tag, "mode": args.mode, "trained_with": trained_with,
+         "trained_on": run.get("device"), "episodes": args.episodes, "margin": args.margin,
+         "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
+         "eval_time_action": config.eval_time_action, "simulators": {}}
+  for sim in args.simulators:
+    start = time.perf_counter()
+    env = envs.make(args.env, mode=args.mode, physics="exact" if sim == "gymnasium" else sim,
+                    time_map=time_map)
+    run_sim = gym_episodes if sim == "gymnasium" else mjx_episodes
+    metrics = run_sim(env, config, policy, seeds, args.episodes)
+    out["simulators"][sim] = {k: v.round(5).tolist() for k, v in metrics.items()}
+    out["simulators"][sim]["wall_seconds"] = time.perf_counter() - start
+    print(f"{args.env}/{args.tag} in {sim:9s}: return per seed {metrics['eval_return'].mean(1).round(1)} "
+          f"(episode s.d. {metrics['eval_return'].std(1, ddof=1).round(1)}), decision time "
+          f"{metrics['eval_decision_dt'].mean(1).round(5)} s ({time.perf_counter() - start:.0f} s)", flush=True)
+    write_json(pathlib.Path(args.out or args.results / f"policy_transfer_{args.env}_{args.tag}.json"), out)
+  if trained_with in out["simulators"]:
+    base = np.asarray(out["simulators"][trained_with]["eval_return"])
+    out["comparisons"] = {}
+    for sim, m in out["simulators"].items():
+      if sim == trained_with:
+        continue
+      rows = []
+      for s in range(seeds):
+        diff, half, _ = welch_interval(np.asarray(m["eval_return"][s]), base[s])
+        bound = args.margin * abs(float(base[s].mean()))
+        rows.append({"seed": s, "mean": float(np.mean(m["eval_return"][s])),
+                     "trained_sim_mean": float(base[s].mean()), "difference": diff,
+                     "ci95_half_width": half, "bound": bound, "verdict": verdict(diff, half, bound)})
+        print(f"  seed {s}: {sim} − {trained_with} = {diff:+.1f} ± {half:.1f} (bound ±{bound:.1f}): "
+              f"{rows[-1]['verdict']}", flush=True)
+      out["comparisons"][sim] = rows
+  write_json(pathlib.Path(args.out or args.results / f"policy_transfer_{args.env}_{args.tag}.json"), out)
+  return out
+
+
+if __name__ == "__main__":
+  main(tyro.cli(Args))
