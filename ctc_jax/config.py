@@ -67,9 +67,10 @@ class TrainConfig:
   dual_window: int = 20
   """Iterations of decisions pooled by ``dual_estimator=collected``, or whose states ``recent``
   draws from (1 = this iteration's)."""
-  dual_margin: float = 0.0
+  dual_margin: float = 0.08
   """The dual holds the mean decision time at (1 + margin)·Δ instead of Δ: headroom for the
-  chunk-to-chunk spread around the mean, so that single chunks stay above Δ too."""
+  chunk-to-chunk spread around the mean, so that single chunks stay above Δ too (0: hold the
+  mean at Δ exactly, the earlier behaviour; experiments/RESULTS.md compares the two)."""
   episode_ema_rate: float = 0.05
   """Weight of each iteration's finished episodes in the EMA of episode mean decision time."""
   actor_hidden: tuple[int, ...] = (256, 256)

@@ -110,6 +110,7 @@ class Runner:
     self.resume_step = self.ckpt.latest_step() if setup.resuming else None
     self.logger = RunLogger(setup.run_dir, resolved(setup), resume_step=self.resume_step)
     self.last_eval: dict[str, float] = {}
+    self.last_record: dict[str, float] = {}
 
   def initial_state(self):
     state = self.init(jax.random.PRNGKey(self.config.seed))
@@ -159,7 +160,10 @@ class Runner:
     self._show(bar)
 
   def _show(self, bar, record: Optional[dict] = None) -> None:
-    record = record or {}
+    """The bar's postfix: the last evaluation and the last call's (or chunk's) training metrics."""
+    if record is not None:
+      self.last_record = record
+    record = self.last_record
     bar.set_postfix_str(
         f"eval_ret={_fmt(self.last_eval.get('eval_return'), '.1f')} "
         f"({_fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "

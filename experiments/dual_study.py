@@ -42,17 +42,19 @@ VARIANTS = {
     "pid K_i=1e-3 K_p=1": dict(dual_update="pid", dual_lr=1e-3, dual_kp=1.0),
     "pid K_i=1e-3 K_p=3": dict(dual_update="pid", dual_lr=1e-3, dual_kp=3.0),
     "pid K_i=3e-3 K_p=3": dict(dual_update="pid", dual_lr=3e-3, dual_kp=3.0),
-    "pid K_i=3e-3 K_p=10 (default)": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0),
+    "pid K_i=3e-3 K_p=10": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0),
     "pid K_i=3e-3 K_p=10, recent states": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0,
                                                dual_estimator="recent"),
     "pid K_i=3e-3 K_p=10, margin 0.05": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0,
                                              dual_margin=0.05),
+    "pid K_i=3e-3 K_p=10, margin 0.08 (default)": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0,
+                                                       dual_margin=0.08),
 }
 
 BASE = TrainConfig(num_envs=16, total_env_steps=16 * 25, iterations_per_chunk=25, batch_size=128,
                    updates_per_step=1, buffer_size=50_000, learning_starts=320, actor_hidden=(64, 64),
                    critic_hidden=(64, 64), target_entropy=0.0, actor_lr=1e-3, critic_lr=1e-3,
-                   alpha_lr=1e-3, init_lambda=1e-10, eval_envs=8)
+                   alpha_lr=1e-3, init_lambda=1e-10, eval_envs=8, dual_margin=0.0)
 
 
 @dataclasses.dataclass(frozen=True)

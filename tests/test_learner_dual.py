@@ -15,7 +15,7 @@ from ctc_jax.config import TrainConfig
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
 import dual_study  # noqa: E402
 
-PROJECTED = TrainConfig(dual_update="pid", dual_lr=1e-3, dual_kp=0.0, init_lambda=1e-10)
+PROJECTED = TrainConfig(dual_update="pid", dual_lr=1e-3, dual_kp=0.0, init_lambda=1e-10, dual_margin=0.0)
 
 
 def _run(config, penalties, state=None):
@@ -89,7 +89,7 @@ MEAN_AFTER = 0.94
 @pytest.fixture(scope="module")
 def scenario():
   args = dual_study.Args(chunks_per_phase=100)
-  return dual_study.run_variant({}, args)  # the defaults of TrainConfig
+  return dual_study.run_variant({"dual_margin": TrainConfig.dual_margin}, args)  # TrainConfig's defaults
 
 
 def test_from_lambda_1e_10_and_decisions_20_percent_short_the_budget_is_restored(scenario):
