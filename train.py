@@ -20,9 +20,17 @@ import pathlib
 import sys
 from typing import Any, Literal, Optional
 
+import jax
 import tyro
 
+import envs
+from ctc_jax import checkpoint
+from ctc_jax.checkpoint import CheckpointError
 from ctc_jax.config import TrainConfig
+from ctc_jax.evaluate import make_evaluation_steps
+from ctc_jax.logger import CONFIG_FILE
+from ctc_jax.runner import Setup, run
+from ctc_jax.train import make_train
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,7 +138,6 @@ def parse_args(argv: list[str]) -> Args:
     default = _preset_args(preset)
   resume = _resume_dir(argv)
   if resume is not None:
-    from ctc_jax.logger import CONFIG_FILE
     path = pathlib.Path(resume) / CONFIG_FILE
     try:
       default = dataclasses.replace(_args_from_json(json.loads(path.read_text())["args"]),
@@ -145,7 +152,6 @@ def parse_args(argv: list[str]) -> Args:
 
 def env_overrides(args: Args) -> dict[str, Any]:
   """EnvConfig overrides from the time options (Δ directly or from a decision budget D)."""
-  import envs
   if args.target_decision_dt is not None and args.decisions_per_episode is not None:
     raise ValueError("give --target-decision-dt or --decisions-per-episode, not both")
   overrides = {name: getattr(args, name) for name in
@@ -167,15 +173,9 @@ def _run_dir(args: Args) -> pathlib.Path:
   return pathlib.Path(args.log_dir) / name
 
 
-def prepare(args: Args):
+def prepare(args: Args) -> Setup:
   """Builds and validates env, config and run directory (a ``ctc_jax.runner.Setup``); raises
   ValueError on bad input."""
-  import jax
-  import envs
-  from ctc_jax import checkpoint
-  from ctc_jax.evaluate import make_evaluation_steps
-  from ctc_jax.runner import Setup
-  from ctc_jax.train import make_train
 
   for name in ("eval_every", "checkpoint_every"):
     if getattr(args, name) < 0:
@@ -223,8 +223,6 @@ def main(argv: Optional[list[str]] = None) -> int:
     print(f"train.py: error: {e}", file=sys.stderr)
     return 2
   print(f"run dir: {setup.run_dir}", flush=True)
-  from ctc_jax.checkpoint import CheckpointError
-  from ctc_jax.runner import run
   try:
     return run(setup)
   except CheckpointError as e:  # e.g. --resume where no checkpoint restores: already logged

@@ -1,6 +1,6 @@
 """Pure loss functions of SAC on the (constrained) CTC-MDP (paper Sec. 4.2, Eqs. 11-14).
 
-Penalty convention (SPEC, scale-free): penalty(δ) = n·δ/Δ − 1, i.e. the decision time relative to
+Penalty convention (scale-free): penalty(δ) = n·δ/Δ − 1, i.e. the decision time relative to
 the target Δ. ``lam`` is 0 in ``ctc`` mode; ``mdp`` mode has no time action, discount exponent 1.
 """
 

@@ -18,7 +18,7 @@ def _cfrc_ext(data: mjx.Data) -> jax.Array:
 class Ant(MujocoTask):
   name = "ant"
   xml_file = "ant.xml"
-  # Δ = 0.05 s = n·δ_ori (the paper's table prints 0.1; see SPEC).
+  # Δ = 0.05 s = n·δ_ori (the paper's table prints 0.1, which would force δ = δ_max everywhere).
   default_config = EnvConfig(sim_dt_ori=0.01, sim_dt_min=0.002, sim_dt_max=0.02,
                              frame_skip=5, episode_seconds=50.0, target_decision_dt=0.05)
   needs_cfrc_ext = True

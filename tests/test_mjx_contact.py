@@ -235,9 +235,9 @@ def ant():
   return dict(m=m, mx=mx, d=d, dx=dx, steps=k + 1, feet=feet, c=c, stock=stock, fixed=fixed)
 
 
-def test_ant_state_has_a_near_vertical_foot_on_the_floor(ant):
-  assert ant["feet"], "the chosen state must exercise the frame difference"
-  assert all(name.endswith("ankle_geom") for name in ant["feet"])
+def test_the_near_vertical_floor_contacts_of_the_chosen_state_are_ankles(ant):
+  # (The fixture only returns a state that has such contacts; which geoms they are is checked here.)
+  assert all(name.endswith("ankle_geom") for name in ant["feet"]), ant["feet"]
 
 
 def test_ant_foot_contact_frames_of_fixed_collider_equal_c_mujoco(ant):
