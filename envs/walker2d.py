@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 from mujoco import mjx
 
 from envs.config import EnvConfig

@@ -39,7 +39,6 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import jax  # noqa: E402
 
@@ -53,10 +52,9 @@ import numpy as np  # noqa: E402
 import envs  # noqa: E402
 from envs import physics  # noqa: E402
 from envs.physics import PhysicsProfile  # noqa: E402
-from conftest import GYM_IDS  # noqa: E402
-from test_parity import _episodes, _restart  # noqa: E402
-from test_physics import (one_decision_errors, parity_tolerance, random_policy_stats,  # noqa: E402
-                          stats_differences)
+from envs.fidelity import (Batched, episodes, one_decision_errors, parity_tolerance,  # noqa: E402
+                           random_policy_stats, restart, stats_differences)
+from envs.reference import GYM_IDS  # noqa: E402
 
 RK4, EULER, IMPLICITFAST = (int(mujoco.mjtIntegrator.mjINT_RK4), int(mujoco.mjtIntegrator.mjINT_EULER),
                             int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST))
@@ -126,16 +124,6 @@ def describe(env) -> str:
 BATCH = 64
 
 
-class _Compiled:
-  """Like tests/conftest.py's Compiled, for a profile registered by this script."""
-
-  def __init__(self, env):
-    self.env = env
-    self.reset = jax.jit(jax.vmap(env.reset))
-    self.reset_to = jax.jit(jax.vmap(env.reset_to))
-    self.step = jax.jit(jax.vmap(env.step))
-
-
 class _Timer:
   """decisions/s of c.step over BATCH envs with uniform random actions (auto-resets included)."""
 
@@ -169,7 +157,7 @@ def evaluate(env_name, name, profile, args, exact):
   """Compile one candidate and check it; returns (row, timer, stats). ``exact`` holds the exact
   profile's results (None while evaluating exact itself)."""
   physics.PROFILES[env_name].setdefault(name, profile)
-  c = _Compiled(envs.make(env_name, mode="mdp", physics=name))
+  c = Batched(envs.make(env_name, mode="mdp", physics=name))
   t0 = time.perf_counter()
   timer = _Timer(c, args.steps)
   obs_tol, rew_tol = parity_tolerance(env_name)
@@ -202,8 +190,8 @@ def evaluate(env_name, name, profile, args, exact):
 def dt_range_errors(env_name, name, exact_ctc, states: int = 512) -> dict:
   """One decision at δ_min and at δ_max (``ctc`` mode, time action -1 / +1) from Gymnasium's
   states, against ``exact`` in the same mode: parity covers δ_ori only, training uses the range."""
-  c = _Compiled(envs.make(env_name, mode="ctc", physics=name))
-  trajs = _episodes(GYM_IDS[env_name], states=states)
+  c = Batched(envs.make(env_name, mode="ctc", physics=name))
+  trajs = episodes(GYM_IDS[env_name], states=states)
   cat = lambda f: np.concatenate([f(t) for t in trajs])
   inputs = [cat(lambda t: t.qpos[:-1]), cat(lambda t: t.qvel[:-1]), cat(lambda t: t.warmstart[:-1]),
             cat(lambda t: t.position[:-1]), cat(lambda t: t.actions)]
@@ -216,7 +204,7 @@ def dt_range_errors(env_name, name, exact_ctc, states: int = 512) -> dict:
       keep = len(part[0])
       part = [np.concatenate([x, np.repeat(x[-1:], BATCH - keep, axis=0)]) for x in part]
       act = np.concatenate([part[4], np.full((BATCH, 1), time_action)], axis=1).astype(np.float32)
-      res = [k.step(_restart(k, *part[:4]), act) for k in (c, exact_ctc)]
+      res = [k.step(restart(k, *part[:4]), act) for k in (c, exact_ctc)]
       f, e = [jax.tree.map(lambda x: np.asarray(x)[:keep], r) for r in res]
       obs_err = max(obs_err, float(np.abs(f.final_obs - e.final_obs).max()))
       rew_err = max(rew_err, float(np.abs(f.reward - e.reward).max()))
@@ -293,7 +281,7 @@ def main(argv=None):
       if name == "exact":
         exact = {"row": row, "stats": stats}
         if args.dt_range:
-          exact["ctc"] = _Compiled(envs.make(env_name, mode="ctc", physics="exact"))
+          exact["ctc"] = Batched(envs.make(env_name, mode="ctc", physics="exact"))
       if name in registered:
         row["why"] = profile.why
       print(f"# {env_name}/{name}: checked in {row['check_seconds']:.0f} s", flush=True)

@@ -11,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 
+from envs.fidelity import Batched
 from envs.reference import GYM_IDS  # noqa: F401 - re-exported for the tests
 
 _CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR",
@@ -28,20 +29,11 @@ X64 = bool(jax.config.jax_enable_x64)
 FLOAT = np.float64 if X64 else np.float32
 
 
-class Compiled:
-  """An env with its jitted, vmapped reset / reset_to / step, built once per session."""
-
-  def __init__(self, name: str, mode: str, **overrides):
-    import envs
-    self.env = envs.make(name, mode=mode, **overrides)
-    self.reset = jax.jit(jax.vmap(self.env.reset))
-    self.reset_to = jax.jit(jax.vmap(self.env.reset_to))
-    self.step = jax.jit(jax.vmap(self.env.step))
-
-
 @functools.lru_cache(maxsize=None)
-def compiled(name: str, mode: str = "ctc", **overrides) -> Compiled:
-  return Compiled(name, mode, **overrides)
+def compiled(name: str, mode: str = "ctc", **overrides) -> Batched:
+  """The env with its jitted, vmapped reset / reset_to / step, built once per session."""
+  import envs
+  return Batched(envs.make(name, mode=mode, **overrides))
 
 
 @pytest.fixture(params=ENV_NAMES)

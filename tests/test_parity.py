@@ -9,62 +9,22 @@ Both in float64 (agreement to ~1e-9) and float32 (looser, stated tolerances).
 from __future__ import annotations
 
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from conftest import FLOAT, GYM_IDS, X64, compiled
-from envs.reference import Trajectory, rollout
-
-# Largest |error| allowed per quantity: {precision: (observation, reward)}.
-ONE_DECISION_TOL = {True: (1e-9, 1e-9), False: (2e-4, 2e-4)}
-ROLLOUT_TOL = {True: (1e-8, 1e-8), False: (5e-3, 5e-3)}
-# Ant's observation carries contact forces clipped to [-1, 1] and qvel up to ~10; float32 MJX runs
-# its 100 Newton iterations to float32 round-off, which is ~1e-6 relative on forces of ~1e2 N.
-F32_ANT_FACTOR = 5.0
-
-
-def _episodes(gym_id: str, states: int, action_scale: float = 1.0) -> list[Trajectory]:
-  """Random-action episodes (ended at Gymnasium's termination) until ``states`` decisions."""
-  trajs, total, seed = [], 0, 0
-  while total < states:
-    traj = rollout(gym_id, steps=states - total, seed=seed, action_scale=action_scale)
-    trajs.append(traj)
-    total += len(traj.rewards)
-    seed += 1
-  return trajs
-
-
-def _restart(c, qpos, qvel, warmstart, position):
-  keys = jax.random.split(jax.random.PRNGKey(0), len(qpos))
-  state = c.reset_to(jnp.asarray(qpos, FLOAT), jnp.asarray(qvel, FLOAT), keys)
-  # The rest of the simulator state a Gymnasium step carries: solver warm start, and (Ant)
-  # the torso position the step's velocity is measured from.
-  return state.replace(
-      data=state.data.replace(qacc_warmstart=jnp.asarray(warmstart, FLOAT)),
-      info={"position": jnp.asarray(position, FLOAT)})
-
-
-def _actions(actions):
-  return jnp.asarray(actions, FLOAT)
-
-
-def _tolerance(table, env_name, x64):
-  obs_tol, rew_tol = table[x64]
-  if env_name == "ant" and not x64:
-    obs_tol, rew_tol = obs_tol * F32_ANT_FACTOR, rew_tol * F32_ANT_FACTOR
-  return obs_tol, rew_tol
-
+from conftest import GYM_IDS, X64, compiled
+from envs.fidelity import (ONE_DECISION_TOL, ROLLOUT_TOL, as_actions, episodes, restart,
+                           tolerance)
+from envs.reference import rollout
 
 def test_one_decision_from_each_gymnasium_state_matches(env_name):
   c, x64 = compiled(env_name, "mdp"), X64
-  trajs = _episodes(GYM_IDS[env_name], states=120)
+  trajs = episodes(GYM_IDS[env_name], states=120)
   cat = lambda f: np.concatenate([f(t) for t in trajs])
-  state = _restart(c, cat(lambda t: t.qpos[:-1]), cat(lambda t: t.qvel[:-1]),
+  state = restart(c, cat(lambda t: t.qpos[:-1]), cat(lambda t: t.qvel[:-1]),
                    cat(lambda t: t.warmstart[:-1]), cat(lambda t: t.position[:-1]))
-  out = c.step(state, _actions(cat(lambda t: t.actions)))
+  out = c.step(state, as_actions(cat(lambda t: t.actions)))
 
-  obs_tol, rew_tol = _tolerance(ONE_DECISION_TOL, env_name, x64)
+  obs_tol, rew_tol = tolerance(ONE_DECISION_TOL, env_name, x64)
   obs_err = np.abs(np.asarray(out.final_obs) - cat(lambda t: t.obs[1:])).max()
   rew_err = np.abs(np.asarray(out.reward) - cat(lambda t: t.rewards)).max()
   assert obs_err < obs_tol, f"observation differs by {obs_err:.3g}"
@@ -108,16 +68,16 @@ def test_rollout_from_same_start_and_actions_matches(env_name):
     horizon = min(horizon, F32_ROLLOUT_CAP.get(env_name, horizon))
 
   c = compiled(env_name, "mdp")
-  state = _restart(c, start[0][None], start[1][None], ref.warmstart[:1], ref.position[:1])
+  state = restart(c, start[0][None], start[1][None], ref.warmstart[:1], ref.position[:1])
   step = lambda s, a: (c.step(s, a[None]),) * 2
   obs, rewards, terminal = [], [], []
   for t in range(horizon):
-    state, _ = step(state, _actions(actions[t]))
+    state, _ = step(state, as_actions(actions[t]))
     obs.append(np.asarray(state.final_obs[0]))
     rewards.append(float(state.reward[0]))
     terminal.append(bool(state.terminal[0]))
 
-  obs_tol, rew_tol = _tolerance(ROLLOUT_TOL, env_name, x64)
+  obs_tol, rew_tol = tolerance(ROLLOUT_TOL, env_name, x64)
   obs_err = np.abs(np.asarray(obs) - ref.obs[1:horizon + 1]).max()
   rew_err = np.abs(np.asarray(rewards) - ref.rewards[:horizon]).max()
   assert obs_err < obs_tol, f"after {horizon} decisions the observation differs by {obs_err:.3g}"
