@@ -1,8 +1,16 @@
 """Orbax checkpoints of the whole TrainState (on the probe env, so compiles stay cheap):
-bit-for-bit resumption, refusal of incompatible configs and layouts, retention, atomicity."""
+bit-for-bit resumption, refusal of incompatible configs and layouts, retention, a save killed
+mid-write."""
 
 import dataclasses
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+import time
 
+import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +19,8 @@ import pytest
 from ctc_jax import TrainConfig, make_train
 from ctc_jax.checkpoint import CheckpointError, Checkpointer, check_compatible, resolved_config
 from envs.probe import TrackingProbe
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
                    updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
@@ -92,20 +102,54 @@ def test_only_the_latest_checkpoints_are_kept(trained, tmp_path):
     assert ckpt.all_steps() == [160, 240] and ckpt.latest_step() == 240
 
 
-def test_an_interrupted_save_leaves_the_previous_checkpoint_intact(trained, tmp_path):
-  env, _, state0, state1, _, _ = trained
-  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
-    ckpt.save(state1, wait=True)
-  # What a save killed mid-write leaves behind: orbax writes into a temporary directory and
-  # renames it only once complete, so the half-written step is never taken for a checkpoint.
-  torn = tmp_path / "160.orbax-checkpoint-tmp" / "state.orbax-checkpoint-tmp"
-  torn.mkdir(parents=True)
-  (torn / "garbage").write_bytes(b"\x00" * 64)
-  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
-    assert ckpt.all_steps() == [80]
-    restored = ckpt.restore(state0)
-  np.testing.assert_array_equal(restored.learner.log_alpha, state1.learner.log_alpha)
-  assert int(restored.env_steps) == 80
+KILLED_SAVE = textwrap.dedent("""
+    import sys, flax.struct, jax.numpy as jnp
+    from ctc_jax.checkpoint import Checkpointer
+
+    @flax.struct.dataclass
+    class Big:
+      env_steps: jnp.ndarray
+      data: jnp.ndarray
+
+    ckpt = Checkpointer(sys.argv[1], {"probe": 1})
+    if sys.argv[2] == "first":
+      ckpt.save(Big(jnp.int32(80), jnp.full((2**24,), 1.0)), wait=True)  # 64 MiB
+      ckpt.close()
+    else:
+      ckpt.save(Big(jnp.int32(160), jnp.full((2**24,), 2.0)))
+      print("saving", flush=True)
+      ckpt.wait()
+      print("saved", flush=True)
+""")
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.3])  # measured: mid-write, and just after
+def test_a_save_killed_mid_write_never_leaves_a_checkpoint_that_fails_to_restore(tmp_path, delay):
+  """A process SIGKILLed while orbax writes step 160 (at two points of the write): afterwards
+  the directory lists 80, or 80 and a complete 160, and the newest listed one restores whole."""
+  script = tmp_path / "save.py"
+  script.write_text(KILLED_SAVE)
+  run = lambda *a, **k: subprocess.Popen([sys.executable, str(script), str(tmp_path / "ckpt"), *a],
+                                         cwd=ROOT, stdout=subprocess.PIPE, text=True,
+                                         env={**os.environ, "JAX_PLATFORMS": "cpu"}, **k)
+  assert run("first").wait(timeout=300) == 0
+  proc = run("second")
+  assert proc.stdout.readline().strip() == "saving"
+  time.sleep(delay)
+  proc.kill()
+  proc.wait(timeout=60)
+
+  @flax.struct.dataclass
+  class Big:
+    env_steps: jax.Array
+    data: jax.Array
+
+  with Checkpointer(tmp_path / "ckpt", {"probe": 1}) as ckpt:
+    steps = ckpt.all_steps()
+    assert steps in ([80], [80, 160]), steps
+    restored, step = ckpt.restore_newest_readable(Big(jnp.int32(0), jnp.zeros((2**24,))))
+  assert step == steps[-1] and int(restored.env_steps) == step
+  np.testing.assert_array_equal(np.asarray(restored.data)[[0, -1]], [step / 80] * 2)
 
 
 def test_restore_without_checkpoint_raises_a_clear_error(tmp_path):
