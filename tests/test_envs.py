@@ -138,6 +138,19 @@ def test_mdp_mode_has_no_time_action_and_uses_nominal_timestep():
   assert float(env.sim_dt(jnp.zeros(3))) == pytest.approx(0.002)
 
 
+def test_the_envs_provide_what_the_learner_needs():
+  from ctc_jax.env_api import LearnerEnv, TimeConfig
+  from envs.probe import TrackingProbe
+  for env in (envs.make("hopper", mode="constrained"), envs.make("ant", mode="mdp"), TrackingProbe()):
+    assert isinstance(env, LearnerEnv) and isinstance(env.config, TimeConfig), env.name
+  state = envs.make("hopper").reset(jax.random.PRNGKey(0))
+  for field in ("obs", "final_obs", "reward", "terminal", "nonfinite", "done", "decision_dt",
+                "blowups"):
+    assert hasattr(state, field), field
+  for field in ("ret", "decisions", "seconds", "mean_decision_dt"):
+    assert hasattr(state.last_episode, field), field
+
+
 def test_table_3_defaults():
   h, w, a = (envs.default_config(n) for n in ("hopper", "walker2d", "ant"))
   assert (h.episode_seconds, h.sim_dt_ori, h.sim_dt_min, h.sim_dt_max, h.frame_skip,
