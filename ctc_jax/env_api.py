@@ -32,8 +32,14 @@ class TimeConfig(Protocol):
   def action_from_sim_dt(self, sim_dt: jax.Array) -> jax.Array:
     """The time action u whose δ is ``sim_dt`` (inverse of ``sim_dt_from_action``)."""
 
-  def random_time_action(self, key: jax.Array, shape) -> jax.Array:
-    """Warm-up time actions."""
+  def random_action(self, key: jax.Array, shape) -> jax.Array:
+    """Warm-up full actions (torques and, in the CTC modes, the time action)."""
+
+  def time_action(self, x: jax.Array) -> jax.Array:
+    """The time entry of a full action, or of a per-entry array such as a policy's mean."""
+
+  def with_time_action(self, action: jax.Array, u: jax.Array) -> jax.Array:
+    """``action`` with its time entry set to ``u``."""
 
 
 @runtime_checkable

@@ -39,10 +39,10 @@ def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std:
   if not env_config.learns_dt:
     return action, jnp.zeros((2, *action.shape[:-1]))
   n = env_config.frame_skip
-  expected = expected_sim_dt(env_config, mean[..., -1], log_std[..., -1])
-  rules = jnp.stack([n * expected, n * env_config.sim_dt_from_action(action[..., -1])])
+  expected = expected_sim_dt(env_config, env_config.time_action(mean), env_config.time_action(log_std))
+  rules = jnp.stack([n * expected, env_config.decision_dt(action)])
   if rule == "expected":
-    action = action.at[..., -1].set(env_config.action_from_sim_dt(expected))
+    action = env_config.with_time_action(action, env_config.action_from_sim_dt(expected))
   return action, rules
 
 

@@ -106,7 +106,7 @@ class _Trainer:
     if cfg.deterministic_envs:
       deployed, _ = deterministic_policy_action(self.env_config, cfg.eval_time_action, mean, log_std)
       policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
-    random_action = self._random_action(key_random, policy_action.shape)
+    random_action = self.env_config.random_action(key_random, policy_action.shape)
     action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)
     action = self.placement.split(action)
     next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
@@ -136,15 +136,6 @@ class _Trainer:
       return jnp.stack([sampling, sampling])
     deployed = jnp.sum(jnp.where(self.deterministic, x, 0.0)) / float(self.config.deterministic_envs)
     return jnp.stack([sampling, deployed])
-
-  def _random_action(self, key: jax.Array, shape) -> jax.Array:
-    """Warm-up actions: uniform torques; the time action from the env's warm-up rule."""
-    if not self.env_config.learns_dt:
-      return jax.random.uniform(key, shape, minval=-1.0, maxval=1.0)
-    key_torque, key_time = jax.random.split(key)
-    torques = jax.random.uniform(key_torque, (*shape[:-1], shape[-1] - 1), minval=-1.0, maxval=1.0)
-    time = self.env_config.random_time_action(key_time, (*shape[:-1], 1))
-    return jnp.concatenate([torques, time.astype(torques.dtype)], axis=-1)
 
   def pooled_decision_dt(self, ts: TrainState) -> jax.Array:
     """Mean decision time (sampling envs, deterministic envs) of the decisions taken in the last

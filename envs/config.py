@@ -129,7 +129,25 @@ class EnvConfig:
     """n·δ (s) of a batch of full actions (the time action is the last entry); n·δ_ori in mdp."""
     if not self.learns_dt:
       return jnp.full(jnp.shape(action)[:-1], self.decision_dt_ori, jnp.float32)
-    return self.frame_skip * self.sim_dt_from_action(action[..., -1])
+    return self.frame_skip * self.sim_dt_from_action(self.time_action(action))
+
+  def random_action(self, key, shape):
+    """Warm-up actions of ``shape`` (…, action_size): uniform torques, and in the CTC modes the
+    time action of ``random_time_action`` in the last entry."""
+    if not self.learns_dt:
+      return jax.random.uniform(key, shape, minval=-1.0, maxval=1.0)
+    key_torque, key_time = jax.random.split(key)
+    torques = jax.random.uniform(key_torque, (*shape[:-1], shape[-1] - 1), minval=-1.0, maxval=1.0)
+    time = self.random_time_action(key_time, (*shape[:-1], 1))
+    return jnp.concatenate([torques, time.astype(torques.dtype)], axis=-1)
+
+  def time_action(self, x):
+    """The time entry of a full action (or of any per-action-entry array, e.g. a policy mean)."""
+    return x[..., -1]
+
+  def with_time_action(self, action, u):
+    """``action`` with its time entry replaced by ``u``."""
+    return action.at[..., -1].set(u)
 
   def random_time_action(self, key, shape):
     """Warm-up time actions. ``log``: δ uniform on the widest interval centred on Δ/n inside the

@@ -104,7 +104,7 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
     mean, log_std = networks.actor_apply(seed_policy["actor_params"], obs)
     action, _ = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
     if env_config.learns_dt:
-      return action[: env.action_size - 1], env_config.sim_dt_from_action(action[-1])
+      return action[: env.action_size - 1], env_config.sim_dt_from_action(env_config.time_action(action))
     return action, jnp.asarray(env_config.sim_dt_ori, jnp.float32)
 
   out = {k: np.zeros((seeds, episodes)) for k in ("eval_return", "eval_decisions", "eval_decision_dt")}
