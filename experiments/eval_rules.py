@@ -47,13 +47,19 @@ def load_policy(path: pathlib.Path) -> dict:
   return {"normalizer": obs_norm.NormalizerState(**raw["normalizer"]), "actor_params": raw["actor_params"]}
 
 
-def main(args: Args) -> dict:
-  run = json.loads((args.results / f"run_{args.env}_{args.tag}.json").read_text())
+def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict, dict, dict]:
+  """A ``train_modes.py`` run: its record, its TrainConfig fields (keyword arguments) and its
+  saved policy (seeds stacked)."""
+  run = json.loads((results / f"run_{env}_{tag}.json").read_text())
   fields = {f.name for f in dataclasses.fields(TrainConfig)}
   train = {k: tuple(v) if isinstance(v, list) else v for k, v in run["train_config"].items() if k in fields}
+  return run, train, load_policy(results / f"policy_{env}_{mode}_{tag}.msgpack")
+
+
+def main(args: Args) -> dict:
+  run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
   env = envs.make(args.env, mode=args.mode, physics=run["args"].get("physics", "exact"),
                   time_map=run["args"].get("time_map", "linear"))
-  policy = load_policy(args.results / f"policy_{args.env}_{args.mode}_{args.tag}.msgpack")
   seeds = jax.tree.leaves(policy)[0].shape[0]
   keys = jax.random.split(jax.random.PRNGKey(20_000), seeds)
   out = {"env": args.env, "tag": args.tag, "mode": args.mode, "episodes": args.episodes,

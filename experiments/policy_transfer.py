@@ -17,7 +17,6 @@ Writes results/policy_transfer_<env>_<tag>.json.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import pathlib
@@ -38,7 +37,7 @@ from ctc_jax.evaluate import deterministic_policy_action, make_evaluate_policy  
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.networks import make_networks  # noqa: E402
 from envs import reference  # noqa: E402
-from eval_rules import load_policy  # noqa: E402
+from eval_rules import load_run  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
@@ -119,13 +118,10 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
 
 
 def main(args: Args) -> dict:
-  run = json.loads((args.results / f"run_{args.env}_{args.tag}.json").read_text())
-  fields = {f.name for f in dataclasses.fields(TrainConfig)}
-  train = {k: tuple(v) if isinstance(v, list) else v for k, v in run["train_config"].items() if k in fields}
+  run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
   config = TrainConfig(**train)
   trained_with = run["args"].get("physics", "exact")
   time_map = run["args"].get("time_map", "linear")
-  policy = load_policy(args.results / f"policy_{args.env}_{args.mode}_{args.tag}.msgpack")
   seeds = jax.tree.leaves(policy)[0].shape[0]
   out = {"env": args.env, "tag": args.tag, "mode": args.mode, "trained_with": trained_with,
          "trained_on": run.get("device"), "episodes": args.episodes, "margin": args.margin,
