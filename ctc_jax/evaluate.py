@@ -46,13 +46,18 @@ def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std:
   return action, rules
 
 
+def deployed_policy(train_state) -> dict:
+  """What the deterministic policy needs from a train state (and what experiments save):
+  ``{"normalizer", "actor_params"}``."""
+  return {"normalizer": train_state.normalizer, "actor_params": train_state.learner.actor_params}
+
+
 def make_evaluate(config: TrainConfig, env, devices=None) -> Callable:
   """``evaluate(train_state, key) -> metrics``: means over ``config.eval_envs`` episodes of the
   return, decisions per episode, physical duration (s) and mean decision time (s), read from the
   env's own episode bookkeeping (the first episode each env finishes; later ones are ignored)."""
   evaluate_policy = make_evaluate_policy(config, env, devices)
-  return lambda train_state, key: evaluate_policy(
-      {"normalizer": train_state.normalizer, "actor_params": train_state.learner.actor_params}, key)
+  return lambda train_state, key: evaluate_policy(deployed_policy(train_state), key)
 
 
 def make_evaluate_policy(config: TrainConfig, env, devices=None) -> Callable:

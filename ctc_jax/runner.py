@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from ctc_jax import checkpoint
 from ctc_jax.config import TrainConfig
+from ctc_jax.evaluate import deployed_policy
 from ctc_jax.logger import RunLogger
 from ctc_jax.pacing import Pacer, merge_chunk_metrics
 from ctc_jax.plot import plot_run
@@ -103,7 +104,6 @@ class Runner:
     seconds = setup.args.chunk_seconds
     self.chunk_pacer = Pacer(seconds, self.config.iterations_per_chunk)
     self.eval_pacer = Pacer(seconds, evaluation.limit, first=16)
-    self.first_update = self.config.prefill_iterations  # the cost per iteration changes there
     self.ckpt = checkpoint.Checkpointer(setup.run_dir / "checkpoints",
                                         checkpoint.resolved_config(self.config, setup.env),
                                         keep=setup.args.keep_checkpoints)
@@ -128,19 +128,15 @@ class Runner:
     self.chunk = self.chunk.lower(state, jnp.int32(1), jnp.int32(0)).compile()
     if self.setup.eval_every_chunks:
       carry = self.eval_start(self.eval_key)
-      self.eval_advance = self.eval_advance.lower(self._policy(state), carry, jnp.int32(1)).compile()
+      self.eval_advance = self.eval_advance.lower(deployed_policy(state), carry, jnp.int32(1)).compile()
       jax.block_until_ready(self.eval_finish(carry))
       self.eval_done(carry)
     return time.perf_counter() - start
 
-  @staticmethod
-  def _policy(state) -> dict:
-    return {"normalizer": state.normalizer, "actor_params": state.learner.actor_params}
-
   def run_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
     """One evaluation in paced segments (shown on the bar); abandoned if Ctrl-C comes."""
     start, limit = time.perf_counter(), self.evaluation.limit
-    policy, carry = self._policy(state), self.eval_start(jax.random.fold_in(self.eval_key, env_steps))
+    policy, carry = deployed_policy(state), self.eval_start(jax.random.fold_in(self.eval_key, env_steps))
     while True:
       n = self.eval_pacer.size(limit)
       segment = time.perf_counter()
@@ -176,7 +172,8 @@ class Runner:
     cfg = self.config
     end = min((iteration // cfg.iterations_per_chunk + 1) * cfg.iterations_per_chunk,
               cfg.iterations)
-    return self.first_update if iteration < self.first_update < end else end
+    first_update = cfg.prefill_iterations  # the cost per iteration changes there
+    return first_update if iteration < first_update < end else end
 
   def loop(self, state, interrupts: Interrupts, bar):
     """Chunks of ``iterations_per_chunk`` iterations, each run in paced calls; one train record
@@ -191,7 +188,7 @@ class Runner:
       metrics = jax.device_get(metrics)
       elapsed = time.perf_counter() - start
       self.chunk_pacer.observe(n, elapsed)
-      if iteration < self.first_update <= iteration + n:
+      if iteration < cfg.prefill_iterations <= iteration + n:
         self.chunk_pacer.restart()
       iteration += n
       parts.append((n, metrics))

@@ -36,6 +36,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig, make_evaluate, make_train  # noqa: E402
+from ctc_jax.evaluate import deployed_policy  # noqa: E402
 from ctc_jax.config import DUAL_ESTIMATORS, DUAL_UPDATES, EVAL_TIME_ACTIONS  # noqa: E402
 from envs.config import TIME_MAPS  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
@@ -122,7 +123,7 @@ def train_config(args) -> TrainConfig:
 
 def save_policy(args, mode: str, state) -> None:
   """Normaliser + actor of every seed; rewritten at every evaluation so a cut run keeps one."""
-  policy = {"normalizer": state.normalizer, "actor_params": state.learner.actor_params}
+  policy = deployed_policy(state)
   path = os.path.join(args.out, f"policy_{args.env}_{mode}_{args.tag}.msgpack")
   with open(path + ".tmp", "wb") as f:
     f.write(flax.serialization.to_bytes(jax.device_get(policy)))
