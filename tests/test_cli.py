@@ -139,8 +139,10 @@ def cli():
     (["--total-env-steps", "1000"], "less than one chunk"),
     (["--eval-every-env-steps", "0"], "eval_every_env_steps must be >= 1"),
     (["--env", "ant", "--physics", "nope"], "unknown physics profile 'nope'"),
+    (["--chunk-seconds", "-1"], "chunk_seconds must be a finite number >= 0"),
+    (["--dual-margin", "-0.1"], "dual_margin must be a finite number >= 0"),
 ], ids=["dt-and-budget", "unreachable-budget", "zero-batch", "budget-below-a-chunk",
-        "zero-eval-interval", "unknown-physics"])
+        "zero-eval-interval", "unknown-physics", "negative-chunk-seconds", "negative-margin"])
 def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, capsys):
   assert cli.main([*argv, "--log-dir", str(tmp_path)]) == 2
   err = capsys.readouterr().err
