@@ -87,6 +87,11 @@ class TrainConfig:
   eval_time_action: str = "tanh_mean"
   """Time action of the deterministic policy: ``expected`` = the stochastic policy's expected δ
   at that state (what the constraint covers), ``tanh_mean`` = tanh of the mean, like the torques."""
+  eval_budget_guard: bool = True
+  """Constrained mode: the deployed policy (evaluation, ``deterministic_envs``) lengthens a
+  decision whenever its episode's mean decision time would otherwise fall below Δ, so each
+  deployed episode keeps the budget (ctc_jax/evaluate.budget_guard). False: the learned policy
+  alone (the earlier behaviour)."""
   normalize_observations: bool = True
   """Normalise observations with running mean/var (kept in the train state)."""
   reward_scale: float = 1.0

@@ -1,5 +1,6 @@
 """Deterministic evaluation, one full episode per evaluation env: torques tanh(mean); the time
-action by ``TrainConfig.eval_time_action`` (the stochastic policy's expected δ, or tanh(mean))."""
+action by ``TrainConfig.eval_time_action`` (the stochastic policy's expected δ, or tanh(mean)),
+then, in the constrained mode, the budget guard (``TrainConfig.eval_budget_guard``)."""
 
 from __future__ import annotations
 
@@ -46,6 +47,20 @@ def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std:
   return action, rules
 
 
+def budget_guard(env_config, action: jax.Array, episode) -> tuple[jax.Array, jax.Array]:
+  """The deployed policy's budget guard (constrained mode): lengthens a decision just enough that
+  the episode's time credit Σ n·δ − k·Δ (``episode`` holds the running totals before this
+  decision) stays ≥ 0, so every deployed episode's mean decision time is ≥ Δ. A decision the
+  policy already makes long enough passes unchanged. Returns (action, lengthened)."""
+  credit = episode.seconds - env_config.target_decision_dt * episode.decisions
+  needed_sim_dt = (env_config.target_decision_dt - credit) / env_config.frame_skip
+  taken = env_config.sim_dt_from_action(env_config.time_action(action))
+  lengthened = taken < needed_sim_dt
+  guarded = env_config.action_from_sim_dt(jnp.minimum(needed_sim_dt, env_config.sim_dt_max))
+  u = jnp.where(lengthened, guarded.astype(action.dtype), env_config.time_action(action))
+  return env_config.with_time_action(action, u), lengthened
+
+
 def deployed_policy(train_state) -> dict:
   """What the deterministic policy needs from a train state (and what experiments save):
   ``{"normalizer", "actor_params"}``."""
@@ -84,6 +99,7 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   limit = max_decisions(env.config)
   env_config = env.config
+  guard = config.eval_budget_guard and env_config.mode == "constrained"
 
   def act(policy, obs):
     """The action taken and, in the CTC modes, n·δ under each time rule (expected, tanh_mean)."""
@@ -95,7 +111,7 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
   def start(key: jax.Array):
     env_state = placement.split(jax.vmap(env.reset)(jax.random.split(key, config.eval_envs)))
     finished = jnp.zeros((config.eval_envs,), bool)
-    rule_sums = jnp.zeros((3,), jnp.float32)  # Σ n·δ of each time rule, and states, visited
+    rule_sums = jnp.zeros((4,), jnp.float32)  # Σ n·δ of each time rule, states visited, guarded
     return jnp.zeros((), jnp.int32), env_state, finished, env_state.last_episode, rule_sums
 
   def done(carry):
@@ -108,7 +124,10 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
     def body(carry):
       t, env_state, finished, first, rule_sums = carry
       action, rules = act(policy, env_state.obs)
-      rules = jnp.concatenate([rules, jnp.ones_like(rules[:1])])
+      lengthened = jnp.zeros(rules.shape[1:], bool)
+      if guard:
+        action, lengthened = budget_guard(env_config, action, env_state.episode)
+      rules = jnp.concatenate([rules, jnp.ones_like(rules[:1]), lengthened[None].astype(rules.dtype)])
       rule_sums = rule_sums + jnp.sum(jnp.where(finished, 0.0, rules), axis=-1)
       env_state = placement.split(jax.vmap(env.step)(env_state, action))
       newly = env_state.done & ~finished
@@ -127,6 +146,8 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
             "eval_pooled_decision_dt": jnp.sum(first.seconds) / decisions,
             "eval_rule_decision_dt_expected": rule_sums[0] / states,
             "eval_rule_decision_dt_tanh_mean": rule_sums[1] / states,
+            # share of the deployed decisions the budget guard lengthened (0 when it is off)
+            "eval_guard_share": rule_sums[3] / states,
             "eval_finished": jnp.mean(finished.astype(jnp.float32))}
 
   return EvaluationSteps(start=start, advance=advance, finish=finish, done=done, limit=limit)

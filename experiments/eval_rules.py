@@ -1,8 +1,9 @@
 """The deployed (deterministic) policy under each time rule: return and decision time per seed.
 
 Loads the policies ``train_modes.py`` saved and evaluates each seed with the time action at the
-stochastic policy's expected δ (``expected``) and at tanh of the mean (``tanh_mean``), on the same
-evaluation keys, so the two rules see the same initial states.
+stochastic policy's expected δ (``expected``) and at tanh of the mean (``tanh_mean``), each with
+and without the budget guard (``+guard``), on the same evaluation keys, so every rule sees the same
+initial states.
 
     python experiments/eval_rules.py --env hopper --tag cpu_budget --episodes 16
 Writes results/eval_rules_<env>_<tag>.json.
@@ -66,12 +67,15 @@ def main(args: Args) -> dict:
          "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
          "target_decision_dt": env.config.target_decision_dt, "rules": {}}
   for rule in EVAL_TIME_ACTIONS:
-    config = TrainConfig(**{**train, "eval_envs": args.episodes, "eval_time_action": rule})
-    metrics = jax.device_get(jax.jit(jax.vmap(make_evaluate_policy(config, env)))(policy, keys))
-    out["rules"][rule] = {k: np.asarray(v).round(5).tolist() for k, v in metrics.items()}
-    print(f"{args.env}/{args.tag} {rule:9s} return {np.round(metrics['eval_return'], 1)} "
-          f"decision_dt {np.round(metrics['eval_decision_dt'], 5)} (Δ = {env.config.target_decision_dt})",
-          flush=True)
+    for guard in (False, True):
+      name = rule + ("+guard" if guard else "")
+      config = TrainConfig(**{**train, "eval_envs": args.episodes, "eval_time_action": rule,
+                              "eval_budget_guard": guard})
+      metrics = jax.device_get(jax.jit(jax.vmap(make_evaluate_policy(config, env)))(policy, keys))
+      out["rules"][name] = {k: np.asarray(v).round(5).tolist() for k, v in metrics.items()}
+      print(f"{args.env}/{args.tag} {name:15s} return {np.round(metrics['eval_return'], 1)} "
+            f"decision_dt {np.round(metrics['eval_decision_dt'], 5)} (Δ = {env.config.target_decision_dt}) "
+            f"guarded {np.round(metrics['eval_guard_share'], 3)}", flush=True)
   write_json(args.results / f"eval_rules_{args.env}_{args.tag}.json", out)
   return out
 

@@ -239,7 +239,8 @@ def test_deterministic_envs_act_with_the_deployed_policy_and_feed_the_dual():
   from ctc_jax import normalizer as obs_norm
   from ctc_jax.networks import make_networks
   env = TrackingProbe("constrained")
-  cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2)
+  # without the budget guard, so the deployed time action is the policy's own (tests/test_budget_guard.py)
+  cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2, eval_budget_guard=False)
   init, train_chunk, _ = make_train(cfg, env)
   state0 = init(jax.random.PRNGKey(6))
   state, metrics = jax.jit(train_chunk)(state0)

@@ -1,0 +1,89 @@
+"""The deployed policy's budget guard: every guarded episode's mean decision time is >= Δ."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ctc_jax import TrainConfig, make_evaluate, make_train
+from ctc_jax.evaluate import budget_guard
+from envs.config import EnvConfig
+from envs.probe import PROBE_CONFIG, TrackingProbe
+from envs.state import EpisodeStats
+
+TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 2, iterations_per_chunk=20, batch_size=16,
+                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
+                   critic_hidden=(16, 16), eval_envs=4)
+
+
+@pytest.mark.parametrize("time_map", ["log", "linear"])
+def test_guarded_running_mean_never_falls_below_target(time_map):
+  cfg = EnvConfig(mode="constrained", time_map=time_map, **PROBE_CONFIG).validate()
+  target = cfg.target_decision_dt
+  # A policy that mostly wants decisions shorter than Δ, with some long ones.
+  u = jax.random.uniform(jax.random.PRNGKey(0), (300, 1), minval=-1.0, maxval=0.3)
+  raw, guarded = EpisodeStats.zeros(), EpisodeStats.zeros()
+  lengthened_count, raw_means, guarded_means = 0, [], []
+  for k in range(u.shape[0]):
+    action = jnp.concatenate([jnp.zeros((1,)), u[k]])
+    out, lengthened = budget_guard(cfg, action, guarded)
+    before = float(guarded.seconds - target * guarded.decisions)
+    needed = (target - before) / cfg.frame_skip
+    if float(cfg.sim_dt_from_action(action[-1])) >= needed:  # long enough: passes unchanged
+      assert not bool(lengthened) and float(out[-1]) == float(action[-1])
+    assert float(out[0]) == 0.0  # torques untouched
+    lengthened_count += int(lengthened)
+    guarded = guarded.advance(cfg.decision_dt(out[None])[0], 0.0)
+    raw = raw.advance(cfg.decision_dt(action[None])[0], 0.0)
+    guarded_means.append(float(guarded.mean_decision_dt))
+    raw_means.append(float(raw.mean_decision_dt))
+  assert min(guarded_means) >= target * (1 - 1e-5)
+  assert raw_means[-1] < 0.8 * target  # without the guard this policy breaks the budget
+  assert 0 < lengthened_count < u.shape[0]  # the guard acts, and not on every decision
+  assert guarded_means[-1] < 1.1 * target  # and lengthens no more than the budget needs
+
+
+def _short_sighted(state, env):
+  """The initial actor with its time mean pushed to the shortest δ."""
+  params = jax.tree_util.tree_map(lambda x: x, state.learner.actor_params)
+  mlp = params["params"]["MLP_0"]
+  last = sorted(mlp, key=lambda name: int(name.split("_")[-1]))[-1]
+  mlp[last]["bias"] = mlp[last]["bias"].at[env.action_size - 1].set(-8.0)
+  return state.replace(learner=state.learner.replace(actor_params=params))
+
+
+def test_evaluation_with_the_guard_keeps_the_budget_and_without_it_does_not():
+  env = TrackingProbe("constrained")
+  init, _, _ = make_train(TINY, env)
+  state = _short_sighted(init(jax.random.PRNGKey(4)), env)
+  target = env.config.target_decision_dt
+  guarded = jax.jit(make_evaluate(TINY, env))(state, jax.random.PRNGKey(5))
+  raw = jax.jit(make_evaluate(dataclasses.replace(TINY, eval_budget_guard=False), env))(
+      state, jax.random.PRNGKey(5))
+  assert float(raw["eval_decision_dt"]) < 0.2 * target and float(raw["eval_guard_share"]) == 0.0
+  assert float(guarded["eval_decision_dt"]) >= target * (1 - 1e-5)
+  assert float(guarded["eval_pooled_decision_dt"]) >= target * (1 - 1e-5)
+  assert float(guarded["eval_guard_share"]) > 0.5
+  # outside the constrained mode there is no budget, so the guard never acts
+  ctc = TrackingProbe("ctc")
+  init_ctc, _, _ = make_train(TINY, ctc)
+  free = jax.jit(make_evaluate(TINY, ctc))(_short_sighted(init_ctc(jax.random.PRNGKey(4)), ctc),
+                                           jax.random.PRNGKey(5))
+  assert float(free["eval_guard_share"]) == 0.0 and float(free["eval_decision_dt"]) < 0.2 * target
+
+
+def test_deterministic_envs_act_under_the_guard():
+  env = TrackingProbe("constrained")
+  cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2)
+  init, train_chunk, _ = make_train(cfg, env)
+  state, metrics = jax.jit(train_chunk)(_short_sighted(init(jax.random.PRNGKey(6)), env))
+  # the guard keeps every deployed lane's running episode mean at or above Δ
+  episode = jax.device_get(state.env_state.episode)
+  running = np.asarray(episode.seconds)[2:] / np.maximum(np.asarray(episode.decisions)[2:], 1)
+  started = np.asarray(episode.decisions)[2:] > 0
+  assert np.all(running[started] >= env.config.target_decision_dt * (1 - 1e-5))
+  assert float(metrics["deterministic_decision_dt"]) >= 0.99 * env.config.target_decision_dt
