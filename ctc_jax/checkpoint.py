@@ -4,8 +4,9 @@ One checkpoint step = the env-step counter of the state. Each step directory hol
 written together by orbax's ``CheckpointManager`` (to a temporary directory that is renamed only
 once complete, so an interrupted save never touches an earlier checkpoint):
 
-- ``state``: every leaf of the ``TrainState`` (parameters, optimiser states, replay buffer,
-  normaliser, PRNG keys, counters, the batched env state);
+- ``state``: the ``TrainState`` pytree through orbax's standard handler (parameters, optimiser
+  states, replay buffer, normaliser, PRNG keys, counters, the batched env state), restored
+  against an abstract target of the same structure;
 - ``config``: the resolved configuration as JSON (env name, ``EnvConfig``, ``TrainConfig``).
 
 ``restore`` refuses a checkpoint whose stored config differs from the current one in anything
@@ -28,7 +29,7 @@ import orbax.checkpoint as ocp
 
 from ctc_jax.config import TrainConfig
 
-FORMAT = 2
+FORMAT = 3
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
 
 RESUMABLE_FIELDS = frozenset({
@@ -45,9 +46,9 @@ class CheckpointError(ValueError):
   """A checkpoint that cannot resume this run: none there, another config or layout, unreadable."""
 
 
-def resolved_config(config: TrainConfig, env) -> dict[str, Any]:
+def resolved_config(config: TrainConfig, env, num_seeds: int = 1) -> dict[str, Any]:
   """The JSON-able description of a run that a checkpoint must match (see ``check_compatible``)."""
-  return _json_roundtrip({"format": FORMAT, "env": env.name,
+  return _json_roundtrip({"format": FORMAT, "env": env.name, "num_seeds": num_seeds,
                           "env_config": dataclasses.asdict(env.config),
                           "train": dataclasses.asdict(config)})
 
@@ -101,17 +102,10 @@ def _leaf_names(tree) -> list[str]:
   return [_path_name(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
 
 
-def _named_leaves(tree) -> dict[str, Any]:
-  """The leaves of ``tree`` by their path (``learner.actor_params.params.MLP_0...``).
-
-  Stored flat, so a checkpoint depends only on the names and shapes of the state's leaves, not on
-  the Python classes holding them; zero-size leaves (e.g. ``mjx.Data.act`` of a model without
-  actuator state) carry no data, cannot be written by orbax and are rebuilt on restore.
-  """
-  named = dict(zip(_leaf_names(tree), jax.tree.leaves(tree)))
-  if len(named) != len(jax.tree.leaves(tree)):
-    raise ValueError("train state leaves do not have unique path names")
-  return {name: leaf for name, leaf in named.items() if np.prod(np.shape(leaf)) > 0}
+def _storable(tree):
+  """``tree`` with its zero-size leaves (e.g. ``mjx.Data.act`` of a model without actuator state)
+  as None: they carry no data and orbax cannot write them; restore rebuilds them from the target."""
+  return jax.tree.map(lambda leaf: None if np.prod(np.shape(leaf)) == 0 else leaf, tree)
 
 
 def _layout(tree) -> dict[str, list]:
@@ -171,10 +165,10 @@ class Checkpointer:
 
   def save(self, state, wait: bool = False) -> int:
     """Starts saving ``state`` (a no-op if its step is already saved); returns the step."""
-    step = int(jax.device_get(state.env_steps))
+    step = int(np.asarray(jax.device_get(state.env_steps)).reshape(-1)[0])  # shared by every seed
     if step not in self.manager.all_steps():
       self.manager.save(step, args=ocp.args.Composite(
-          state=ocp.args.StandardSave(_named_leaves(state)),
+          state=ocp.args.StandardSave(_storable(state)),
           config=ocp.args.JsonSave({"config": self.config, "layout": _layout(state)})), force=True)
     if wait:
       self.wait()
@@ -206,13 +200,11 @@ class Checkpointer:
     """
     step = self.check(step)
     _check_layout(self._stored(step)["layout"], _layout(target), self.directory / str(step))
-    named = _named_leaves(target)
-    abstract = {name: ocp.utils.to_shape_dtype_struct(leaf) for name, leaf in named.items()}
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _storable(target))
     restored = self.manager.restore(step, args=ocp.args.Composite(
         state=ocp.args.StandardRestore(abstract)))[_STATE]
-    leaves = [_committed_like(restored[name], leaf) if name in restored else _empty_like(leaf)
-              for name, leaf in zip(_leaf_names(target), jax.tree.leaves(target))]
-    return jax.tree.unflatten(jax.tree.structure(target), leaves)
+    return jax.tree.map(lambda leaf, got: _empty_like(leaf) if got is None else _committed_like(got, leaf),
+                        target, restored)
 
   def restore_newest_readable(self, target, warn=None):
     """(state, step) of the newest checkpoint that restores. A newer one that cannot be read
