@@ -60,6 +60,12 @@ class Args:
   """Time action -> δ: log (centred so the untrained policy takes decisions of Δ) or linear (the
   paper's affine map, whose midpoint is (δ_min + δ_max)/2)."""
   train: tyro.conf.OmitArgPrefixes[TrainConfig] = dataclasses.field(default_factory=TrainConfig)
+  num_seeds: int = 1
+  """Seeds trained together in one vmapped run: seed i starts as a one-seed run with --seed
+  SEED + i would; every train and eval record is logged per seed (its "seed" field)."""
+  max_minutes: Optional[float] = None
+  """Wall-clock budget of the training loop (compilation excluded): the run stops after the chunk
+  that crosses it, evaluates, saves a checkpoint and exits 0 (the event says so)."""
   eval_every: int = 1
   """Evaluate the deterministic policy every this many chunks, and at the start and end of the
   run (0: never, which also skips compiling the evaluation)."""
@@ -186,6 +192,10 @@ def prepare(args: Args) -> Setup:
     raise ValueError(f"eval_every_env_steps must be >= 1, got {args.eval_every_env_steps}")
   if args.keep_checkpoints < 1:
     raise ValueError(f"keep_checkpoints must be >= 1, got {args.keep_checkpoints}")
+  if args.num_seeds < 1:
+    raise ValueError(f"num_seeds must be >= 1, got {args.num_seeds}")
+  if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
+    raise ValueError(f"max_minutes must be a finite number > 0, got {args.max_minutes}")
   env = envs.make(args.env, mode=args.mode, physics=args.physics, **env_overrides(args))
   config = args.train.validate(jax.device_count())
   init, train_chunk, _ = make_train(config, env)
@@ -194,7 +204,7 @@ def prepare(args: Args) -> Setup:
   run_dir = _run_dir(args)
   resuming = args.resume is not None
   if resuming:
-    ckpt = checkpoint.Checkpointer(run_dir / "checkpoints", checkpoint.resolved_config(config, env))
+    ckpt = checkpoint.Checkpointer(run_dir / "checkpoints", checkpoint.resolved_config(config, env, args.num_seeds))
     try:
       ckpt.check()
     except checkpoint.CheckpointError:
@@ -212,7 +222,8 @@ def prepare(args: Args) -> Setup:
     eval_every = max(1, math.ceil(args.eval_every_env_steps / steps_per_chunk))
   return Setup(args=args, env=env, config=config, run_dir=run_dir, resuming=resuming,
                steps_per_chunk=steps_per_chunk, eval_every_chunks=eval_every,
-               make_fns=(init, train_chunk, evaluation))
+               make_fns=(init, train_chunk, evaluation), num_seeds=args.num_seeds,
+               max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
 
 
 def main(argv: Optional[list[str]] = None) -> int:

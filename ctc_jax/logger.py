@@ -2,10 +2,11 @@
 
 Every line of ``metrics.jsonl`` is flushed when written, so a killed run loses nothing it logged.
 A record is ``{"kind": "train" | "eval" | "event", "env_steps": ..., "time": ..., <metrics>}``;
-non-finite numbers are written as ``null`` (strict JSON). A resumed run appends to the same file.
+non-finite numbers are written as ``null`` (strict JSON). A run of several seeds writes one record
+per seed, each with its ``"seed"``. A resumed run appends to the same file.
 When a run resumes from a checkpoint older than its last logged chunk, the chunks after it are
 logged again; since resumption is bit-for-bit those lines repeat the earlier ones, and readers
-(``read_metrics``) keep the last line per (kind, env_steps).
+(``read_metrics``) keep the last line per (kind, env_steps, seed).
 """
 
 from __future__ import annotations
@@ -78,10 +79,11 @@ class RunLogger:
     self._file.write(json.dumps(record) + "\n")
     self._file.flush()
     if self._tb is not None and kind != "event":
+      suffix = f"/seed{record['seed']}" if "seed" in record else ""
       for name, value in record.items():
-        if name not in ("kind", "env_steps", "time") and isinstance(value, (int, float)) \
+        if name not in ("kind", "env_steps", "time", "seed") and isinstance(value, (int, float)) \
             and not isinstance(value, bool):
-          self._tb.add_scalar(f"{kind}/{name}", value, int(env_steps))
+          self._tb.add_scalar(f"{kind}/{name}{suffix}", value, int(env_steps))
       self._tb.flush()
     return record
 
@@ -101,10 +103,10 @@ class RunLogger:
 
 def read_metrics(run_dir: str | pathlib.Path, kinds: Iterable[str] = ("train", "eval")
                  ) -> dict[str, list[dict[str, Any]]]:
-  """The records of ``metrics.jsonl`` per kind, sorted by env_steps, last line per step kept
-  (unparseable lines, e.g. one torn by a kill, are skipped)."""
+  """The records of ``metrics.jsonl`` per kind, sorted by (env_steps, seed), the last line per
+  (env_steps, seed) kept (unparseable lines, e.g. one torn by a kill, are skipped)."""
   kinds = tuple(kinds)
-  latest: dict[str, dict[int, dict[str, Any]]] = {kind: {} for kind in kinds}
+  latest: dict[str, dict[tuple, dict[str, Any]]] = {kind: {} for kind in kinds}
   with open(pathlib.Path(run_dir) / METRICS_FILE, encoding="utf-8") as f:
     for line in f:
       try:
@@ -112,5 +114,5 @@ def read_metrics(run_dir: str | pathlib.Path, kinds: Iterable[str] = ("train", "
       except json.JSONDecodeError:
         continue
       if record.get("kind") in latest:
-        latest[record["kind"]][int(record["env_steps"])] = record
+        latest[record["kind"]][(int(record["env_steps"]), record.get("seed") or 0)] = record
   return {kind: [by_step[s] for s in sorted(by_step)] for kind, by_step in latest.items()}

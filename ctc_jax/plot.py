@@ -29,9 +29,12 @@ def _series(records: list[dict[str, Any]], name: str) -> tuple[list[float], list
 
 
 def _line(ax, records, name, label, **style) -> None:
-  x, y = _series(records, name)
-  if x:
-    ax.plot(x, y, label=label, marker="o" if len(x) < 30 else None, markersize=3, **style)
+  """One line per seed (a run of several seeds), in one colour under one label."""
+  for seed in sorted({r.get("seed") or 0 for r in records}):
+    x, y = _series([r for r in records if (r.get("seed") or 0) == seed], name)
+    if x:
+      (line,) = ax.plot(x, y, label=label, marker="o" if len(x) < 30 else None, markersize=3, **style)
+      style, label = {**style, "color": line.get_color()}, None
 
 
 def _config(run_dir: pathlib.Path) -> dict[str, Any]:

@@ -1,5 +1,10 @@
 """The host loop of a training run: compiled chunks in paced calls, logging, evaluation,
-checkpoints, progress, Ctrl-C. ``train.py`` builds a ``Setup`` from its options and calls ``run``."""
+checkpoints, progress, Ctrl-C, a wall-clock budget. ``train.py`` builds a ``Setup`` from its
+options and calls ``run``; ``experiments/train_modes.py`` calls it once per mode.
+
+With ``num_seeds`` > 1 the seeds train together: one ``jax.vmap`` over the train state, seed i
+starting from ``PRNGKey(config.seed + i)`` (what a one-seed run with ``--seed`` config.seed + i
+starts from), and every train and eval record is logged once per seed with its ``seed``."""
 
 from __future__ import annotations
 
@@ -11,8 +16,10 @@ import sys
 import time
 from typing import Any, Optional
 
+import flax.serialization
 import jax
 import jax.numpy as jnp
+import numpy as np
 from tqdm import tqdm
 
 from ctc_jax import checkpoint
@@ -34,6 +41,13 @@ class Setup:
   steps_per_chunk: int
   eval_every_chunks: int
   make_fns: tuple  # (init, train_chunk, EvaluationSteps), unjitted
+  num_seeds: int = 1
+  max_seconds: Optional[float] = None  # wall-clock budget of the training loop (compile excluded)
+
+
+POLICY_FILE = "policy.msgpack"
+"""The deployed policy (``{"normalizer", "actor_params"}``, seeds stacked on a leading axis when
+there are several), rewritten after every evaluation."""
 
 
 def resolved(setup: Setup) -> dict[str, Any]:
@@ -46,6 +60,7 @@ def resolved(setup: Setup) -> dict[str, Any]:
       "args": dataclasses.asdict(setup.args),
       "derived": {
           "steps_per_chunk": setup.steps_per_chunk, "num_chunks": config.num_chunks,
+          "num_seeds": setup.num_seeds,
           "eval_every_chunks": setup.eval_every_chunks,
           "target_entropy": config.resolved_target_entropy(env.action_size, env.config.learns_dt),
           "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
@@ -78,6 +93,15 @@ class Interrupts:
     signal.signal(signal.SIGINT, self._previous)
 
 
+def _first(x) -> int:
+  """A counter every seed shares (iteration, env steps), as an int."""
+  return int(np.asarray(x).reshape(-1)[0])
+
+
+def _mean(value):
+  return float(np.mean(value)) if isinstance(value, (np.ndarray, jax.Array)) else value
+
+
 def _fmt(value, spec: str) -> str:
   return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) \
       else format(value, spec)
@@ -95,25 +119,53 @@ class Runner:
       self.traces += 1  # runs only while tracing: counts compilations of train_chunk
       return train_chunk(state, num_iterations, first_iteration)
 
-    self.init = jax.jit(init)
-    self.chunk = jax.jit(counted_chunk)
+    n = setup.num_seeds
+    self.seeds = [self.config.seed + i for i in range(n)]
+    keys = [jax.random.PRNGKey(seed) for seed in self.seeds]
+    eval_keys = [jax.random.fold_in(key, 0xE7A1) for key in keys]
+    many = lambda f, in_axes=0: jax.vmap(f, in_axes=in_axes) if n > 1 else f
+    self.init_key = jnp.stack(keys) if n > 1 else keys[0]
+    self.eval_key = jnp.stack(eval_keys) if n > 1 else eval_keys[0]
+    self.init = jax.jit(many(init))
+    self.chunk = jax.jit(many(counted_chunk, (0, None, None)))
     self.evaluation = evaluation
-    self.eval_start, self.eval_finish = jax.jit(evaluation.start), jax.jit(evaluation.finish)
-    self.eval_advance, self.eval_done = jax.jit(evaluation.advance), jax.jit(evaluation.done)
-    self.eval_key = jax.random.fold_in(jax.random.PRNGKey(self.config.seed), 0xE7A1)
+    self.eval_start, self.eval_finish = jax.jit(many(evaluation.start)), jax.jit(many(evaluation.finish))
+    self.eval_advance = jax.jit(many(evaluation.advance, (0, 0, None)))
+    self.eval_done = jax.jit(lambda carry: jnp.all(many(evaluation.done)(carry)))
     seconds = setup.args.chunk_seconds
     self.chunk_pacer = Pacer(seconds, self.config.iterations_per_chunk)
     self.eval_pacer = Pacer(seconds, evaluation.limit, first=16)
     self.ckpt = checkpoint.Checkpointer(setup.run_dir / "checkpoints",
-                                        checkpoint.resolved_config(self.config, setup.env),
+                                        checkpoint.resolved_config(self.config, setup.env, n),
                                         keep=setup.args.keep_checkpoints)
     self.resume_step = self.ckpt.latest_step() if setup.resuming else None
     self.logger = RunLogger(setup.run_dir, resolved(setup), resume_step=self.resume_step)
     self.last_eval: dict[str, float] = {}
     self.last_record: dict[str, float] = {}
+    self.out_of_time = False
+
+  def log(self, kind: str, env_steps: int, metrics: dict) -> dict:
+    """Logs ``metrics`` (one record, or one per seed); returns the record (the mean over seeds)."""
+    if len(self.seeds) == 1:
+      return self.logger.log(kind, env_steps, metrics)
+    records = [self.logger.log(kind, env_steps, {"seed": seed, **{k: np.asarray(v)[i] for k, v in metrics.items()}})
+               for i, seed in enumerate(self.seeds)]
+    return {k: (float(np.mean([r[k] for r in records])) if all(isinstance(r[k], (int, float)) for r in records)
+                else float("nan")) if k not in ("kind", "env_steps", "time", "seed") else records[0][k]
+            for k in records[0]}
+
+  def _eval_key(self, env_steps: int) -> jax.Array:
+    fold = lambda key: jax.random.fold_in(key, env_steps)
+    return jax.vmap(fold)(self.eval_key) if len(self.seeds) > 1 else fold(self.eval_key)
+
+  def save_policy(self, state) -> None:
+    path = self.setup.run_dir / POLICY_FILE
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(flax.serialization.to_bytes(jax.device_get(deployed_policy(state))))
+    tmp.replace(path)
 
   def initial_state(self):
-    state = self.init(jax.random.PRNGKey(self.config.seed))
+    state = self.init(self.init_key)
     if self.setup.resuming:
       state, step = self.ckpt.restore_newest_readable(state)
       if step != self.resume_step:  # fell back past an unreadable newer checkpoint
@@ -136,29 +188,31 @@ class Runner:
   def run_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
     """One evaluation in paced segments (shown on the bar); abandoned if Ctrl-C comes."""
     start, limit = time.perf_counter(), self.evaluation.limit
-    policy, carry = deployed_policy(state), self.eval_start(jax.random.fold_in(self.eval_key, env_steps))
+    policy, carry = deployed_policy(state), self.eval_start(self._eval_key(env_steps))
     while True:
       n = self.eval_pacer.size(limit)
       segment = time.perf_counter()
       carry = self.eval_advance(policy, carry, jnp.int32(n))
       finished = bool(self.eval_done(carry))
       self.eval_pacer.observe(n, time.perf_counter() - segment)
-      bar.set_postfix_str(f"evaluating: {int(carry[0])}/{limit} decisions", refresh=True)
+      bar.set_postfix_str(f"evaluating: {int(np.max(carry[0]))}/{limit} decisions", refresh=True)
       if finished:
         break
       if interrupts.requested:
         self.logger.log("event", env_steps, {"event": "evaluation abandoned (interrupt)",
-                                             "eval_decisions_done": int(carry[0])})
+                                             "eval_decisions_done": int(np.max(carry[0]))})
         return
     metrics = jax.device_get(self.eval_finish(carry))
-    self.last_eval = self.logger.log("eval", env_steps, {
-        **metrics, "eval_wall_seconds": time.perf_counter() - start})
+    seconds = time.perf_counter() - start
+    self.last_eval = self.log("eval", env_steps, {
+        **metrics, "eval_wall_seconds": np.full(len(self.seeds), seconds) if len(self.seeds) > 1 else seconds})
+    self.save_policy(state)
     self._show(bar)
 
   def _show(self, bar, record: Optional[dict] = None) -> None:
     """The bar's postfix: the last evaluation and the last call's (or chunk's) training metrics."""
     if record is not None:
-      self.last_record = record
+      self.last_record = {k: _mean(v) for k, v in record.items()}
     record = self.last_record
     bar.set_postfix_str(
         f"eval_ret={_fmt(self.last_eval.get('eval_return'), '.1f')} "
@@ -179,8 +233,8 @@ class Runner:
     """Chunks of ``iterations_per_chunk`` iterations, each run in paced calls; one train record
     per chunk (and one for the part of a chunk a Ctrl-C cut short)."""
     cfg, setup = self.config, self.setup
-    iteration = int(state.iteration)
-    parts, seconds = [], 0.0
+    iteration = _first(state.iteration)
+    parts, seconds, loop_start = [], 0.0, time.perf_counter()
     while iteration < cfg.iterations and not interrupts.requested:
       n = self.chunk_pacer.size(self._boundary(iteration) - iteration)
       start = time.perf_counter()
@@ -198,19 +252,29 @@ class Runner:
       chunk_end = iteration % cfg.iterations_per_chunk == 0
       if not (chunk_end or interrupts.requested or iteration >= cfg.iterations):
         continue
-      steps = sum(k for k, _ in parts) * cfg.num_envs
-      record = self.logger.log("train", int(metrics["env_steps"]), {
-          **merge_chunk_metrics(parts), "chunk_calls": len(parts), "chunk_seconds": seconds,
-          "steps_per_second": steps / seconds})
+      steps = sum(k for k, _ in parts) * cfg.num_envs * len(self.seeds)
+      timing = {"chunk_calls": len(parts), "chunk_seconds": seconds, "steps_per_second": steps / seconds}
+      if len(self.seeds) == 1:
+        merged = merge_chunk_metrics(parts)
+      else:  # per seed, then stacked back
+        per_seed = [merge_chunk_metrics([(k, {name: np.asarray(v)[i] for name, v in m.items()}) for k, m in parts])
+                    for i in range(len(self.seeds))]
+        merged = {name: np.stack([np.asarray(m[name]) for m in per_seed]) for name in per_seed[0]}
+        timing = {k: np.full(len(self.seeds), v) for k, v in timing.items()}
+      record = self.log("train", _first(metrics["env_steps"]), {**merged, **timing})
       parts, seconds = [], 0.0
       self._show(bar, record)
       if not chunk_end:
         break
+      if setup.max_seconds is not None and time.perf_counter() - loop_start >= setup.max_seconds:
+        self.out_of_time = iteration < cfg.iterations
       chunk_index = iteration // cfg.iterations_per_chunk
       if setup.eval_every_chunks and chunk_index % setup.eval_every_chunks == 0:
         self.run_eval(state, record["env_steps"], interrupts, bar)
       if setup.args.checkpoint_every and chunk_index % setup.args.checkpoint_every == 0:
         self.ckpt.save(state)
+      if self.out_of_time:
+        break
     return state
 
   def close(self) -> None:
@@ -226,25 +290,28 @@ def run(setup: Setup) -> int:
   try:
     with Interrupts() as interrupts:
       state = runner.initial_state()
-      start_step = int(state.env_steps)
+      start_step = _first(state.env_steps)
       if setup.resuming:
         print(f"resuming from env step {start_step} (checkpoint {runner.resume_step})", flush=True)
       print(f"compiling (chunks of up to {cfg.iterations_per_chunk} iterations x {cfg.num_envs} envs"
             f"{', evaluation of ' + str(cfg.eval_envs) + ' episodes' if setup.eval_every_chunks else ''})",
             flush=True)
-      print(f"compiled in {runner.compile(state):.0f} s", flush=True)
+      compile_seconds = runner.compile(state)
+      runner.logger.log("event", start_step, {"event": "compiled", "compile_seconds": compile_seconds})
+      print(f"compiled in {compile_seconds:.0f} s", flush=True)
       with tqdm(total=total, initial=min(start_step, total), unit="step", unit_scale=True,
                 dynamic_ncols=True, disable=not setup.args.progress, smoothing=0.3) as bar:
         if setup.eval_every_chunks and not setup.resuming:
           runner.run_eval(state, start_step, interrupts, bar)  # the untrained policy: the curve's start
         state = runner.loop(state, interrupts, bar)
-        env_steps = int(state.env_steps)
+        env_steps = _first(state.env_steps)
         if setup.eval_every_chunks and not interrupts.requested \
             and runner.last_eval.get("env_steps") != env_steps:
           runner.run_eval(state, env_steps, interrupts, bar)
       saved = runner.ckpt.save(state, wait=True)
       runner.logger.log("event", env_steps, {
-          "event": "interrupted" if interrupts.requested else "finished",
+          "event": "interrupted" if interrupts.requested else
+                   "time budget reached" if runner.out_of_time else "finished",
           "checkpoint_step": saved, "train_chunk_traces": runner.traces})
   except BaseException as e:  # noqa: BLE001 - record why the run stopped, then re-raise
     try:
@@ -261,7 +328,8 @@ def run(setup: Setup) -> int:
   if runner.traces > 1:
     print(f"warning: train_chunk was traced {runner.traces} times (expected 1)", file=sys.stderr)
   ev = runner.last_eval
-  print(f"{'interrupted' if interrupts.requested else 'done'}: {env_steps} env steps, last "
+  seeds = f" (mean of {setup.num_seeds} seeds)" if setup.num_seeds > 1 else ""
+  print(f"{'interrupted' if interrupts.requested else 'done'}: {env_steps} env steps, last{seeds} "
         f"eval return {_fmt(ev.get('eval_return'), '.2f')}, decisions/episode "
         f"{_fmt(ev.get('eval_decisions'), '.1f')}, mean decision time "
         f"{_fmt(ev.get('eval_decision_dt'), '.4f')} s; checkpoint {saved} in {setup.run_dir}",

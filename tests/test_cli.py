@@ -206,7 +206,8 @@ def test_resume_continues_bit_for_bit_from_the_saved_step(runs, interrupted):
   records = _lines(run_dir)
   resume_at = next(i for i, r in enumerate(records) if r.get("event") == "resume")
   assert records[resume_at]["env_steps"] == saved
-  assert records[resume_at + 1]["kind"] == "train" and records[resume_at + 1]["env_steps"] == saved + CHUNK
+  assert records[resume_at + 1]["event"] == "compiled" and records[resume_at + 1]["compile_seconds"] > 0
+  assert records[resume_at + 2]["kind"] == "train" and records[resume_at + 2]["env_steps"] == saved + CHUNK
   assert records[-1]["event"] == "finished" and records[-1]["train_chunk_traces"] == 1
   # Interrupted + resumed = uninterrupted, in every logged number of every chunk.
   reference, resumed = read_metrics(runs["hopper"][1]), read_metrics(run_dir)

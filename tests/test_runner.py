@@ -1,0 +1,71 @@
+"""The host runner on the probe env: several seeds in one vmapped run, the wall-clock budget."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.serialization
+import jax
+import numpy as np
+import pytest
+
+from ctc_jax import TrainConfig
+from ctc_jax.evaluate import make_evaluation_steps
+from ctc_jax.logger import read_metrics
+from ctc_jax.runner import POLICY_FILE, Setup, run
+from ctc_jax.train import make_train
+from envs.probe import TrackingProbe
+from train import Args
+
+TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
+                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
+                   critic_hidden=(16, 16), eval_envs=4)
+
+
+def _setup(run_dir, config=TINY, num_seeds=1, max_seconds=None) -> Setup:
+  env = TrackingProbe("constrained")
+  init, train_chunk, _ = make_train(config, env)
+  return Setup(args=Args(train=config, progress=False, chunk_seconds=0.0), env=env, config=config,
+               run_dir=run_dir, resuming=False, steps_per_chunk=config.num_envs * config.iterations_per_chunk,
+               eval_every_chunks=1, make_fns=(init, train_chunk, make_evaluation_steps(config, env)),
+               num_seeds=num_seeds, max_seconds=max_seconds)
+
+
+_COMPARED = ("episode_return", "decision_dt", "lam", "alpha", "critic_loss", "eval_return", "eval_decision_dt")
+
+
+@pytest.fixture(scope="module")
+def two_seeds(tmp_path_factory):
+  base = tmp_path_factory.mktemp("runner")
+  assert run(_setup(base / "both", num_seeds=2)) == 0
+  assert run(_setup(base / "second", dataclasses.replace(TINY, seed=1))) == 0
+  return base
+
+
+def test_each_seed_of_a_vmapped_run_is_logged_and_matches_its_own_run(two_seeds):
+  both, second = read_metrics(two_seeds / "both"), read_metrics(two_seeds / "second")
+  for kind in ("train", "eval"):
+    assert sorted({r["seed"] for r in both[kind]}) == [0, 1]
+    assert len(both[kind]) == 2 * len(second[kind]) == 2 * (3 + (kind == "eval"))
+    mine = [r for r in both[kind] if r["seed"] == 1]
+    for a, b in zip(mine, second[kind]):
+      assert a["env_steps"] == b["env_steps"]
+      for name in _COMPARED:
+        if name in b and b[name] is not None:
+          assert a[name] == pytest.approx(b[name], rel=1e-3, abs=1e-5), (kind, a["env_steps"], name)
+  seed0 = [r["episode_return"] for r in both["train"] if r["seed"] == 0]
+  assert seed0 != [r["episode_return"] for r in both["train"] if r["seed"] == 1]  # different seeds
+  # the deployed policy of both seeds, stacked, is saved beside the metrics
+  raw = flax.serialization.msgpack_restore((two_seeds / "both" / POLICY_FILE).read_bytes())
+  leaves = jax.tree_util.tree_leaves(raw["actor_params"])
+  assert leaves and all(np.shape(x)[0] == 2 for x in leaves)
+
+
+def test_a_wall_budget_stops_after_the_chunk_that_crosses_it_evaluated_and_saved(tmp_path):
+  assert run(_setup(tmp_path, max_seconds=1e-6)) == 0
+  metrics = read_metrics(tmp_path, kinds=("train", "eval", "event"))
+  assert [r["env_steps"] for r in metrics["train"]] == [80]
+  assert [r["env_steps"] for r in metrics["eval"]] == [0, 80]  # untrained, then the last chunk
+  assert metrics["event"][-1]["event"] == "time budget reached"
+  assert metrics["event"][-1]["checkpoint_step"] == 80
+  assert (tmp_path / POLICY_FILE).exists()
