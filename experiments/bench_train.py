@@ -1,4 +1,4 @@
-"""Training throughput: our SAC trainer against Brax's SAC and against the env alone (issue 4, part 1).
+"""Training throughput: our SAC trainer against Brax's SAC and against the env alone.
 
 For each env (``--envs``) and number of parallel environments N (``--num-envs``), on one device:
 

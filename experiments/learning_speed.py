@@ -1,4 +1,4 @@
-"""Learning speed (issue 4, part 3): wall-clock time for each mode to reach a return threshold.
+"""Learning speed: wall-clock time for each mode to reach a return threshold.
 
 Reads the curves of ``train_modes.py`` (``results/curves_<env>_<tag>.csv``) and, per env, mode and
 seed, finds the first chunk whose return reaches the env's threshold, by two measures:

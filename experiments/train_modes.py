@@ -1,45 +1,46 @@
-"""Trains one env in several modes with several seeds at once (vmapped) and writes the raw curves.
+"""Trains one env in several modes, several seeds at once, and writes the raw curves of Figs. 2-5.
 
-The runs behind Figs. 2-5: every mode gets the same budget of total decisions. For each mode one
-``jax.jit(jax.vmap(train_chunk))`` advances all seeds together; between chunks the host evaluates
-(deterministic policy) and appends one CSV row per seed, so an interrupted run keeps its curves.
+Each mode is one ``train.py`` run (``ctc_jax.runner``: vmapped seeds, paced calls, evaluation,
+checkpoints, Ctrl-C, ``--max-minutes``) in ``<log-dir>/<env>-<tag>-<mode>``; every mode gets the
+same options, so the same budget of decisions. After each mode, its run directory is turned into
+the committed files under ``--out`` (default experiments/results/):
 
-    python experiments/train_modes.py --env hopper --seeds 3 --total-decisions 1000000
-    python experiments/train_modes.py --env hopper --seeds 2 --total-decisions 60000 --num-envs 16 \
-        --tag cpu_small        # the reduced CPU scale
-
-Writes, under ``--out`` (default experiments/results/):
-  curves_<env>_<tag>.csv             one row per (mode, seed, chunk)
+  curves_<env>_<tag>.csv             one row per (mode, seed, chunk): COLUMNS
   policy_<env>_<mode>_<tag>.msgpack  normaliser + actor of every seed at the last evaluation (Figs. 3, 5)
   run_<env>_<tag>.json               settings, machine, compile and wall times, chunks done per mode
-All three are rewritten as the run goes (CSV rows per chunk, the others at every evaluation), so a
-run that is killed keeps what it had. ``--max-minutes`` ends each mode's loop on a wall-clock budget.
+
+The run directories keep everything as it is logged, so a run that is killed loses nothing it had;
+``--collect-only`` rewrites the three files from them.
+
+    python experiments/train_modes.py --env hopper --num-seeds 3 --num-envs 256 --total-env-steps 1000000 \
+        --iterations-per-chunk 80 --updates-per-step 32 --eval-every 5 --tag gpu
+    python experiments/train_modes.py --env hopper --preset cpu --num-seeds 2 --tag cpu   # the CPU scale
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
-import functools
+import math
 import os
 import pathlib
 import platform
+import shutil
 import sys
-import time
+from typing import Literal
 
 import flax.serialization
 import jax
-import jax.numpy as jnp
 import numpy as np
+import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import envs  # noqa: E402
-from ctc_jax import TrainConfig, make_evaluate, make_train  # noqa: E402
-from ctc_jax.evaluate import deployed_policy  # noqa: E402
-from ctc_jax.config import DUAL_ESTIMATORS, DUAL_UPDATES, EVAL_TIME_ACTIONS  # noqa: E402
-from envs.config import TIME_MAPS  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+import train  # noqa: E402
+from ctc_jax.logger import CONFIG_FILE, read_metrics, write_json  # noqa: E402
+from ctc_jax.runner import POLICY_FILE, run  # noqa: E402
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+Mode = Literal["mdp", "ctc", "constrained"]
 
 COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "wall_seconds",
            "episode_return", "episode_decisions", "episode_seconds", "episode_decision_dt", "lam",
@@ -47,162 +48,128 @@ COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "w
            "eval_decision_dt", "decision_dt", "policy_penalty", "pooled_decision_dt", "dual_penalty",
            "episode_pooled_decision_dt", "eval_pooled_decision_dt", "eval_rule_decision_dt_expected",
            "eval_rule_decision_dt_tanh_mean", "deterministic_decision_dt", "deterministic_episode_return",
-           "deterministic_episode_decision_dt")
+           "deterministic_episode_decision_dt", "eval_guard_share")
 """``decision_dt``: mean decision time of the decisions collected in the chunk (on-policy,
 decision-weighted); ``pooled_decision_dt``: the dual window's mean (what ``collected`` feeds the
 dual); ``dual_penalty``: the mean n·δ/Δ − 1 the dual saw; ``policy_penalty``: the same for δ sampled
 on replay states (Eq. 14's estimate); ``episode_*``: means over the episodes that finished in the
 chunk (``episode_decision_dt`` is Eq. 7's per-episode ratio, ``episode_pooled_decision_dt`` their
-Σ seconds / Σ decisions); ``eval_rule_decision_dt_*``: the decision time each deterministic time
-rule picks on the states the evaluation visited."""
+Σ seconds / Σ decisions); ``eval_*``: the deployed policy's evaluation after the chunk (empty where
+none ran); ``eval_rule_decision_dt_*``: the decision time each deterministic time rule picks on the
+states the evaluation visited; ``eval_guard_share``: the share of deployed decisions the budget
+guard lengthened; ``wall_seconds``: the training loop's time up to the chunk's end."""
 
 
-def parse(argv=None):
-  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--env", default="hopper", choices=list(envs.TASKS))
-  p.add_argument("--modes", nargs="+", default=list(envs.MODES), choices=list(envs.MODES))
-  p.add_argument("--seeds", type=int, default=3)
-  p.add_argument("--total-decisions", type=int, default=1_000_000, help="per mode and seed")
-  p.add_argument("--num-envs", type=int, default=256)
-  p.add_argument("--iterations-per-chunk", type=int, default=None,
-                 help="default: about 50 chunks over the budget")
-  p.add_argument("--updates-per-step", type=int, default=None,
-                 help="gradient steps per iteration (default: num_envs/8, update-to-data 1/8)")
-  p.add_argument("--batch-size", type=int, default=256)
-  p.add_argument("--learning-starts", type=int, default=10_000)
-  p.add_argument("--eval-every", type=int, default=5, help="chunks between evaluations")
-  p.add_argument("--eval-envs", type=int, default=16)
-  p.add_argument("--physics", default="exact")
-  p.add_argument("--dual-estimator", default=TrainConfig.dual_estimator, choices=DUAL_ESTIMATORS,
-                 help="what the dual (constrained mode) measures; see TrainConfig")
-  p.add_argument("--dual-update", default=TrainConfig.dual_update, choices=DUAL_UPDATES)
-  p.add_argument("--dual-lr", type=float, default=TrainConfig.dual_lr)
-  p.add_argument("--dual-window", type=int, default=TrainConfig.dual_window)
-  p.add_argument("--dual-kp", type=float, default=TrainConfig.dual_kp)
-  p.add_argument("--dual-kd", type=float, default=TrainConfig.dual_kd)
-  p.add_argument("--dual-margin", type=float, default=TrainConfig.dual_margin,
-                 help="the dual holds the mean decision time at (1 + margin)·Δ")
-  p.add_argument("--init-lambda", type=float, default=TrainConfig.init_lambda)
-  p.add_argument("--deterministic-envs", type=int, default=TrainConfig.deterministic_envs,
-                 help="envs acting with the deployed policy (their decisions also feed the dual)")
-  p.add_argument("--time-map", default=envs.EnvConfig.time_map, choices=TIME_MAPS)
-  p.add_argument("--entropy-per-time", action=argparse.BooleanOptionalAction,
-                 default=TrainConfig.entropy_per_time)
-  p.add_argument("--eval-time-action", default=TrainConfig.eval_time_action, choices=EVAL_TIME_ACTIONS)
-  p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
-  p.add_argument("--max-minutes", type=float, default=None,
-                 help="wall-clock budget per mode's training loop (compiles excluded): stop after the chunk "
-                      "that crosses it, evaluate, save, go on to the next mode")
-  p.add_argument("--tag", default="gpu")
-  p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
-  args = p.parse_args(argv)
-  if args.seeds < 1:
-    p.error("--seeds must be >= 1")
-  if args.max_minutes is not None and not args.max_minutes > 0:
-    p.error("--max-minutes must be > 0")
+@dataclasses.dataclass(frozen=True)
+class Args:
+  run: tyro.conf.OmitArgPrefixes[train.Args] = dataclasses.field(default_factory=train.Args)
+  """Everything train.py takes (its --mode, --run-name and --resume are set here per mode)."""
+  modes: tuple[Mode, ...] = ("mdp", "ctc", "constrained")
+  tag: str = "gpu"
+  """Names the committed files and the run directories."""
+  out: pathlib.Path = RESULTS
+  collect_only: bool = False
+  """Train nothing: rewrite the committed files from the run directories already there."""
+
+
+def parse(argv=None) -> Args:
+  """tyro over ``Args``; ``--preset NAME`` gives train.py's named defaults."""
+  argv = sys.argv[1:] if argv is None else list(argv)
+  preset = train._option(argv, "--preset")
+  default = Args(run=train._preset_args(preset)) if preset is not None else None
+  args = tyro.cli(Args, args=argv, default=default, description=__doc__)
+  if args.run.resume is not None or args.run.run_name is not None:
+    raise ValueError("train_modes.py names each mode's run itself: drop --resume / --run-name")
   return args
 
 
-def train_config(args) -> TrainConfig:
-  iterations = max(1, args.total_decisions // args.num_envs)
-  per_chunk = args.iterations_per_chunk or max(1, iterations // 50)
-  updates = args.updates_per_step or max(1, args.num_envs // 8)
-  return TrainConfig(
-      num_envs=args.num_envs, total_env_steps=args.total_decisions, iterations_per_chunk=per_chunk,
-      batch_size=args.batch_size, updates_per_step=updates,
-      buffer_size=min(1_000_000, max(args.total_decisions, args.num_envs)),
-      learning_starts=args.learning_starts, actor_hidden=tuple(args.hidden),
-      critic_hidden=tuple(args.hidden), eval_envs=args.eval_envs,
-      dual_estimator=args.dual_estimator, dual_update=args.dual_update, dual_lr=args.dual_lr,
-      dual_window=args.dual_window, dual_kp=args.dual_kp, dual_kd=args.dual_kd, init_lambda=args.init_lambda,
-      dual_margin=args.dual_margin,
-      deterministic_envs=args.deterministic_envs,
-      entropy_per_time=args.entropy_per_time,
-      eval_time_action=args.eval_time_action).validate(jax.device_count())
+def run_dir(args: Args, mode: str) -> pathlib.Path:
+  return pathlib.Path(args.run.log_dir) / f"{args.run.env}-{args.tag}-{mode}"
 
 
-def save_policy(args, mode: str, state) -> None:
-  """Normaliser + actor of every seed; rewritten at every evaluation so a cut run keeps one."""
-  policy = deployed_policy(state)
-  path = os.path.join(args.out, f"policy_{args.env}_{mode}_{args.tag}.msgpack")
-  with open(path + ".tmp", "wb") as f:
-    f.write(flax.serialization.to_bytes(jax.device_get(policy)))
-  os.replace(path + ".tmp", path)
+def curve_rows(mode: str, records: dict, steps_per_chunk: int, first_seed: int) -> list[dict]:
+  """One CSV row per (seed, chunk) of a run's records, with the evaluation after the chunk."""
+  evals = {(r["env_steps"], r.get("seed", first_seed)): r for r in records["eval"]}
+  rows, wall = [], {}
+  for r in records["train"]:
+    seed = r.get("seed", first_seed)
+    wall[seed] = wall.get(seed, 0.0) + (r.get("chunk_seconds") or 0.0)
+    row = {**{k: v for k, v in r.items() if k in COLUMNS},
+           **{k: v for k, v in evals.get((r["env_steps"], seed), {}).items() if k in COLUMNS}}
+    rows.append({**row, "mode": mode, "seed": seed - first_seed,
+                 "chunk": math.ceil(r["env_steps"] / steps_per_chunk) - 1, "wall_seconds": round(wall[seed], 3)})
+  return sorted(rows, key=lambda row: (row["seed"], row["chunk"]))
 
 
-def run_mode(args, mode: str, config: TrainConfig, writer, csv_file, progress) -> dict:
-  """Trains all seeds of one mode; ``progress(record)`` is called after every evaluation."""
-  env = envs.make(args.env, mode=mode, physics=args.physics, time_map=args.time_map)
-  init, train_chunk, _ = make_train(config, env)
-  keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
-
-  start = time.perf_counter()
-  state = jax.jit(jax.vmap(init))(keys)
-  # the iteration count is passed unbatched, so no gradient step is computed during prefill
-  ipc = jnp.int32(config.iterations_per_chunk)
-  chunk_compiled = jax.jit(jax.vmap(train_chunk, in_axes=(0, None, None))).lower(
-      state, ipc, jnp.int32(0)).compile()
-  eval_keys = lambda c: jax.random.split(jax.random.PRNGKey(10_000 + c), args.seeds)
-  evaluate = jax.jit(jax.vmap(make_evaluate(config, env))).lower(state, eval_keys(0)).compile()
-  compile_seconds = time.perf_counter() - start
-  print(f"[{args.env}/{mode}] compiled (train chunk + evaluation) in {compile_seconds:.0f} s; "
-        f"{config.num_chunks} chunks of {config.iterations_per_chunk} iterations x {config.num_envs} envs "
-        f"x {args.seeds} seeds", flush=True)
-
-  record = {"compile_seconds": compile_seconds, "train_seconds": 0.0, "chunks_done": 0,
-            "chunks_planned": config.num_chunks, "stopped_early": False}
-  budget = None if args.max_minutes is None else 60.0 * args.max_minutes
-  start = time.perf_counter()
-  for c in range(config.num_chunks):
-    state, metrics = chunk_compiled(state, ipc, jnp.int32(c * config.iterations_per_chunk))
-    out_of_time = budget is not None and time.perf_counter() - start >= budget
-    last = c + 1 == config.num_chunks or out_of_time
-    evals = {}
-    if (c + 1) % args.eval_every == 0 or last:
-      evals = evaluate(state, eval_keys(c))
-    metrics = jax.device_get({**metrics, **evals})
-    wall = time.perf_counter() - start
-    for s in range(args.seeds):
-      row = {k: float(np.asarray(v)[s]) for k, v in metrics.items() if k in COLUMNS}
-      writer.writerow({"mode": mode, "seed": s, "chunk": c, "wall_seconds": round(wall, 3), **row})
-    csv_file.flush()
-    m = lambda k: float(np.nanmean(np.asarray(metrics[k]))) if k in metrics else float("nan")
-    print(f"[{args.env}/{mode}] chunk {c + 1}/{config.num_chunks} steps {int(m('env_steps')):,} "
-          f"ret {m('episode_return'):8.1f} eval {m('eval_return'):8.1f} dt {m('decision_dt'):.4f} "
-          f"eval_dt {m('eval_decision_dt'):.4f} lam {m('lam'):.3f} ({wall:.0f} s)", flush=True)
-    record.update(train_seconds=wall, chunks_done=c + 1, stopped_early=out_of_time and c + 1 < config.num_chunks)
-    if evals:
-      save_policy(args, mode, state)
-      progress(record)
-    if out_of_time:
-      print(f"[{args.env}/{mode}] stopped: --max-minutes {args.max_minutes} reached after chunk {c + 1}",
-            flush=True)
-      break
-  return record
+def mode_record(directory: pathlib.Path, config) -> dict:
+  """Compile and loop seconds, chunks done and planned, and whether the run stopped early."""
+  records = read_metrics(directory, kinds=("train", "event"))
+  train_rows = [r for r in records["train"] if r.get("seed", config.seed) == config.seed]
+  events = records["event"]
+  compiled = [e["compile_seconds"] for e in events if e.get("event") == "compiled"]
+  last = next((e["event"] for e in reversed(events) if e.get("event") in
+               ("finished", "interrupted", "time budget reached", "error")), "running")
+  return {"compile_seconds": compiled[-1] if compiled else None,
+          "train_seconds": sum(r.get("chunk_seconds") or 0.0 for r in train_rows),
+          "chunks_done": len(train_rows), "chunks_planned": config.num_chunks,
+          "stopped_early": last != "finished", "ended": last, "run_dir": str(directory)}
 
 
-def main(argv=None):
-  args = parse(argv)
-  config = train_config(args)
-  for mode in args.modes:  # refuse bad settings before anything compiles
-    envs.make_config(args.env, mode=mode, physics=args.physics, time_map=args.time_map)
-  os.makedirs(args.out, exist_ok=True)
+def collect(args: Args) -> None:
+  """The committed files from the run directories of the modes that have one."""
+  args.out.mkdir(parents=True, exist_ok=True)
+  cfg = args.run.train
   device = jax.devices()[0]
-  info = {"env": args.env, "device": f"{device.platform}:{device.device_kind}", "jax": jax.__version__,
-          "host": f"{platform.machine()}, {os.cpu_count()} CPUs",
-          "args": vars(args), "train_config": dataclasses.asdict(config), "modes": {}}
-  curves = os.path.join(args.out, f"curves_{args.env}_{args.tag}.csv")
-  with open(curves, "w", newline="") as f:
+  flat = {**{k: v for k, v in dataclasses.asdict(args.run).items() if k != "train"},
+          **dataclasses.asdict(args.run.train), "seeds": args.run.num_seeds, "modes": list(args.modes),
+          "tag": args.tag}
+  info = {"env": args.run.env, "device": f"{device.platform}:{device.device_kind}", "jax": jax.__version__,
+          "host": f"{platform.machine()}, {os.cpu_count()} CPUs", "args": flat,
+          "train_config": dataclasses.asdict(cfg), "modes": {}}
+  rows = []
+  for mode in args.modes:
+    directory = run_dir(args, mode)
+    if not (directory / CONFIG_FILE).exists():
+      continue
+    rows += curve_rows(mode, read_metrics(directory), cfg.num_envs * cfg.iterations_per_chunk, cfg.seed)
+    info["modes"][mode] = mode_record(directory, cfg)
+    if (directory / POLICY_FILE).exists():
+      policy = flax.serialization.msgpack_restore((directory / POLICY_FILE).read_bytes())
+      if args.run.num_seeds == 1:  # the committed policies always have a seed axis
+        policy = jax.tree.map(lambda x: np.asarray(x)[None], policy)
+      target = args.out / f"policy_{args.run.env}_{mode}_{args.tag}.msgpack"
+      target.with_name(target.name + ".tmp").write_bytes(flax.serialization.msgpack_serialize(policy))
+      shutil.move(target.with_name(target.name + ".tmp"), target)
+  curves = args.out / f"curves_{args.run.env}_{args.tag}.csv"
+  with open(curves.with_name(curves.name + ".tmp"), "w", newline="") as f:
     writer = csv.DictWriter(f, COLUMNS)
     writer.writeheader()
-    def progress(mode, record):  # run_mode calls it after every evaluation, the last chunk's included
-      info["modes"][mode] = dict(record)
-      write_json(pathlib.Path(args.out) / f"run_{args.env}_{args.tag}.json", info)
+    writer.writerows(rows)
+  curves.with_name(curves.name + ".tmp").replace(curves)
+  write_json(args.out / f"run_{args.run.env}_{args.tag}.json", info)
+  print(f"wrote {curves}", flush=True)
 
-    for mode in args.modes:
-      run_mode(args, mode, config, writer, f, functools.partial(progress, mode))
-  print(f"wrote {curves}")
+
+def main(argv=None) -> int:
+  try:
+    args = parse(argv)
+    setups = {} if args.collect_only else {
+        mode: train.prepare(dataclasses.replace(args.run, mode=mode, run_name=run_dir(args, mode).name))
+        for mode in args.modes}  # every mode's options are checked before anything compiles
+  except ValueError as e:
+    print(f"train_modes.py: error: {e}", file=sys.stderr)
+    return 2
+  code = 0
+  for mode, setup in setups.items():
+    print(f"[{args.run.env}/{mode}] run dir: {setup.run_dir}", flush=True)
+    code = run(setup)
+    collect(args)
+    if code != 0:  # Ctrl-C: the modes after this one do not start
+      return code
+  if args.collect_only:
+    collect(args)
+  return code
 
 
 if __name__ == "__main__":
-  main()
+  sys.exit(main())

@@ -55,33 +55,48 @@ def test_learning_speed_refuses_bad_input(tmp_path):
     learning_speed.main(["--tag", "t", "--threshold", "hopper:1000", "--results", str(tmp_path)])
 
 
-def test_train_modes_rejects_bad_budget():
-  with pytest.raises(SystemExit):
-    train_modes.parse(["--max-minutes", "0"])
-  with pytest.raises(SystemExit):
-    train_modes.parse(["--seeds", "0"])
+def test_train_modes_refuses_bad_input_before_compiling(tmp_path, capsys):
+  assert train_modes.main(["--max-minutes", "0", "--log-dir", str(tmp_path)]) == 2
+  assert "max_minutes must be" in capsys.readouterr().err
+  assert train_modes.main(["--num-seeds", "0", "--log-dir", str(tmp_path)]) == 2
+  assert train_modes.main(["--resume", str(tmp_path)]) == 2
+  (tmp_path / "hopper-t-ctc").mkdir()
+  (tmp_path / "hopper-t-ctc" / "metrics.jsonl").write_text("")
+  assert train_modes.main(["--tag", "t", "--log-dir", str(tmp_path)]) == 2  # the ctc run exists
+  assert "already exists" in capsys.readouterr().err
 
 
 def test_train_modes_cut_short_keeps_everything(tmp_path):
   """A wall budget smaller than one chunk stops each mode after its first chunk: that chunk is
-  evaluated, its rows, the policy of every seed and the run record (stopped_early) are on disk."""
+  evaluated, its rows, the policy of every seed and the run record (stopped_early) are on disk,
+  and --collect-only rewrites them from the run directories."""
   seeds, chunks = 2, 4
-  train_modes.main(["--env", "hopper", "--modes", "mdp", "--seeds", str(seeds), "--num-envs", "2",
-                    "--total-decisions", str(2 * 10 * chunks), "--iterations-per-chunk", "10",
-                    "--updates-per-step", "1", "--batch-size", "8", "--learning-starts", "8",
-                    "--eval-every", "100", "--eval-envs", "1", "--hidden", "8", "--max-minutes", "1e-6",
-                    "--tag", "tiny", "--out", str(tmp_path)])
+  argv = ["--env", "hopper", "--modes", "mdp", "--num-seeds", str(seeds), "--num-envs", "2",
+          "--total-env-steps", str(2 * 10 * chunks), "--iterations-per-chunk", "10",
+          "--updates-per-step", "1", "--batch-size", "8", "--learning-starts", "8", "--buffer-size", "80",
+          "--eval-every", "100", "--eval-envs", "1", "--actor-hidden", "8", "--critic-hidden", "8",
+          "--max-minutes", "1e-6", "--no-progress", "--chunk-seconds", "0",
+          "--tag", "tiny", "--out", str(tmp_path), "--log-dir", str(tmp_path / "runs")]
+  assert train_modes.main(argv) == 0
   rows = list(csv.DictReader(open(tmp_path / "curves_hopper_tiny.csv")))
   assert [(r["seed"], r["chunk"]) for r in rows] == [("0", "0"), ("1", "0")]
   assert all(r["eval_return"] and math.isfinite(float(r["eval_return"])) for r in rows)
   assert all(float(r["env_steps"]) == 20 and float(r["blowups"]) == 0 for r in rows)
+  assert rows[0]["episode_return"] != rows[1]["episode_return"] or rows[0]["lam"] != rows[1]["lam"] \
+      or rows[0]["eval_return"] != rows[1]["eval_return"]  # two seeds, not one twice
   info = json.loads((tmp_path / "run_hopper_tiny.json").read_text())
   record = info["modes"]["mdp"]
   assert record["stopped_early"] and record["chunks_done"] == 1 and record["chunks_planned"] == chunks
+  assert record["ended"] == "time budget reached"
   assert record["compile_seconds"] > 0 and info["device"].startswith("cpu")
+  assert info["args"]["seeds"] == seeds and info["train_config"]["num_envs"] == 2
   raw = flax.serialization.msgpack_restore((tmp_path / "policy_hopper_mdp_tiny.msgpack").read_bytes())
   leaves = [np.asarray(x) for x in __import__("jax").tree_util.tree_leaves(raw["actor_params"])]
   assert leaves and all(x.shape[0] == seeds and np.isfinite(x).all() for x in leaves)
+  before = (tmp_path / "curves_hopper_tiny.csv").read_text()
+  (tmp_path / "curves_hopper_tiny.csv").unlink()
+  assert train_modes.main(argv + ["--collect-only"]) == 0
+  assert (tmp_path / "curves_hopper_tiny.csv").read_text() == before
 
 
 def test_figure_scale_line_names_machine_and_scale(tmp_path, monkeypatch):
