@@ -87,6 +87,16 @@ class RunLogger:
       self._tb.flush()
     return record
 
+  def log_seeds(self, kind: str, env_steps: int, metrics: Mapping[str, Any], seeds: list[int]) -> dict[str, Any]:
+    """One record per seed (``metrics`` with a leading seed axis), each with its ``seed``; returns
+    their mean over the seeds with a number (other entries: the first seed's)."""
+    records = [self.log(kind, env_steps, {"seed": seed, **{k: np.asarray(v)[i] for k, v in metrics.items()}})
+               for i, seed in enumerate(seeds)]
+    def mean(k):
+      values = [r[k] for r in records if isinstance(r[k], (int, float)) and not isinstance(r[k], bool)]
+      return float(np.mean(values)) if values and k not in ("env_steps", "time", "seed") else records[0][k]
+    return {k: mean(k) for k in records[0]}
+
   def close(self) -> None:
     if not self._file.closed:
       self._file.close()

@@ -9,6 +9,22 @@ result of the run does not depend on where the calls end.
 
 from __future__ import annotations
 
+import signal
+import sys
+import time
+from typing import Any, Callable, Optional
+
+import jax
+import numpy as np
+
+
+def timed(fn: Callable, *args) -> tuple[Any, float]:
+  """``fn(*args)`` run to completion (its outputs ready on the device) and the wall seconds it
+  took: the one timer of the host loop and the benchmarks."""
+  start = time.perf_counter()
+  out = jax.block_until_ready(fn(*args))
+  return out, time.perf_counter() - start
+
 
 class Pacer:
   """Sizes each call from the measured time per unit of the calls before it.
@@ -45,20 +61,46 @@ class Pacer:
       self.current = self.first
 
 
+class Interrupts:
+  """First SIGINT: finish the compiled call in flight, then stop (checkpoint, exit 130). Second: abort."""
+
+  def __init__(self):
+    self.requested = False
+
+  def _handle(self, signum, frame):
+    if self.requested:
+      raise KeyboardInterrupt
+    self.requested = True
+    print("\ninterrupt: stopping after the call in flight (about --chunk-seconds; Ctrl-C again to abort)",
+          file=sys.stderr, flush=True)
+
+  def __enter__(self) -> "Interrupts":
+    self._previous = signal.signal(signal.SIGINT, self._handle)
+    return self
+
+  def __exit__(self, *exc) -> None:
+    signal.signal(signal.SIGINT, self._previous)
+
+
 # Chunk metrics that are the train state's value at the call's end (the last call's is the chunk's).
 STATE_METRICS = ("episode_decision_dt_ema", "alpha", "lam", "blowups", "env_steps", "grad_steps",
                  "sim_seconds")
 _EPISODE_GROUPS = ("", "deterministic_")
 
 
-def merge_chunk_metrics(parts: list[tuple[int, dict]]) -> dict:
+def merge_chunk_metrics(parts: list[tuple[int, dict]], num_seeds: Optional[int] = None) -> dict:
   """One chunk's metrics from the metrics of the calls it ran in, ``[(iterations, metrics)]``.
+  With ``num_seeds`` > 1 every metric has a leading seed axis, and each seed is merged on its own.
 
   Per-iteration means are weighted by iterations; per-episode means by the episodes that finished
   in each call (a call with none, whose value is NaN, has weight 0); the pooled episode decision
   time by the decisions of those episodes; episode counts add up; state values are the last call's.
   Equal, up to float rounding, to the metrics of the chunk run in one call.
   """
+  if num_seeds is not None and num_seeds > 1:
+    per_seed = [merge_chunk_metrics([(k, {name: np.asarray(v)[i] for name, v in m.items()}) for k, m in parts])
+                for i in range(num_seeds)]
+    return {name: np.stack([np.asarray(m[name]) for m in per_seed]) for name in per_seed[0]}
   if len(parts) == 1:
     return dict(parts[0][1])
   names = parts[-1][1].keys()

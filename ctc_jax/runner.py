@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
-import signal
 import sys
 import time
 from typing import Any, Optional
@@ -26,7 +25,7 @@ from ctc_jax import checkpoint
 from ctc_jax.config import TrainConfig
 from ctc_jax.evaluate import deployed_policy
 from ctc_jax.logger import RunLogger
-from ctc_jax.pacing import Pacer, merge_chunk_metrics
+from ctc_jax.pacing import Interrupts, Pacer, merge_chunk_metrics, timed
 from ctc_jax.plot import plot_run
 
 
@@ -70,27 +69,6 @@ def resolved(setup: Setup) -> dict[str, Any]:
       },
   }
 
-
-
-class Interrupts:
-  """First SIGINT: finish the compiled call in flight, then stop (checkpoint, exit 130). Second: abort."""
-
-  def __init__(self):
-    self.requested = False
-
-  def _handle(self, signum, frame):
-    if self.requested:
-      raise KeyboardInterrupt
-    self.requested = True
-    print("\ninterrupt: stopping after the call in flight (about --chunk-seconds; Ctrl-C again to abort)",
-          file=sys.stderr, flush=True)
-
-  def __enter__(self) -> "Interrupts":
-    self._previous = signal.signal(signal.SIGINT, self._handle)
-    return self
-
-  def __exit__(self, *exc) -> None:
-    signal.signal(signal.SIGINT, self._previous)
 
 
 def _first(x) -> int:
@@ -148,11 +126,7 @@ class Runner:
     """Logs ``metrics`` (one record, or one per seed); returns the record (the mean over seeds)."""
     if len(self.seeds) == 1:
       return self.logger.log(kind, env_steps, metrics)
-    records = [self.logger.log(kind, env_steps, {"seed": seed, **{k: np.asarray(v)[i] for k, v in metrics.items()}})
-               for i, seed in enumerate(self.seeds)]
-    return {k: (float(np.mean([r[k] for r in records])) if all(isinstance(r[k], (int, float)) for r in records)
-                else float("nan")) if k not in ("kind", "env_steps", "time", "seed") else records[0][k]
-            for k in records[0]}
+    return self.logger.log_seeds(kind, env_steps, metrics, self.seeds)
 
   def _eval_key(self, env_steps: int) -> jax.Array:
     fold = lambda key: jax.random.fold_in(key, env_steps)
@@ -191,10 +165,9 @@ class Runner:
     policy, carry = deployed_policy(state), self.eval_start(self._eval_key(env_steps))
     while True:
       n = self.eval_pacer.size(limit)
-      segment = time.perf_counter()
-      carry = self.eval_advance(policy, carry, jnp.int32(n))
+      carry, segment_seconds = timed(self.eval_advance, policy, carry, jnp.int32(n))
       finished = bool(self.eval_done(carry))
-      self.eval_pacer.observe(n, time.perf_counter() - segment)
+      self.eval_pacer.observe(n, segment_seconds)
       bar.set_postfix_str(f"evaluating: {int(np.max(carry[0]))}/{limit} decisions", refresh=True)
       if finished:
         break
@@ -237,10 +210,8 @@ class Runner:
     parts, seconds, loop_start = [], 0.0, time.perf_counter()
     while iteration < cfg.iterations and not interrupts.requested:
       n = self.chunk_pacer.size(self._boundary(iteration) - iteration)
-      start = time.perf_counter()
-      state, metrics = self.chunk(state, jnp.int32(n), jnp.int32(iteration))
+      (state, metrics), elapsed = timed(self.chunk, state, jnp.int32(n), jnp.int32(iteration))
       metrics = jax.device_get(metrics)
-      elapsed = time.perf_counter() - start
       self.chunk_pacer.observe(n, elapsed)
       if iteration < cfg.prefill_iterations <= iteration + n:
         self.chunk_pacer.restart()
@@ -254,12 +225,8 @@ class Runner:
         continue
       steps = sum(k for k, _ in parts) * cfg.num_envs * len(self.seeds)
       timing = {"chunk_calls": len(parts), "chunk_seconds": seconds, "steps_per_second": steps / seconds}
-      if len(self.seeds) == 1:
-        merged = merge_chunk_metrics(parts)
-      else:  # per seed, then stacked back
-        per_seed = [merge_chunk_metrics([(k, {name: np.asarray(v)[i] for name, v in m.items()}) for k, m in parts])
-                    for i in range(len(self.seeds))]
-        merged = {name: np.stack([np.asarray(m[name]) for m in per_seed]) for name in per_seed[0]}
+      merged = merge_chunk_metrics(parts, num_seeds=len(self.seeds))
+      if len(self.seeds) > 1:
         timing = {k: np.full(len(self.seeds), v) for k, v in timing.items()}
       record = self.log("train", _first(metrics["env_steps"]), {**merged, **timing})
       parts, seconds = [], 0.0

@@ -34,6 +34,7 @@ from mujoco import mjx
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs import physics  # noqa: E402
+from ctc_jax.pacing import timed  # noqa: E402
 
 VARIANTS = ("fixed", "per_element", "ceiling")
 
@@ -102,14 +103,10 @@ def time_case(case: Case, min_seconds: float) -> Case:
   key = jax.random.PRNGKey(0)
   state = case.init(jax.random.split(key, case.batch))
   state = jax.block_until_ready(case.run(state, key))  # warm-up (first execution)
-  calls, start = 0, time.perf_counter()
-  while True:
-    key = jax.random.fold_in(key, calls)
-    state = jax.block_until_ready(case.run(state, key))
-    calls += 1
-    elapsed = time.perf_counter() - start
-    if elapsed >= min_seconds and calls >= 2:
-      break
+  calls, elapsed = 0, 0.0
+  while not (elapsed >= min_seconds and calls >= 2):
+    state, seconds = timed(case.run, state, jax.random.fold_in(key, calls))
+    calls, elapsed = calls + 1, elapsed + seconds
   case.seconds_per_call = elapsed / calls
   blowups = getattr(state, "blowups", None)
   if blowups is not None and int(jnp.sum(blowups)):

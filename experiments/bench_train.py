@@ -68,6 +68,7 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
 import envs  # noqa: E402
 from ctc_jax import TrainConfig, make_train  # noqa: E402
+from ctc_jax.pacing import timed  # noqa: E402
 import brax_adapter  # noqa: E402
 
 LEARNING_STARTS_NEVER = 2**30  # learning_starts of the compiled chunk; see the module docstring
@@ -150,12 +151,11 @@ def _time_calls(call, state, s: Settings, counters=lambda state: ()):
   """
   state = _block(call(state))
   before = counters(state)
-  per_call, start = [], time.perf_counter()
+  per_call = []
   while True:
-    t = time.perf_counter()
-    state = _block(call(state))
-    per_call.append(time.perf_counter() - t)
-    elapsed = time.perf_counter() - start
+    state, seconds = timed(call, state)
+    per_call.append(seconds)
+    elapsed = sum(per_call)
     if (elapsed >= s.min_seconds and len(per_call) >= 2) or len(per_call) >= s.max_calls:
       return state, elapsed, per_call, before, counters(state)
 
