@@ -1,8 +1,9 @@
 """The task contract every MJX port implements, and the MJCF loading they share.
 
 A task is Gymnasium's physics, observation, reward terms, healthy rule and reset noise, written as
-pure functions of ``mjx.Data``. It knows nothing about the time action, episodes or resets: those
-live in ``envs.ctc.CTCEnv``, the only place the per-element timestep is handled.
+pure functions of ``mjx.Data``. It knows nothing about the time action, episodes or resets:
+``envs.ctc.MjxDynamics`` runs its decision at a given δ, and the layers of ``envs/episode.py`` add
+the time action, blow-up guard, episode totals, time limit and auto-reset.
 """
 
 from __future__ import annotations

@@ -14,28 +14,20 @@ import jax
 import jax.numpy as jnp
 
 from envs.config import EnvConfig
-from envs.state import EnvState, EpisodeStats
+from envs.episode import Core, Layer, episode_layers
 
 PROBE_CONFIG = dict(sim_dt_ori=0.025, sim_dt_min=0.005, sim_dt_max=0.05, frame_skip=4,
                     episode_seconds=4.0, target_decision_dt=0.1)
 
 
-class TrackingProbe:
-  """A cheap stand-in for an MJX task (same EnvState contract), for testing the learner."""
+class ProbeDynamics:
+  """The point and its target: the probe's ``Dynamics`` (no episode logic)."""
   omega = 2 * jnp.pi * 3.0
   v_max = 25.0
+  name, ctrl_size, observation_size, dtype = "probe", 1, 4, jnp.float32
 
-  def __init__(self, mode: str = "constrained", **overrides):
-    self.config = EnvConfig(mode=mode, **{**PROBE_CONFIG, **overrides}).validate()
-    self.name = "probe"
-
-  @property
-  def action_size(self) -> int:
-    return 1 + int(self.config.learns_dt)
-
-  @property
-  def observation_size(self) -> int:
-    return 4
+  def __init__(self, config: EnvConfig):
+    self.config = config
 
   def _target(self, t, phase):
     return jnp.sin(self.omega * t + phase)
@@ -44,48 +36,30 @@ class TrackingProbe:
     angle = self.omega * t + phase
     return jnp.stack([x - jnp.sin(angle), jnp.cos(angle), jnp.sin(angle), x]).astype(jnp.float32)
 
-  def _fresh(self, key):
+  def initial(self, key: jax.Array) -> Core:
     key_x, key_phase = jax.random.split(key)
     x = jax.random.uniform(key_x, (), minval=-0.1, maxval=0.1)
     phase = jax.random.uniform(key_phase, (), minval=0.0, maxval=2 * jnp.pi)
-    return {"x": x, "t": jnp.zeros(()), "phase": phase}
+    data = {"x": x, "t": jnp.zeros(()), "phase": phase}
+    return Core(data=data, obs=self._observe(x, data["t"], phase), info={})
 
-  def reset(self, key: jax.Array) -> EnvState:
-    key_fresh, key_next = jax.random.split(key)
-    data = self._fresh(key_fresh)
-    obs = self._observe(data["x"], data["t"], data["phase"])
-    zero_b, zero_i = jnp.zeros((), bool), jnp.zeros((), jnp.int32)
-    return EnvState(data=data, obs=obs, final_obs=obs, reward=jnp.zeros(()), terminal=zero_b,
-                    truncation=zero_b, nonfinite=zero_b, sim_dt=jnp.asarray(self.config.sim_dt_ori, jnp.float32),
-                    decision_dt=jnp.asarray(self.config.decision_dt_ori, jnp.float32),
-                    episode=EpisodeStats.zeros(), last_episode=EpisodeStats.zeros(),
-                    episodes_done=zero_i, blowups=zero_i, key=key_next, info={})
-
-  def step(self, state: EnvState, action: jax.Array) -> EnvState:
-    cfg = self.config
-    sim_dt = (cfg.sim_dt_from_action(action[-1]) if cfg.learns_dt
-              else jnp.asarray(cfg.sim_dt_ori))
-    decision_dt = cfg.frame_skip * sim_dt
-    x0, t0, phase = state.data["x"], state.data["t"], state.data["phase"]
-    velocity = self.v_max * jnp.clip(action[0], -1.0, 1.0)
-    k = jnp.arange(1, cfg.frame_skip + 1)
+  def advance(self, core: Core, ctrl: jax.Array, sim_dt: jax.Array):
+    n = self.config.frame_skip
+    x0, t0, phase = core.data["x"], core.data["t"], core.data["phase"]
+    velocity = self.v_max * jnp.clip(ctrl[0], -1.0, 1.0)
+    k = jnp.arange(1, n + 1)
     err = x0 + velocity * k * sim_dt - self._target(t0 + k * sim_dt, phase)
-    reward = jnp.mean(jnp.maximum(1.0 - 10.0 * err**2, -1.0)) * sim_dt / cfg.sim_dt_ori
+    r_ori = jnp.mean(jnp.maximum(1.0 - 10.0 * err**2, -1.0))
+    decision_dt = n * sim_dt
     x1, t1 = x0 + velocity * decision_dt, t0 + decision_dt
-    next_obs = self._observe(x1, t1, phase)
+    healthy = jnp.abs(err[-1]) <= 2.0
+    core = Core(data={"x": x1, "t": t1, "phase": phase}, obs=self._observe(x1, t1, phase), info={})
+    return core, r_ori, healthy, jnp.ones((), bool)
 
-    terminal = jnp.abs(err[-1]) > 2.0
-    episode = state.episode.advance(decision_dt, reward)
-    truncation = ~terminal & cfg.time_limit_reached(episode.seconds)
-    done = terminal | truncation
-    key, key_reset = jax.random.split(state.key)
-    fresh = self._fresh(key_reset)
-    data = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh,
-                        {"x": x1, "t": t1, "phase": phase})
-    obs = jnp.where(done, self._observe(fresh["x"], fresh["t"], fresh["phase"]), next_obs)
-    episode, last_episode = episode.roll(done, state.last_episode)
-    return EnvState(data=data, obs=obs, final_obs=next_obs, reward=reward, terminal=terminal,
-                    truncation=truncation, nonfinite=jnp.zeros((), bool), sim_dt=sim_dt,
-                    decision_dt=decision_dt, episode=episode, last_episode=last_episode,
-                    episodes_done=state.episodes_done + done.astype(jnp.int32),
-                    blowups=state.blowups, key=key, info={})
+
+class TrackingProbe(Layer):
+  """A cheap stand-in for an MJX task under the same episode layers, for testing the learner."""
+
+  def __init__(self, mode: str = "constrained", **overrides):
+    config = EnvConfig(mode=mode, **{**PROBE_CONFIG, **overrides}).validate()
+    super().__init__(episode_layers(ProbeDynamics(config)))

@@ -8,6 +8,7 @@ import pathlib
 import sys
 
 import flax.serialization
+import jax
 import numpy as np
 import pytest
 
@@ -91,7 +92,7 @@ def test_train_modes_cut_short_keeps_everything(tmp_path):
   assert record["compile_seconds"] > 0 and info["device"].startswith("cpu")
   assert info["args"]["seeds"] == seeds and info["train_config"]["num_envs"] == 2
   raw = flax.serialization.msgpack_restore((tmp_path / "policy_hopper_mdp_tiny.msgpack").read_bytes())
-  leaves = [np.asarray(x) for x in __import__("jax").tree_util.tree_leaves(raw["actor_params"])]
+  leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(raw["actor_params"])]
   assert leaves and all(x.shape[0] == seeds and np.isfinite(x).all() for x in leaves)
   before = (tmp_path / "curves_hopper_tiny.csv").read_text()
   (tmp_path / "curves_hopper_tiny.csv").unlink()
