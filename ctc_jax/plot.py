@@ -7,13 +7,14 @@ decisions per episode, mean decision time n·δ (with the target Δ of the const
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import pathlib
 import sys
 from typing import Any, Optional
 
 import matplotlib
+import tyro
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
@@ -89,11 +90,16 @@ def plot_run(run_dir: str | pathlib.Path, out: Optional[str | pathlib.Path] = No
   return out
 
 
+@dataclasses.dataclass(frozen=True)
+class Args:
+  run_dir: tyro.conf.Positional[str]
+  """Run directory holding metrics.jsonl."""
+  out: Optional[str] = None
+  """PNG path; None: RUN_DIR/curves.png."""
+
+
 def main(argv: Optional[list[str]] = None) -> int:
-  parser = argparse.ArgumentParser(prog="python -m ctc_jax.plot", description=__doc__.splitlines()[0])
-  parser.add_argument("run_dir", help="run directory holding metrics.jsonl")
-  parser.add_argument("--out", default=None, help="PNG path (default RUN_DIR/curves.png)")
-  args = parser.parse_args(argv)
+  args = tyro.cli(Args, args=argv, prog="python -m ctc_jax.plot", description=__doc__.splitlines()[0])
   if not (pathlib.Path(args.run_dir) / "metrics.jsonl").exists():
     print(f"error: no metrics.jsonl in {args.run_dir}", file=sys.stderr)
     return 2

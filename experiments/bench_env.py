@@ -18,7 +18,6 @@ time (in a thread pool, so compilations overlap on a many-core host), then timed
 
 from __future__ import annotations
 
-import argparse
 import concurrent.futures
 import dataclasses
 import json
@@ -26,9 +25,11 @@ import os
 import platform
 import sys
 import time
+from typing import Literal, Optional
 
 import jax
 import jax.numpy as jnp
+import tyro
 from mujoco import mjx
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -157,21 +158,27 @@ def print_tables(rows, summary, device):
             f"{100 * s['fixed_share_of_ceiling']:13.1f}% {100 * s['per_element_share_of_ceiling']:16.1f}%")
 
 
+@dataclasses.dataclass(frozen=True)
+class Args:
+  envs: tuple[Literal["hopper", "walker2d", "ant"], ...] = ("hopper", "walker2d", "ant")
+  physics: Optional[tuple[str, ...]] = None
+  """Physics profiles; None: every profile the env has."""
+  batch_sizes: tuple[int, ...] = (1, 4, 16, 64, 256)
+  variants: tuple[Literal["fixed", "per_element", "ceiling"], ...] = VARIANTS
+  decisions: int = 20
+  """Decisions per timed call."""
+  min_seconds: float = 1.0
+  """Time each case at least this long."""
+  compile_workers: int = min(16, os.cpu_count() or 1)
+  out: Optional[str] = None
+  """JSON path; None: experiments/results/bench_env_<platform>.json."""
+
+
 def main(argv=None):
-  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--envs", nargs="+", default=list(envs.TASKS), choices=list(envs.TASKS))
-  p.add_argument("--physics", nargs="+", default=None,
-                 help="physics profiles (default: every profile the env has)")
-  p.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 4, 16, 64, 256])
-  p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
-  p.add_argument("--decisions", type=int, default=20, help="decisions per timed call")
-  p.add_argument("--min-seconds", type=float, default=1.0, help="time each case at least this long")
-  p.add_argument("--compile-workers", type=int, default=min(16, os.cpu_count() or 1))
-  p.add_argument("--out", default=None, help="JSON path (default experiments/results/bench_env_<platform>.json)")
-  args = p.parse_args(argv)
+  args = tyro.cli(Args, args=argv, description=__doc__)
   for b in args.batch_sizes:
     if b < 1:
-      p.error(f"batch sizes must be >= 1, got {b}")
+      raise SystemExit(f"bench_env.py: error: batch sizes must be >= 1, got {b}")
   for env_name in args.envs:
     for profile in args.physics or []:
       physics.get(env_name, profile)  # unknown profile: clear error before compiling

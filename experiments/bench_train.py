@@ -47,7 +47,6 @@ less sensitive to other jobs on a shared machine. The Brax mapping is spelled ou
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import gc
@@ -58,9 +57,11 @@ import platform
 import sys
 import time
 import traceback
+from typing import Literal, Optional
 
 import jax
 import jax.numpy as jnp
+import tyro
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -349,31 +350,41 @@ def print_table(result: dict):
         "sensitive to other jobs on a shared machine).")
 
 
+@dataclasses.dataclass(frozen=True)
+class Args:
+  envs: tuple[str, ...] = ("hopper", "ant")
+  num_envs: Optional[tuple[int, ...]] = None
+  """None: 256 1024 4096 on GPU/TPU, 16 64 on CPU."""
+  cpu_small: bool = False
+  """CPU-sized defaults on any platform: N = 16 64, 10 iterations, 2 s, replay 100k."""
+  batch_size: int = 256
+  utd: float = 1 / 16
+  """Gradient steps per env step; G = max(1, round(utd*N))."""
+  updates_per_step: Optional[int] = None
+  """A fixed G for every N (overrides --utd)."""
+  buffer_size: Optional[int] = None
+  """Replay transitions; None: 1M (100k on CPU)."""
+  iters: Optional[int] = None
+  """Iterations per timed call and per Brax epoch; None: 20 (10 on CPU)."""
+  min_seconds: Optional[float] = None
+  """Steady-state seconds timed per measurement; None: 3 (2 on CPU)."""
+  max_calls: int = 1000
+  brax_max_epochs: int = 10
+  """Cap on Brax's timed epochs."""
+  brax_min_replay: Optional[int] = None
+  """Brax min_replay_size; None: the batch size."""
+  measure: tuple[Literal["ceiling", "ours", "brax"], ...] = MEASUREMENTS
+  physics: Optional[str] = None
+  """Physics profile of envs.make; None: the env's."""
+  donate: bool = True
+  """Donate state buffers to our jits (--no-donate: do not)."""
+  seed: int = 0
+  out: Optional[str] = None
+  """JSON path; None: experiments/results/bench_train_<platform>.json."""
+
+
 def main(argv=None):
-  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--envs", nargs="+", default=["hopper", "ant"])
-  p.add_argument("--num-envs", type=int, nargs="+", default=None,
-                 help="default: 256 1024 4096 on GPU/TPU, 16 64 on CPU")
-  p.add_argument("--cpu-small", action="store_true",
-                 help="CPU-sized defaults on any platform: N = 16 64, 10 iterations, 2 s, replay 100k")
-  p.add_argument("--batch-size", type=int, default=256)
-  p.add_argument("--utd", type=float, default=1 / 16,
-                 help="gradient steps per env step; G = max(1, round(utd*N)) (default 1/16)")
-  p.add_argument("--updates-per-step", type=int, default=None, help="fixed G for every N (overrides --utd)")
-  p.add_argument("--buffer-size", type=int, default=None, help="replay transitions (default 1M; 100k on CPU)")
-  p.add_argument("--iters", type=int, default=None,
-                 help="iterations per timed call and per Brax epoch (default 20; 10 on CPU)")
-  p.add_argument("--min-seconds", type=float, default=None,
-                 help="steady-state seconds timed per measurement (default 3; 2 on CPU)")
-  p.add_argument("--max-calls", type=int, default=1000)
-  p.add_argument("--brax-max-epochs", type=int, default=10, help="cap on Brax's timed epochs")
-  p.add_argument("--brax-min-replay", type=int, default=None, help="Brax min_replay_size (default batch size)")
-  p.add_argument("--measure", nargs="+", choices=MEASUREMENTS, default=list(MEASUREMENTS))
-  p.add_argument("--physics", default=None, help="physics profile of envs.make (default: the env's)")
-  p.add_argument("--no-donate", action="store_true", help="do not donate state buffers to our jits")
-  p.add_argument("--seed", type=int, default=0)
-  p.add_argument("--out", default=None, help="JSON path (default experiments/results/bench_train_<platform>.json)")
-  args = p.parse_args(argv)
+  args = tyro.cli(Args, args=argv, description=__doc__)
 
   plat = jax.default_backend()
   small = args.cpu_small or plat == "cpu"
@@ -383,7 +394,7 @@ def main(argv=None):
                iters=args.iters or (10 if small else 20),
                min_seconds=args.min_seconds if args.min_seconds is not None else (2.0 if small else 3.0),
                max_calls=args.max_calls, brax_max_epochs=args.brax_max_epochs,
-               brax_min_replay=args.brax_min_replay, seed=args.seed, donate=not args.no_donate,
+               brax_min_replay=args.brax_min_replay, seed=args.seed, donate=args.donate,
                physics=args.physics)
   out = args.out or os.path.join(HERE, "results", f"bench_train_{plat}.json")
   device = jax.devices()[0]

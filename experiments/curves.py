@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import glob
 import json
 import os
+import sys
 
 import numpy as np
+import tyro
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 MODE_STYLE = {"mdp": ("tab:gray", "MDP (fixed δ)"), "ctc": ("tab:orange", "CTC (λ = 0)"),
@@ -99,14 +102,16 @@ def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, pat
   return path
 
 
+@dataclasses.dataclass(frozen=True)
+class FigureArgs:
+  tag: str = "gpu"
+  """Which runs: results/curves_<env>_<tag>.csv."""
+  envs: tuple[str, ...] = ("hopper", "walker2d", "ant")
+
+
 def cli(name: str, x_col: str, x_label: str, title: str, argv=None) -> str:
   """The command line of fig2.py / fig4.py: draws ``results/<name>_<tag>.png``."""
-  import argparse
-  import sys
-  p = argparse.ArgumentParser(description=title)
-  p.add_argument("--tag", default="gpu", help="which runs: results/curves_<env>_<tag>.csv")
-  p.add_argument("--envs", nargs="+", default=["hopper", "walker2d", "ant"])
-  a = p.parse_args(argv)
+  a = tyro.cli(FigureArgs, args=argv, description=title)
   have = [e for e in a.envs if os.path.exists(os.path.join(RESULTS, f"curves_{e}_{a.tag}.csv"))]
   if not have:
     sys.exit(f"no curves for tag {a.tag!r}; tags with curves: {tags_available()}")

@@ -13,8 +13,8 @@ Writes results/fig3_<tag>.png, results/fig5_<tag>.png and results/fig3_fig5_<tag
 
 from __future__ import annotations
 
-import argparse
 import csv
+import dataclasses
 import os
 import sys
 
@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
@@ -67,11 +68,16 @@ def rollout(env, hidden, normalizer, actor_params, key):
   return records
 
 
+@dataclasses.dataclass(frozen=True)
+class Args:
+  tag: str = "gpu"
+  """Which run: results/policy_hopper_constrained_<tag>.msgpack."""
+  hidden: tuple[int, ...] = (256, 256)
+  """Hidden layer sizes of the saved actor."""
+
+
 def main(argv=None):
-  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--tag", default="gpu")
-  p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
-  a = p.parse_args(argv)
+  a = tyro.cli(Args, args=argv, description=__doc__)
   path = os.path.join(RESULTS, f"policy_hopper_constrained_{a.tag}.msgpack")
   if not os.path.exists(path):
     sys.exit(f"{path} is missing; run experiments/train_modes.py --env hopper --tag {a.tag}")

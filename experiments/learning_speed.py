@@ -18,7 +18,7 @@ Writes results/learning_speed_<tag>.json and prints a Markdown table.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import math
 import os
@@ -26,6 +26,7 @@ import sys
 import warnings
 
 import numpy as np
+import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import curves  # noqa: E402
@@ -90,30 +91,37 @@ def table(results: dict) -> str:
   return "\n".join(lines)
 
 
+@dataclasses.dataclass(frozen=True)
+class Args:
+  tag: str = "gpu"
+  envs: tuple[str, ...] = tuple(THRESHOLDS)
+  threshold: tuple[str, ...] = ()
+  """Thresholds to override, as ENV=RETURN (e.g. hopper=1000)."""
+  results: str = curves.RESULTS
+
+
+def _error(message: str):
+  raise SystemExit(f"learning_speed.py: error: {message}")
+
+
 def main(argv=None) -> dict:
-  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--tag", default="gpu")
-  p.add_argument("--envs", nargs="+", default=list(THRESHOLDS))
-  p.add_argument("--threshold", action="append", default=[], metavar="ENV=RETURN",
-                 help="override a threshold, e.g. hopper=1000 (repeatable)")
-  p.add_argument("--results", default=curves.RESULTS)
-  a = p.parse_args(argv)
+  a = tyro.cli(Args, args=argv, description=__doc__)
   thresholds = dict(THRESHOLDS)
   for item in a.threshold:
     env, _, value = item.partition("=")
     try:
       thresholds[env] = float(value)
     except ValueError:
-      p.error(f"--threshold wants ENV=RETURN, got {item!r}")
+      _error(f"--threshold wants ENV=RETURN, got {item!r}")
   results = {}
   for env in a.envs:
     path = os.path.join(a.results, f"curves_{env}_{a.tag}.csv")
     if os.path.exists(path):
       if env not in thresholds:
-        p.error(f"no threshold for {env}; pass --threshold {env}=RETURN")
+        _error(f"no threshold for {env}; pass --threshold {env}=RETURN")
       results[env] = summarise(curves.load(path), thresholds[env])
   if not results:
-    p.error(f"no curves for tag {a.tag!r} under {a.results}")
+    _error(f"no curves for tag {a.tag!r} under {a.results}")
   out = os.path.join(a.results, f"learning_speed_{a.tag}.json")
   with open(out, "w") as f:
     json.dump({"tag": a.tag, "results": results}, f, indent=1)

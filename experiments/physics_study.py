@@ -29,13 +29,14 @@ pass. Timing is on whatever machine runs this (the table's first line names it).
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import platform
 import re
 import sys
 import time
+from typing import Optional
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -48,6 +49,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+import tyro  # noqa: E402
 
 import envs  # noqa: E402
 from envs import physics  # noqa: E402
@@ -177,7 +179,7 @@ def evaluate(env_name, name, profile, args, exact):
     row["parity_more"] = more
   checked = par["passes"] and row.get("parity_more", {"passes": True})["passes"]
   stats = None
-  if not args.no_stats and (checked or exact is None):
+  if args.stats and (checked or exact is None):
     stats = random_policy_stats(c, args.episodes, batch=BATCH)
     row["stats"] = stats  # per-episode returns, lengths and terminal flags included
     row["stats_vs_exact"] = None if exact is None else stats_differences(stats, exact["stats"])
@@ -242,24 +244,29 @@ HEADER = (f"{'env':8s} {'profile':26s} {'settings':50s} {'dec/s':>6s} {'obs_err'
           f"{'sameL':>6s} stats (paired standard errors of dRet dLen dTerm)")
 
 
+@dataclasses.dataclass(frozen=True)
+class Args:
+  envs: tuple[str, ...] = tuple(envs.TASKS)
+  candidates: Optional[tuple[str, ...]] = None
+  """Profile names (registered or study candidates); None: all."""
+  episodes: int = 256
+  stats: bool = True
+  """Compare episode statistics with exact (--no-stats: parity and timing only)."""
+  more_states: int = 1024
+  """Also check one-decision parity on this many states (0: off)."""
+  dt_range: bool = True
+  """Check δ_min / δ_max against exact in ctc mode."""
+  steps: int = 40
+  """Decisions per timed run."""
+  rounds: int = 10
+  """Timed runs per profile, round-robin over the env's profiles; the best is kept."""
+  merge: bool = False
+  """Keep the rows of --out for (env, profile) pairs not run now."""
+  out: str = os.path.join(ROOT, "experiments", "results", "physics_study.json")
+
+
 def main(argv=None):
-  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--envs", nargs="+", default=list(envs.TASKS))
-  p.add_argument("--candidates", nargs="+", default=None,
-                 help="profile names (registered or study candidates); default: all")
-  p.add_argument("--episodes", type=int, default=256)
-  p.add_argument("--no-stats", action="store_true")
-  p.add_argument("--more-states", type=int, default=1024,
-                 help="also check one-decision parity on this many states (0: off)")
-  p.add_argument("--no-dt-range", dest="dt_range", action="store_false",
-                 help="skip the δ_min / δ_max check against exact in ctc mode")
-  p.add_argument("--steps", type=int, default=40, help="decisions per timed run")
-  p.add_argument("--rounds", type=int, default=10,
-                 help="timed runs per profile, round-robin over the env's profiles; best kept")
-  p.add_argument("--merge", action="store_true",
-                 help="keep the rows of --out for (env, profile) pairs not run now")
-  p.add_argument("--out", default=os.path.join(ROOT, "experiments", "results", "physics_study.json"))
-  args = p.parse_args(argv)
+  args = tyro.cli(Args, args=argv, description=__doc__)
   assert not jax.config.jax_enable_x64, "the study runs in float32"
 
   machine = (f"{platform.processor() or platform.machine()} CPU, {os.cpu_count()} cores, "
@@ -311,7 +318,7 @@ def main(argv=None):
     order = {e: i for i, e in enumerate(envs.TASKS)}
     rows = sorted(kept + rows, key=lambda r: order[r["env"]])  # stable: keeps each env's order
   result = {"machine": machine, "batch": BATCH, "precision": "float32", "mode": "mdp",
-            "episodes": None if args.no_stats else args.episodes,
+            "episodes": args.episodes if args.stats else None,
             "timing": f"best (and median) of {args.rounds} runs of {args.steps} decisions x {BATCH} "
                       f"envs, round-robin over each env's profiles; rows keep the run they came from",
             "load_average_end": os.getloadavg()[0],

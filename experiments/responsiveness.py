@@ -9,7 +9,7 @@ Every figure is wall-clock on the machine it ran on (named in the JSON); a bench
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import pathlib
@@ -21,6 +21,8 @@ import sys
 import tempfile
 import threading
 import time
+
+import tyro
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -52,15 +54,21 @@ def _first_progress(lines, after: float):
   return None
 
 
+@dataclasses.dataclass(frozen=True)
+class Args:
+  """Options of this script; train.py's come after ``--``."""
+  out: str
+  """JSON written here."""
+  interrupt_after: float = 60.0
+  """Seconds after 'compiled in' to send SIGINT (0: let the run finish)."""
+  timeout: float = 540.0
+  """Kill the run after this many seconds."""
+
+
 def main(argv=None) -> int:
-  p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--out", required=True, help="JSON written here (rewritten as the run goes)")
-  p.add_argument("--interrupt-after", type=float, default=60.0,
-                 help="seconds after 'compiled in' to send SIGINT (0: let the run finish)")
-  p.add_argument("--timeout", type=float, default=540.0, help="kill the run after this many seconds")
-  p.add_argument("train_args", nargs=argparse.REMAINDER, help="options for train.py, after --")
-  args = p.parse_args(argv)
-  train_args = [a for a in args.train_args if a != "--"]
+  argv = sys.argv[1:] if argv is None else list(argv)
+  split = argv.index("--") if "--" in argv else len(argv)
+  args, train_args = tyro.cli(Args, args=argv[:split], description=__doc__), argv[split + 1:]
   log_dir = tempfile.mkdtemp(prefix="resp-")
   cmd = [sys.executable, str(ROOT / "train.py"), *train_args, "--log-dir", log_dir,
          "--run-name", "run"]
