@@ -157,18 +157,10 @@ def parse_args(argv: list[str]) -> Args:
 
 
 def env_overrides(args: Args) -> dict[str, Any]:
-  """EnvConfig overrides from the time options (Δ directly or from a decision budget D)."""
-  if args.target_decision_dt is not None and args.decisions_per_episode is not None:
-    raise ValueError("give --target-decision-dt or --decisions-per-episode, not both")
-  overrides = {name: getattr(args, name) for name in
-               ("sim_dt_min", "sim_dt_max", "episode_seconds", "target_decision_dt", "time_map")
-               if getattr(args, name) is not None}
-  if args.decisions_per_episode is not None:
-    if not (math.isfinite(args.decisions_per_episode) and args.decisions_per_episode > 0):
-      raise ValueError(f"decisions_per_episode must be > 0, got {args.decisions_per_episode}")
-    seconds = args.episode_seconds or envs.default_config(args.env).episode_seconds
-    overrides["target_decision_dt"] = seconds / args.decisions_per_episode
-  return overrides
+  """EnvConfig overrides from the time options (envs.make turns a decision budget D into Δ)."""
+  return {name: getattr(args, name) for name in
+          ("sim_dt_min", "sim_dt_max", "episode_seconds", "target_decision_dt", "time_map",
+           "decisions_per_episode") if getattr(args, name) is not None}
 
 
 def _run_dir(args: Args) -> pathlib.Path:

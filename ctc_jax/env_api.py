@@ -21,6 +21,7 @@ class TimeConfig(Protocol):
   decision_dt_ori: float  # Δ_ref = n·δ_ori (the discount's unit)
   decision_dt_min: float  # n·δ_min: the shortest decision
   target_decision_dt: float  # Δ of the constraint
+  max_decisions: int  # static bound on decisions per episode (H / the shortest decision, + 1)
   episode_seconds: float  # H
 
   def decision_dt(self, action: jax.Array) -> jax.Array:

@@ -17,12 +17,6 @@ from ctc_jax.networks import deterministic_action, make_networks
 from ctc_jax.sharding import Placement
 
 
-def max_decisions(env_config) -> int:
-  """Static bound on decisions per episode: ceil(H / shortest decision time)."""
-  shortest = env_config.decision_dt_min if env_config.learns_dt else env_config.decision_dt_ori
-  return int(math.ceil(env_config.episode_seconds / shortest)) + 1
-
-
 _NODES, _WEIGHTS = np.polynomial.hermite.hermgauss(16)
 
 
@@ -97,7 +91,7 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
   placement = Placement(devices)
   config.validate(placement.num_devices)
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
-  limit = max_decisions(env.config)
+  limit = env.config.max_decisions
   env_config = env.config
   guard = config.eval_budget_guard and env_config.mode == "constrained"
 

@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import importlib.util
 import io
+import math
 
 if importlib.util.find_spec("warp") is None:
   # Without the optional warp-lang, mujoco.mjx prints two "Failed to import warp" lines on import;
@@ -35,23 +36,34 @@ def default_config(name: str) -> EnvConfig:
   return TASKS[name].default_config
 
 
-def make_config(name: str, **overrides) -> EnvConfig:
-  """Table 3's settings with ``overrides`` applied, validated (raises ValueError)."""
+def make_config(name: str, decisions_per_episode: float | None = None, **overrides) -> EnvConfig:
+  """Table 3's settings with ``overrides`` applied, validated (raises ValueError).
+
+  ``decisions_per_episode`` = D, a decision budget per full episode, sets Δ = H / D (instead of
+  ``target_decision_dt``)."""
   base = default_config(name)
   fields = {f.name for f in dataclasses.fields(EnvConfig)}
   unknown = sorted(set(overrides) - fields)
   if unknown:
     raise ValueError(f"unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(fields))}")
+  if decisions_per_episode is not None:
+    if overrides.get("target_decision_dt") is not None:
+      raise ValueError("give target_decision_dt or decisions_per_episode, not both")
+    if not (math.isfinite(decisions_per_episode) and decisions_per_episode > 0):
+      raise ValueError(f"decisions_per_episode must be > 0, got {decisions_per_episode}")
+    seconds = overrides.get("episode_seconds") or base.episode_seconds
+    overrides["target_decision_dt"] = seconds / decisions_per_episode
   return dataclasses.replace(base, **overrides).validate()
 
 
-def make(name: str, mode: str = "constrained", **overrides) -> CTCEnv:
+def make(name: str, mode: str = "constrained", decisions_per_episode: float | None = None,
+         **overrides) -> CTCEnv:
   """The CTC environment ``name`` in ``mode`` (``mdp``, ``ctc`` or ``constrained``).
 
   Every field of ``EnvConfig`` can be overridden (``sim_dt_min=...``, ``physics="exact"``, ...).
   Bad settings raise ValueError here, before anything is compiled.
   """
-  config = make_config(name, mode=mode, **overrides)
+  config = make_config(name, decisions_per_episode, mode=mode, **overrides)
   return CTCEnv(TASKS[name](config.physics), config)
 
 

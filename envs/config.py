@@ -64,6 +64,12 @@ class EnvConfig:
     return int(round(self.episode_seconds / self.decision_dt_ori))
 
   @property
+  def max_decisions(self) -> int:
+    """Static bound on decisions per episode: ceil(H / the shortest decision) + 1."""
+    shortest = self.decision_dt_min if self.learns_dt else self.decision_dt_ori
+    return int(math.ceil(self.episode_seconds / shortest)) + 1
+
+  @property
   def time_slack(self) -> float:
     """An episode is truncated once its physical time is within this of H.
 

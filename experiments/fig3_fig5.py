@@ -28,7 +28,6 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
-from ctc_jax.evaluate import max_decisions  # noqa: E402
 from ctc_jax.networks import deterministic_action, make_networks  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
@@ -64,7 +63,7 @@ def rollout(env, hidden, normalizer, actor_params, key):
     return (state, alive & ~state.done), record
 
   state = env.reset(key)
-  _, records = jax.lax.scan(decision, (state, jnp.array(True)), None, length=max_decisions(env.config))
+  _, records = jax.lax.scan(decision, (state, jnp.array(True)), None, length=env.config.max_decisions)
   return records
 
 

@@ -153,8 +153,7 @@ def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, ca
 def test_decisions_per_episode_sets_the_target_decision_time(cli):
   args = cli.parse_args(["--env", "walker2d", "--decisions-per-episode", "500",
                          "--episode-seconds", "4"])
-  assert cli.env_overrides(args) == {"episode_seconds": 4.0, "target_decision_dt": 4.0 / 500,
-                                     "time_map": "log"}
+  assert cli.prepare(args).env.config.target_decision_dt == pytest.approx(4.0 / 500)
 
 
 def test_preset_cpu_sets_the_small_scale_and_explicit_options_override_it(cli):

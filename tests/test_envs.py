@@ -3,6 +3,8 @@ duration, auto-reset, the blow-up guard and configuration errors (CPU, batches o
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -196,3 +198,17 @@ def test_importing_envs_prints_nothing_without_warp():
                        timeout=120, cwd=str(__import__("pathlib").Path(__file__).resolve().parent.parent))
   assert out.returncode == 0, out.stderr[-2000:]
   assert out.stdout == ""
+
+
+def test_a_decision_budget_sets_delta_and_the_episode_bound_follows_the_shortest_decision():
+  cfg = envs.make_config("hopper", decisions_per_episode=500)
+  assert cfg.target_decision_dt == pytest.approx(8.0 / 500)
+  assert envs.make_config("hopper", decisions_per_episode=500, episode_seconds=4.0).target_decision_dt \
+      == pytest.approx(4.0 / 500)
+  with pytest.raises(ValueError, match="not both"):
+    envs.make_config("hopper", decisions_per_episode=500, target_decision_dt=0.01)
+  with pytest.raises(ValueError, match="must be > 0"):
+    envs.make_config("hopper", decisions_per_episode=0)
+  # H / (n·δ_min) with a time action; H / (n·δ_ori) without one
+  assert envs.make_config("hopper").max_decisions == math.ceil(8.0 / (4 * 0.00064)) + 1
+  assert envs.make_config("hopper", mode="mdp").max_decisions == 1000 + 1
