@@ -13,7 +13,8 @@ EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-  """SAC on a (constrained) CTC-MDP; the mode itself comes from the environment's config."""
+  """SAC on a (constrained) CTC-MDP. Whether λ is on is ``constrained``; the env supplies the
+  time interface (δ, Δ) and, by its mode, the default."""
 
   num_envs: int = 64
   """Environments stepped in parallel; one iteration takes one decision from each."""
@@ -56,6 +57,10 @@ class TrainConfig:
   """Initial entropy temperature α."""
   init_lambda: float = 1.0
   """Initial Lagrange multiplier λ (constrained mode only)."""
+  constrained: Optional[bool] = None
+  """Whether the Lagrange multiplier λ holds the mean decision time at ≥ Δ (the env config's
+  ``target_decision_dt``). None: as the env's mode says (on for ``constrained``, off for ``ctc``);
+  True needs a time action (not ``mdp``)."""
   dual_estimator: str = "collected"
   """Mean decision time the dual sees: ``collected`` = the decisions just taken, pooled over the
   last ``dual_window`` iterations (on-policy, decision-weighted); ``recent`` = the current policy's
@@ -120,6 +125,14 @@ class TrainConfig:
   def buffer_slots(self) -> int:
     """Capacity of each environment's ring."""
     return self.buffer_size // self.num_envs
+
+  def lambda_on(self, env_config) -> bool:
+    """Whether λ is on for ``env_config`` (see ``constrained``); ValueError if it cannot be."""
+    if self.constrained is None:
+      return env_config.mode == "constrained"
+    if self.constrained and not env_config.learns_dt:
+      raise ValueError("constrained=True needs a time action: the env's mode is mdp")
+    return bool(self.constrained)
 
   def resolved_target_entropy(self, action_size: int, learns_dt: bool) -> float:
     if self.target_entropy is not None:

@@ -93,7 +93,7 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   limit = env.config.max_decisions
   env_config = env.config
-  guard = config.eval_budget_guard and env_config.mode == "constrained"
+  guard = config.eval_budget_guard and config.lambda_on(env_config)
 
   def act(policy, obs):
     """The action taken and, in the CTC modes, n·δ under each time rule (expected, tanh_mean)."""

@@ -43,7 +43,7 @@ class _Trainer:
     self.env = env
     self.env_config = env.config
     self.mode = env.config.mode
-    self.constrained = self.mode == "constrained"
+    self.constrained = self.config.lambda_on(env.config)
     self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
     self.opt = Optimisers.of(config)
     self.terms = Terms(self.config, env.config, self.constrained)
@@ -275,7 +275,8 @@ class _Trainer:
 
 
 def make_train(config: TrainConfig, env, devices=None) -> tuple[Callable, Callable, Callable]:
-  """(init, train_chunk, train) for ``env`` (its ``config.mode`` picks mdp / ctc / constrained).
+  """(init, train_chunk, train) for ``env`` (its ``config.mode`` picks mdp / ctc / constrained;
+  ``TrainConfig.constrained`` can turn λ on or off whatever the mode).
 
   ``init(key) -> TrainState``; ``train_chunk(state, num_iterations=None, first_iteration=None)
   -> (state, metrics)``;

@@ -108,6 +108,20 @@ def test_other_modes_run_with_lambda_fixed_at_zero(mode):
     assert float(metrics["decision_dt"]) == pytest.approx(0.1)
 
 
+def test_the_learner_config_turns_lambda_on_or_off_whatever_the_env_mode():
+  # λ on over a ctc env: the dual moves (from λ = 0, the policy is short-sighted at first)
+  on = dataclasses.replace(TINY, constrained=True, init_lambda=0.0, learning_starts=0)
+  init, train_chunk, _ = make_train(on, TrackingProbe("ctc"))
+  _, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(3)))
+  assert float(metrics["dual_loss"]) != 0.0
+  # λ off over a constrained env
+  init, train_chunk, _ = make_train(dataclasses.replace(TINY, constrained=False), TrackingProbe("constrained"))
+  _, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(3)))
+  assert float(metrics["lam"]) == 0.0 and float(metrics["dual_loss"]) == 0.0
+  with pytest.raises(ValueError, match="needs a time action"):
+    make_train(dataclasses.replace(TINY, constrained=True), TrackingProbe("mdp"))
+
+
 def test_evaluate_runs_one_full_episode_per_env():
   env = TrackingProbe("constrained")
   init, _, _ = make_train(TINY, env)
