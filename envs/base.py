@@ -58,6 +58,14 @@ class MujocoTask(abc.ABC):
   def action_size(self) -> int:
     return self.mj_model.nu
 
+  def in_contact(self, data: mjx.Data, geom_a: str, geom_b: str) -> jax.Array:
+    """Whether the named geoms touch (a contact between them with negative distance) in ``data``."""
+    a, b = (mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in (geom_a, geom_b))
+    # MJX keeps the contact list among its implementation-specific fields.
+    c = data._impl.contact if hasattr(data, "_impl") and hasattr(data._impl, "contact") else data.contact
+    pair = ((c.geom[:, 0] == a) & (c.geom[:, 1] == b)) | ((c.geom[:, 0] == b) & (c.geom[:, 1] == a))
+    return jnp.any(pair & (c.dist < 0))
+
   needs_cfrc_ext: ClassVar[bool] = False
   """Whether ``observe``/``reward`` read ``cfrc_ext`` (then ``rne_postconstraint`` runs per decision)."""
 

@@ -21,7 +21,6 @@ import sys
 import flax.serialization
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import tyro
 
@@ -40,12 +39,7 @@ def load_policies(path: str):
 
 
 def foot_on_floor(env, data) -> jax.Array:
-  m = env.task.mj_model
-  floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-  foot = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "foot_geom")
-  c = data._impl.contact if hasattr(data, "_impl") and hasattr(data._impl, "contact") else data.contact
-  pair = ((c.geom[:, 0] == floor) & (c.geom[:, 1] == foot)) | ((c.geom[:, 0] == foot) & (c.geom[:, 1] == floor))
-  return jnp.any(pair & (c.dist < 0))
+  return env.task.in_contact(data, "floor", "foot_geom")
 
 
 def rollout(env, hidden, normalizer, actor_params, key):

@@ -57,6 +57,7 @@ from envs.physics import PhysicsProfile  # noqa: E402
 from envs.fidelity import (Batched, episodes, one_decision_errors, parity_tolerance,  # noqa: E402
                            random_policy_stats, restart, stats_differences)
 from envs.reference import GYM_IDS  # noqa: E402
+from ctc_jax.pacing import timed  # noqa: E402
 
 RK4, EULER, IMPLICITFAST = (int(mujoco.mjtIntegrator.mjINT_RK4), int(mujoco.mjtIntegrator.mjINT_EULER),
                             int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST))
@@ -134,17 +135,17 @@ class _Timer:
     self.state = c.reset(jax.random.split(jax.random.PRNGKey(1), BATCH))
     self.actions = jax.random.uniform(jax.random.PRNGKey(2), (steps, BATCH, c.env.action_size),
                                       minval=-1.0, maxval=1.0)
-    t0 = time.perf_counter()
-    self.state = jax.block_until_ready(c.step(self.state, self.actions[0]))
-    self.first_call_s = time.perf_counter() - t0  # compilation (or a cache load) included
+    # the first call includes compilation (or a cache load)
+    self.state, self.first_call_s = timed(c.step, self.state, self.actions[0])
 
-  def run(self):
-    t0 = time.perf_counter()
-    state = self.state
+  def _decisions(self, state):
     for t in range(self.steps):
       state = self.c.step(state, self.actions[t])
-    self.state = jax.block_until_ready(state)
-    self.times.append(time.perf_counter() - t0)
+    return state
+
+  def run(self):
+    self.state, seconds = timed(self._decisions, self.state)
+    self.times.append(seconds)
 
   @property
   def rate(self) -> float:
