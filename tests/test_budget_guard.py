@@ -68,11 +68,8 @@ def test_evaluation_with_the_guard_keeps_the_budget_and_without_it_does_not():
   assert float(guarded["eval_decision_dt"]) >= target * (1 - 1e-5)
   assert float(guarded["eval_pooled_decision_dt"]) >= target * (1 - 1e-5)
   assert float(guarded["eval_guard_share"]) > 0.5
-  # outside the constrained mode there is no budget, so the guard never acts
-  ctc = TrackingProbe("ctc")
-  init_ctc, _, _ = make_train(TINY, ctc)
-  free = jax.jit(make_evaluate(TINY, ctc))(_short_sighted(init_ctc(jax.random.PRNGKey(4)), ctc),
-                                           jax.random.PRNGKey(5))
+  # with λ off there is no budget, so the guard never acts
+  free = jax.jit(make_evaluate(dataclasses.replace(TINY, constrained=False), env))(state, jax.random.PRNGKey(5))
   assert float(free["eval_guard_share"]) == 0.0 and float(free["eval_decision_dt"]) < 0.2 * target
 
 

@@ -109,9 +109,8 @@ def test_other_modes_run_with_lambda_fixed_at_zero(mode):
 
 
 def test_the_learner_config_turns_lambda_on_or_off_whatever_the_env_mode():
-  # λ on over a ctc env: the dual moves (from λ = 0, the policy is short-sighted at first)
-  on = dataclasses.replace(TINY, constrained=True, init_lambda=0.0, learning_starts=0)
-  init, train_chunk, _ = make_train(on, TrackingProbe("ctc"))
+  # λ on over a ctc env: the dual moves (the graph is the constrained probe's: a cached compilation)
+  init, train_chunk, _ = make_train(dataclasses.replace(TINY, constrained=True), TrackingProbe("ctc"))
   _, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(3)))
   assert float(metrics["dual_loss"]) != 0.0
   # λ off over a constrained env
@@ -253,8 +252,8 @@ def test_deterministic_envs_act_with_the_deployed_policy_and_feed_the_dual():
   from ctc_jax import normalizer as obs_norm
   from ctc_jax.networks import make_networks
   env = TrackingProbe("constrained")
-  # without the budget guard, so the deployed time action is the policy's own (tests/test_budget_guard.py)
-  cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2, eval_budget_guard=False)
+  # the same config as tests/test_budget_guard.py's (one compilation for both)
+  cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2)
   init, train_chunk, _ = make_train(cfg, env)
   state0 = init(jax.random.PRNGKey(6))
   state, metrics = jax.jit(train_chunk)(state0)
@@ -262,8 +261,9 @@ def test_deterministic_envs_act_with_the_deployed_policy_and_feed_the_dual():
   normalizer = obs_norm.update(state0.normalizer, state0.env_state.obs)
   mean, _ = make_networks(env.action_size, cfg.actor_hidden, cfg.critic_hidden).actor_apply(
       state0.learner.actor_params, obs_norm.normalize(normalizer, state0.env_state.obs))
-  stored = np.asarray(state.buffer.data.action[0])
-  np.testing.assert_allclose(stored[2:], np.tanh(np.asarray(mean))[2:], atol=1e-6)
-  assert np.abs(stored[:2] - np.tanh(np.asarray(mean))[:2]).max() > 1e-3  # the others sample
+  stored, deployed = np.asarray(state.buffer.data.action[0]), np.tanh(np.asarray(mean))
+  np.testing.assert_allclose(stored[2:, :-1], deployed[2:, :-1], atol=1e-6)  # torques: tanh(mean)
+  assert np.all(stored[2:, -1] >= deployed[2:, -1] - 1e-6)  # the time action: the budget guard only lengthens
+  assert np.abs(stored[:2] - deployed[:2]).max() > 1e-3  # the others sample
   assert np.isfinite(float(metrics["deterministic_decision_dt"]))
   assert float(metrics["pooled_deterministic_decision_dt"]) != float(metrics["pooled_decision_dt"])
