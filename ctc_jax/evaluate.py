@@ -55,6 +55,18 @@ def budget_guard(env_config, action: jax.Array, episode) -> tuple[jax.Array, jax
   return env_config.with_time_action(action, u), lengthened
 
 
+def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: jax.Array, episode):
+  """The action the deployed policy takes (evaluation and ``deterministic_envs``): the time rule of
+  ``deterministic_policy_action``, then the budget guard where it is on (``eval_budget_guard``
+  with λ on). Returns (action, n·δ under each time rule, lengthened by the guard)."""
+  action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
+  if config.eval_budget_guard and config.lambda_on(env_config):
+    action, lengthened = budget_guard(env_config, action, episode)
+  else:
+    lengthened = jnp.zeros(rules.shape[1:], bool)
+  return action, rules, lengthened
+
+
 def deployed_policy(train_state) -> dict:
   """What the deterministic policy needs from a train state (and what experiments save):
   ``{"normalizer", "actor_params"}``."""
@@ -93,14 +105,14 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   limit = env.config.max_decisions
   env_config = env.config
-  guard = config.eval_budget_guard and config.lambda_on(env_config)
 
-  def act(policy, obs):
-    """The action taken and, in the CTC modes, n·δ under each time rule (expected, tanh_mean)."""
+  def act(policy, env_state):
+    """``deployed_action`` at the elements' observations and running episodes."""
+    obs = env_state.obs
     if config.normalize_observations:
       obs = obs_norm.normalize(policy["normalizer"], obs)
     mean, log_std = networks.actor_apply(policy["actor_params"], obs.astype(jnp.float32))
-    return deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
+    return deployed_action(config, env_config, mean, log_std, env_state.episode)
 
   def start(key: jax.Array):
     env_state = placement.split(jax.vmap(env.reset)(jax.random.split(key, config.eval_envs)))
@@ -117,10 +129,7 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
 
     def body(carry):
       t, env_state, finished, first, rule_sums = carry
-      action, rules = act(policy, env_state.obs)
-      lengthened = jnp.zeros(rules.shape[1:], bool)
-      if guard:
-        action, lengthened = budget_guard(env_config, action, env_state.episode)
+      action, rules, lengthened = act(policy, env_state)
       rules = jnp.concatenate([rules, jnp.ones_like(rules[:1]), lengthened[None].astype(rules.dtype)])
       rule_sums = rule_sums + jnp.sum(jnp.where(finished, 0.0, rules), axis=-1)
       env_state = placement.split(jax.vmap(env.step)(env_state, action))

@@ -37,11 +37,17 @@ def _scalar(value: Any) -> Any:
   return value
 
 
-def write_json(path: pathlib.Path, tree: Mapping[str, Any]) -> None:
-  """Writes ``tree`` to ``path`` atomically (temporary file, then rename)."""
+def write_atomic(path: pathlib.Path, data: bytes | str) -> None:
+  """Writes ``data`` to ``path`` atomically (temporary file, then rename): a reader or a kill
+  mid-write sees the old file or the new one, never a torn one."""
   tmp = path.with_name(path.name + ".tmp")
-  tmp.write_text(json.dumps(tree, indent=2, sort_keys=False, default=str) + "\n")
+  tmp.write_bytes(data.encode() if isinstance(data, str) else data)
   tmp.replace(path)
+
+
+def write_json(path: pathlib.Path, tree: Mapping[str, Any]) -> None:
+  """Writes ``tree`` to ``path`` atomically (``write_atomic``)."""
+  write_atomic(path, json.dumps(tree, indent=2, sort_keys=False, default=str) + "\n")
 
 
 class RunLogger:
@@ -88,9 +94,11 @@ class RunLogger:
     return record
 
   def log_seeds(self, kind: str, env_steps: int, metrics: Mapping[str, Any], seeds: list[int]) -> dict[str, Any]:
-    """One record per seed (``metrics`` with a leading seed axis), each with its ``seed``; returns
-    their mean over the seeds with a number (other entries: the first seed's)."""
-    records = [self.log(kind, env_steps, {"seed": seed, **{k: np.asarray(v)[i] for k, v in metrics.items()}})
+    """One record per seed, each with its ``seed`` (a metric with a leading seed axis gives each
+    seed its own value, a scalar is shared); returns their mean over the seeds with a number
+    (other entries: the first seed's)."""
+    per_seed = lambda v, i: np.asarray(v)[i] if np.ndim(v) else v
+    records = [self.log(kind, env_steps, {"seed": seed, **{k: per_seed(v, i) for k, v in metrics.items()}})
                for i, seed in enumerate(seeds)]
     def mean(k):
       values = [r[k] for r in records if isinstance(r[k], (int, float)) and not isinstance(r[k], bool)]

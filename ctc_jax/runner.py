@@ -24,7 +24,7 @@ from tqdm import tqdm
 from ctc_jax import checkpoint
 from ctc_jax.config import TrainConfig
 from ctc_jax.evaluate import deployed_policy
-from ctc_jax.logger import RunLogger
+from ctc_jax.logger import RunLogger, write_atomic
 from ctc_jax.pacing import Interrupts, Pacer, merge_chunk_metrics, timed
 from ctc_jax.plot import plot_run
 
@@ -133,10 +133,8 @@ class Runner:
     return jax.vmap(fold)(self.eval_key) if len(self.seeds) > 1 else fold(self.eval_key)
 
   def save_policy(self, state) -> None:
-    path = self.setup.run_dir / POLICY_FILE
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(flax.serialization.to_bytes(jax.device_get(deployed_policy(state))))
-    tmp.replace(path)
+    write_atomic(self.setup.run_dir / POLICY_FILE,
+                 flax.serialization.to_bytes(jax.device_get(deployed_policy(state))))
 
   def initial_state(self):
     state = self.init(self.init_key)
@@ -177,8 +175,7 @@ class Runner:
         return
     metrics = jax.device_get(self.eval_finish(carry))
     seconds = time.perf_counter() - start
-    self.last_eval = self.log("eval", env_steps, {
-        **metrics, "eval_wall_seconds": np.full(len(self.seeds), seconds) if len(self.seeds) > 1 else seconds})
+    self.last_eval = self.log("eval", env_steps, {**metrics, "eval_wall_seconds": seconds})
     self.save_policy(state)
     self._show(bar)
 
@@ -226,8 +223,6 @@ class Runner:
       steps = sum(k for k, _ in parts) * cfg.num_envs * len(self.seeds)
       timing = {"chunk_calls": len(parts), "chunk_seconds": seconds, "steps_per_second": steps / seconds}
       merged = merge_chunk_metrics(parts, num_seeds=len(self.seeds))
-      if len(self.seeds) > 1:
-        timing = {k: np.full(len(self.seeds), v) for k, v in timing.items()}
       record = self.log("train", _first(metrics["env_steps"]), {**merged, **timing})
       parts, seconds = [], 0.0
       self._show(bar, record)

@@ -18,7 +18,7 @@ from ctc_jax import buffer as replay
 from ctc_jax import dual as dual_lib
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
-from ctc_jax.evaluate import budget_guard, deterministic_policy_action
+from ctc_jax.evaluate import deployed_action
 from ctc_jax.networks import Networks, make_networks, sample_tanh_gaussian
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner, TrainState
@@ -104,9 +104,7 @@ class _Trainer:
     mean, log_std = self.networks.actor_apply(ts.learner.actor_params, self.terms.normalize(normalizer, obs))
     policy_action, _ = sample_tanh_gaussian(key_policy, mean, log_std)
     if cfg.deterministic_envs:
-      deployed, _ = deterministic_policy_action(self.env_config, cfg.eval_time_action, mean, log_std)
-      if cfg.eval_budget_guard and self.constrained:
-        deployed, _ = budget_guard(self.env_config, deployed, ts.env_state.episode)
+      deployed, _, _ = deployed_action(cfg, self.env_config, mean, log_std, ts.env_state.episode)
       policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
     random_action = self.env_config.random_action(key_random, policy_action.shape)
     action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)

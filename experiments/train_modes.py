@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import math
 import os
 import pathlib
 import platform
-import shutil
 import sys
 from typing import Literal
 
@@ -36,7 +36,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import train  # noqa: E402
-from ctc_jax.logger import CONFIG_FILE, read_metrics, write_json  # noqa: E402
+from ctc_jax.logger import CONFIG_FILE, read_metrics, write_atomic, write_json  # noqa: E402
 from ctc_jax.runner import POLICY_FILE, run  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -137,15 +137,14 @@ def collect(args: Args) -> None:
       policy = flax.serialization.msgpack_restore((directory / POLICY_FILE).read_bytes())
       if args.run.num_seeds == 1:  # the committed policies always have a seed axis
         policy = jax.tree.map(lambda x: np.asarray(x)[None], policy)
-      target = args.out / f"policy_{args.run.env}_{mode}_{args.tag}.msgpack"
-      target.with_name(target.name + ".tmp").write_bytes(flax.serialization.msgpack_serialize(policy))
-      shutil.move(target.with_name(target.name + ".tmp"), target)
+      write_atomic(args.out / f"policy_{args.run.env}_{mode}_{args.tag}.msgpack",
+                   flax.serialization.msgpack_serialize(policy))
   curves = args.out / f"curves_{args.run.env}_{args.tag}.csv"
-  with open(curves.with_name(curves.name + ".tmp"), "w", newline="") as f:
-    writer = csv.DictWriter(f, COLUMNS)
-    writer.writeheader()
-    writer.writerows(rows)
-  curves.with_name(curves.name + ".tmp").replace(curves)
+  table = io.StringIO(newline="")
+  writer = csv.DictWriter(table, COLUMNS)
+  writer.writeheader()
+  writer.writerows(rows)
+  write_atomic(curves, table.getvalue())
   write_json(args.out / f"run_{args.run.env}_{args.tag}.json", info)
   print(f"wrote {curves}", flush=True)
 
