@@ -67,6 +67,16 @@ def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: j
   return action, rules, lengthened
 
 
+def evaluation_limit(config: TrainConfig, env_config) -> int:
+  """Decisions after which every evaluation episode has ended: H over the shortest decision
+  (+ 1), or, under the budget guard, H / Δ (+ 2 for rounding), since a guarded episode's mean
+  decision time never falls below Δ. Ant's exact bound drops from 5 001 to 1 002 that way."""
+  limit = env_config.max_decisions
+  if config.eval_budget_guard and config.lambda_on(env_config):
+    limit = min(limit, int(math.ceil(env_config.episode_seconds / env_config.target_decision_dt)) + 2)
+  return limit
+
+
 def deployed_policy(train_state) -> dict:
   """What the deterministic policy needs from a train state (and what experiments save):
   ``{"normalizer", "actor_params"}``."""
@@ -96,15 +106,15 @@ class EvaluationSteps(NamedTuple):
   advance: Callable  # (policy, carry, num_decisions) -> carry
   finish: Callable  # carry -> metrics
   done: Callable  # carry -> bool: every episode finished (or the step bound reached)
-  limit: int  # decisions after which every episode has ended (H / shortest decision, + 1)
+  limit: int  # decisions after which every episode has ended (``evaluation_limit``)
 
 
 def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationSteps:
   placement = Placement(devices)
   config.validate(placement.num_devices)
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
-  limit = env.config.max_decisions
   env_config = env.config
+  limit = evaluation_limit(config, env_config)
 
   def act(policy, env_state):
     """``deployed_action`` at the elements' observations and running episodes."""

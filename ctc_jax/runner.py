@@ -70,7 +70,6 @@ def resolved(setup: Setup) -> dict[str, Any]:
   }
 
 
-
 def _first(x) -> int:
   """A counter every seed shares (iteration, env steps), as an int."""
   return int(np.asarray(x).reshape(-1)[0])
@@ -110,9 +109,8 @@ class Runner:
     self.eval_start, self.eval_finish = jax.jit(many(evaluation.start)), jax.jit(many(evaluation.finish))
     self.eval_advance = jax.jit(many(evaluation.advance, (0, 0, None)))
     self.eval_done = jax.jit(lambda carry: jnp.all(many(evaluation.done)(carry)))
-    seconds = setup.args.chunk_seconds
-    self.chunk_pacer = Pacer(seconds, self.config.iterations_per_chunk)
-    self.eval_pacer = Pacer(seconds, evaluation.limit, first=16)
+    self.chunk_pacer = Pacer(setup.args.chunk_seconds, self.config.iterations_per_chunk)
+    self.eval_pacer = Pacer(setup.args.chunk_seconds, evaluation.limit, first=16)
     self.ckpt = checkpoint.Checkpointer(setup.run_dir / "checkpoints",
                                         checkpoint.resolved_config(self.config, setup.env, n),
                                         keep=setup.args.keep_checkpoints)

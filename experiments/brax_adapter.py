@@ -191,7 +191,7 @@ BRAX_MAPPING = [
 
 def measure_brax(env, n: int, s, timed_epochs: int) -> dict:
   """Brax's SAC on ``env`` (an mdp-mode CTCEnv) for the same work as ours, ``s`` being
-  bench_train's Settings: env and gradient steps/s over its steady-state epochs."""
+  bench_timing.Settings: env and gradient steps/s over its steady-state epochs."""
   from brax.training.agents.sac import networks as sac_networks
   from brax.training.agents.sac import train as sac_train
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ctc_jax import TrainConfig, make_evaluate, make_train
-from ctc_jax.evaluate import budget_guard
+from ctc_jax.evaluate import budget_guard, make_evaluation_steps
 from envs.config import EnvConfig
 from envs.probe import PROBE_CONFIG, TrackingProbe
 from envs.state import EpisodeStats
@@ -68,6 +68,10 @@ def test_evaluation_with_the_guard_keeps_the_budget_and_without_it_does_not():
   assert float(guarded["eval_decision_dt"]) >= target * (1 - 1e-5)
   assert float(guarded["eval_pooled_decision_dt"]) >= target * (1 - 1e-5)
   assert float(guarded["eval_guard_share"]) > 0.5
+  # every guarded episode ends within the evaluation's bound H/Δ + 2, far below H/δ_min + 1
+  limit = make_evaluation_steps(TINY, env).limit
+  assert float(guarded["eval_finished"]) == 1.0 and float(guarded["eval_decisions"]) <= limit
+  assert limit < env.config.max_decisions // 4
   # with λ off there is no budget, so the guard never acts
   free = jax.jit(make_evaluate(dataclasses.replace(TINY, constrained=False), env))(state, jax.random.PRNGKey(5))
   assert float(free["eval_guard_share"]) == 0.0 and float(free["eval_decision_dt"]) < 0.2 * target
