@@ -97,6 +97,11 @@ class TrainConfig:
   decision whenever its episode's mean decision time would otherwise fall below Δ, so each
   deployed episode keeps the budget (ctc_jax/evaluate.budget_guard). False: the learned policy
   alone (the earlier behaviour)."""
+  train_budget_guard: bool = False
+  """Constrained mode: the budget guard also acts on the decisions collected in training (warm-up
+  and sampled), so each training episode's mean decision time stays ≥ Δ too; the replay holds the
+  decisions taken, and the dual sees the policy's own δ (before the guard), so λ still teaches
+  the policy the budget. False: training decisions are the policy's alone (the paper's method)."""
   normalize_observations: bool = True
   """Normalise observations with running mean/var (kept in the train state)."""
   reward_scale: float = 1.0

@@ -18,7 +18,7 @@ from ctc_jax import buffer as replay
 from ctc_jax import dual as dual_lib
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
-from ctc_jax.evaluate import deployed_action
+from ctc_jax.evaluate import budget_guard, deployed_action
 from ctc_jax.networks import Networks, make_networks, sample_tanh_gaussian
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner, TrainState
@@ -44,6 +44,7 @@ class _Trainer:
     self.env_config = env.config
     self.mode = env.config.mode
     self.constrained = self.config.lambda_on(env.config)
+    self.train_guard = config.train_budget_guard and self.constrained
     self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
     self.opt = Optimisers.of(config)
     self.terms = Terms(self.config, env.config, self.constrained)
@@ -108,6 +109,11 @@ class _Trainer:
       policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
     random_action = self.env_config.random_action(key_random, policy_action.shape)
     action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)
+    # the dual sees the behaviour policy's own δ, before the training guard lengthens any
+    intended_dt = self.env_config.decision_dt(action)
+    lengthened = jnp.zeros(intended_dt.shape, bool)
+    if self.train_guard:
+      action, lengthened = budget_guard(self.env_config, action, ts.env_state.episode)
     action = self.placement.split(action)
     next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
     buffer = self._place_buffer(replay.insert(
@@ -115,14 +121,16 @@ class _Trainer:
     episode_metrics = self._episode_metrics(next_state, ~self.deterministic)
     ema = self._update_episode_ema(ts.episode_decision_dt, episode_metrics)
     decision_dt = self._group_means(next_state.decision_dt)
+    dual_dt = self._group_means(jnp.where(self.deterministic, next_state.decision_dt, intended_dt))
     ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
                     env_steps=ts.env_steps + cfg.num_envs,
                     sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
                     episode_decision_dt=ema,
-                    dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual_window].set(decision_dt),
+                    dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual_window].set(dual_dt),
                     dt_window_count=ts.dt_window_count + 1)
     metrics = {"reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
-               "deterministic_decision_dt": decision_dt[1], **episode_metrics}
+               "deterministic_decision_dt": decision_dt[1], "policy_decision_dt": dual_dt[0],
+               "train_guard_share": self._group_means(lengthened)[0], **episode_metrics}
     if cfg.deterministic_envs:
       deployed = self._episode_metrics(next_state, self.deterministic)
       metrics.update({f"deterministic_{k}": v for k, v in deployed.items()})
@@ -251,7 +259,7 @@ class _Trainer:
     """Means over the chunk's ``iterations`` from the per-iteration ``sums``; finished-episode
     stats are per episode (NaN if none finished)."""
     metrics = {name: sums[name] / iterations for name in
-               ("reward", "decision_dt", "pooled_decision_dt", "deterministic_decision_dt",
+               ("reward", "decision_dt", "policy_decision_dt", "train_guard_share", "pooled_decision_dt", "deterministic_decision_dt",
                 "pooled_deterministic_decision_dt", "critic_loss", "actor_loss", "alpha_loss",
                 "dual_loss", "entropy", "policy_penalty", "dual_penalty")}
     metrics.update(self._episode_summary(sums))

@@ -88,3 +88,22 @@ def test_deterministic_envs_act_under_the_guard():
   started = np.asarray(episode.decisions)[2:] > 0
   assert np.all(running[started] >= env.config.target_decision_dt * (1 - 1e-5))
   assert float(metrics["deterministic_decision_dt"]) >= 0.99 * env.config.target_decision_dt
+
+
+def test_training_guard_keeps_collected_decisions_at_budget_and_the_dual_sees_the_policy():
+  env = TrackingProbe("constrained")
+  target = env.config.target_decision_dt
+  cfg = dataclasses.replace(TINY, learning_starts=0, train_budget_guard=True)
+  init, train_chunk, _ = make_train(cfg, env)
+  state, metrics = jax.jit(train_chunk)(_short_sighted(init(jax.random.PRNGKey(7)), env))
+  # every training episode, finished or running, keeps a mean decision time >= Δ ...
+  assert float(metrics["decision_dt"]) >= target * (1 - 1e-5)
+  assert float(metrics["episode_pooled_decision_dt"]) >= target * (1 - 1e-5)
+  episode = jax.device_get(state.env_state.episode)
+  started = np.asarray(episode.decisions) > 0
+  running = np.asarray(episode.seconds)[started] / np.asarray(episode.decisions)[started]
+  assert np.all(running >= target * (1 - 1e-5))
+  assert float(metrics["train_guard_share"]) > 0.5
+  # ... while the dual sees the policy's own short decisions, so λ rises from its start of 1
+  assert float(metrics["policy_decision_dt"]) < 0.25 * target  # δ_min is 0.2·Δ
+  assert float(metrics["pooled_decision_dt"]) < 0.25 * target and float(metrics["lam"]) > 1.0
