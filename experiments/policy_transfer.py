@@ -17,11 +17,13 @@ Writes results/policy_transfer_<env>_<tag>.json.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import pathlib
 import sys
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +35,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
-from ctc_jax.evaluate import deterministic_policy_action, make_evaluate_policy  # noqa: E402
+from ctc_jax.evaluate import deployed_action, make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.networks import make_networks  # noqa: E402
 from envs import reference  # noqa: E402
@@ -56,6 +58,9 @@ class Args:
   results: pathlib.Path = RESULTS
   out: str | None = None
   """JSON path; default results/policy_transfer_<env>_<tag>.json."""
+  merge: bool = False
+  """Keep the simulators already in the JSON at --out that are not run now (e.g. MJX on a GPU,
+  then Gymnasium on a CPU), and compare them all."""
 
 
 def welch_interval(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
@@ -91,17 +96,24 @@ def mjx_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   return {k: np.asarray(metrics[k]) for k in ("eval_return", "eval_decisions", "eval_decision_dt")}
 
 
+class _Totals(NamedTuple):
+  """The running episode's totals, as the budget guard reads them."""
+  seconds: jax.Array
+  decisions: jax.Array
+
+
 def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int) -> dict:
-  """The same in Gymnasium's env, the policy run on the host one decision at a time."""
+  """The same in Gymnasium's env, the policy run on the host one decision at a time with the
+  deployed action of the MJX evaluation (time rule, and the budget guard where it is on)."""
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   env_config = env.config
 
   @jax.jit
-  def act(seed_policy, obs):
+  def act(seed_policy, obs, totals):
     if config.normalize_observations:
       obs = obs_norm.normalize(seed_policy["normalizer"], obs)
     mean, log_std = networks.actor_apply(seed_policy["actor_params"], obs)
-    action, _ = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
+    action, _, _ = deployed_action(config, env_config, mean, log_std, totals)
     if env_config.learns_dt:
       return action[: env.action_size - 1], env_config.sim_dt_from_action(env_config.time_action(action))
     return action, jnp.asarray(env_config.sim_dt_ori, jnp.float32)
@@ -109,8 +121,16 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   out = {k: np.zeros((seeds, episodes)) for k in ("eval_return", "eval_decisions", "eval_decision_dt")}
   for s in range(seeds):
     seed_policy = jax.tree.map(lambda x: x[s], policy)
-    step = lambda obs: tuple(np.asarray(v) for v in act(seed_policy, jnp.asarray(obs)))
     for e in range(episodes):
+      totals = [0.0, 0]
+
+      def step(obs):
+        torques, sim_dt = act(seed_policy, jnp.asarray(obs),
+                              _Totals(jnp.float32(totals[0]), jnp.int32(totals[1])))
+        totals[0] += env_config.frame_skip * float(sim_dt)
+        totals[1] += 1
+        return np.asarray(torques), np.asarray(sim_dt)
+
       ep = reference.ctc_episode(env.name, env_config, step, seed=40_000 + 1000 * s + e)
       out["eval_return"][s, e], out["eval_decisions"][s, e] = ep["return"], ep["decisions"]
       out["eval_decision_dt"][s, e] = ep["decision_dt"]
@@ -127,6 +147,12 @@ def main(args: Args) -> dict:
          "trained_on": run.get("device"), "episodes": args.episodes, "margin": args.margin,
          "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
          "eval_time_action": config.eval_time_action, "simulators": {}}
+  path = pathlib.Path(args.out or args.results / f"policy_transfer_{args.env}_{args.tag}.json")
+  if args.merge and path.exists():
+    old = json.loads(path.read_text())
+    out["simulators"] = {k: v for k, v in old["simulators"].items() if k not in args.simulators}
+    out["devices"] = {**old.get("devices", {k: old["device"] for k in old["simulators"]})}
+  out.setdefault("devices", {})
   for sim in args.simulators:
     start = time.perf_counter()
     env = envs.make(args.env, mode=args.mode, physics="exact" if sim == "gymnasium" else sim,
@@ -135,10 +161,11 @@ def main(args: Args) -> dict:
     metrics = run_sim(env, config, policy, seeds, args.episodes)
     out["simulators"][sim] = {k: v.round(5).tolist() for k, v in metrics.items()}
     out["simulators"][sim]["wall_seconds"] = time.perf_counter() - start
+    out["devices"][sim] = out["device"]
     print(f"{args.env}/{args.tag} in {sim:9s}: return per seed {metrics['eval_return'].mean(1).round(1)} "
           f"(episode s.d. {metrics['eval_return'].std(1, ddof=1).round(1)}), decision time "
           f"{metrics['eval_decision_dt'].mean(1).round(5)} s ({time.perf_counter() - start:.0f} s)", flush=True)
-    write_json(pathlib.Path(args.out or args.results / f"policy_transfer_{args.env}_{args.tag}.json"), out)
+    write_json(path, out)
   if trained_with in out["simulators"]:
     base = np.asarray(out["simulators"][trained_with]["eval_return"])
     out["comparisons"] = {}
@@ -155,7 +182,7 @@ def main(args: Args) -> dict:
         print(f"  seed {s}: {sim} − {trained_with} = {diff:+.1f} ± {half:.1f} (bound ±{bound:.1f}): "
               f"{rows[-1]['verdict']}", flush=True)
       out["comparisons"][sim] = rows
-  write_json(pathlib.Path(args.out or args.results / f"policy_transfer_{args.env}_{args.tag}.json"), out)
+  write_json(path, out)
   return out
 
 
