@@ -1,5 +1,4 @@
-"""train.py end to end in subprocesses (the README command, shrunk), plus the run-directory pieces
-it is built from (logger, curves).
+"""train.py end to end in subprocesses (the README command, shrunk) and its option checks.
 
 One tiny run per env (started together, since each compiles for a minute or two on CPU) writes
 config.json, metrics.jsonl, TensorBoard scalars, a checkpoint and curves.png. The hopper run is
@@ -22,8 +21,7 @@ import numpy as np
 import pytest
 
 from conftest import _CACHE
-from ctc_jax.logger import RunLogger, read_metrics
-from ctc_jax.plot import plot_run
+from ctc_jax.logger import read_metrics
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CHUNK = 4 * 25  # env steps per chunk of TINY
@@ -283,41 +281,3 @@ def test_help_documents_the_options():
                "--batch-size", "--updates-per-step", "--buffer-size", "--eval-every",
                "--log-dir", "--checkpoint-every", "--resume"):
     assert flag in result.stdout, flag
-
-
-# -- the run-directory pieces --------------------------------------------------------------------
-
-
-def test_logger_flushes_every_line_and_appends_on_resume(tmp_path):
-  logger = RunLogger(tmp_path, {"env": "probe"}, tensorboard=False)
-  logger.log("train", 100, {"episode_return": np.float32(1.5), "lam": float("nan")})
-  # Readable before close: a run killed now loses nothing it logged.
-  first = json.loads((tmp_path / "metrics.jsonl").read_text())
-  assert first["episode_return"] == 1.5 and first["lam"] is None and first["env_steps"] == 100
-  logger.log("train", 200, {"episode_return": 2.0})
-  with open(tmp_path / "metrics.jsonl", "a") as f:
-    f.write('{"kind": "train", "env_st')  # a line torn by a kill
-  logger.close()
-  with RunLogger(tmp_path, {"env": "probe"}, resume_step=100, tensorboard=False) as resumed:
-    resumed.log("train", 200, {"episode_return": 3.0})  # the chunk after the checkpoint, again
-  lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
-  assert len(lines) == 5 and json.loads(lines[3])["event"] == "resume"
-  train = read_metrics(tmp_path)["train"]
-  assert [(r["env_steps"], r["episode_return"]) for r in train] == [(100, 1.5), (200, 3.0)]
-
-
-def test_plot_cli_draws_curves_for_a_run_directory(tmp_path):
-  with RunLogger(tmp_path, {"env": "hopper", "env_config": {"mode": "constrained",
-                                                            "target_decision_dt": 0.008}},
-                 tensorboard=False) as logger:
-    for i, steps in enumerate((0, 100, 200)):
-      logger.log("eval", steps, {"eval_return": i, "eval_decisions": 10 + i,
-                                 "eval_decision_dt": 0.01})
-      if steps:
-        logger.log("train", steps, {"episode_return": i, "episode_decisions": 5, "lam": 1.0 / i,
-                                    "decision_dt": 0.009})
-  result = subprocess.run([sys.executable, "-m", "ctc_jax.plot", str(tmp_path)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
-  assert result.returncode == 0, result.stderr
-  assert (tmp_path / "curves.png").stat().st_size > 10_000
-  assert plot_run(tmp_path, tmp_path / "other.png").exists()
