@@ -259,7 +259,8 @@ class _Trainer:
     """Means over the chunk's ``iterations`` from the per-iteration ``sums``; finished-episode
     stats are per episode (NaN if none finished)."""
     metrics = {name: sums[name] / iterations for name in
-               ("reward", "decision_dt", "policy_decision_dt", "train_guard_share", "pooled_decision_dt", "deterministic_decision_dt",
+               ("reward", "decision_dt", "policy_decision_dt", "train_guard_share",
+                "pooled_decision_dt", "deterministic_decision_dt",
                 "pooled_deterministic_decision_dt", "critic_loss", "actor_loss", "alpha_loss",
                 "dual_loss", "entropy", "policy_penalty", "dual_penalty")}
     metrics.update(self._episode_summary(sums))

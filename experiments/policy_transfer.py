@@ -23,7 +23,6 @@ import os
 import pathlib
 import sys
 import time
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -39,6 +38,7 @@ from ctc_jax.evaluate import deployed_action, make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.networks import make_networks  # noqa: E402
 from envs import reference  # noqa: E402
+from envs.state import EpisodeStats  # noqa: E402
 from eval_rules import load_run  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -96,12 +96,6 @@ def mjx_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   return {k: np.asarray(metrics[k]) for k in ("eval_return", "eval_decisions", "eval_decision_dt")}
 
 
-class _Totals(NamedTuple):
-  """The running episode's totals, as the budget guard reads them."""
-  seconds: jax.Array
-  decisions: jax.Array
-
-
 def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int) -> dict:
   """The same in Gymnasium's env, the policy run on the host one decision at a time with the
   deployed action of the MJX evaluation (time rule, and the budget guard where it is on)."""
@@ -109,11 +103,11 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   env_config = env.config
 
   @jax.jit
-  def act(seed_policy, obs, totals):
+  def act(seed_policy, obs, episode):
     if config.normalize_observations:
       obs = obs_norm.normalize(seed_policy["normalizer"], obs)
     mean, log_std = networks.actor_apply(seed_policy["actor_params"], obs)
-    action, _, _ = deployed_action(config, env_config, mean, log_std, totals)
+    action, _, _ = deployed_action(config, env_config, mean, log_std, episode)
     if env_config.learns_dt:
       return action[: env.action_size - 1], env_config.sim_dt_from_action(env_config.time_action(action))
     return action, jnp.asarray(env_config.sim_dt_ori, jnp.float32)
@@ -122,13 +116,11 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   for s in range(seeds):
     seed_policy = jax.tree.map(lambda x: x[s], policy)
     for e in range(episodes):
-      totals = [0.0, 0]
+      episode = [EpisodeStats.zeros()]  # the running totals the budget guard reads
 
       def step(obs):
-        torques, sim_dt = act(seed_policy, jnp.asarray(obs),
-                              _Totals(jnp.float32(totals[0]), jnp.int32(totals[1])))
-        totals[0] += env_config.frame_skip * float(sim_dt)
-        totals[1] += 1
+        torques, sim_dt = act(seed_policy, jnp.asarray(obs), episode[0])
+        episode[0] = episode[0].advance(env_config.frame_skip * sim_dt, 0.0)
         return np.asarray(torques), np.asarray(sim_dt)
 
       ep = reference.ctc_episode(env.name, env_config, step, seed=40_000 + 1000 * s + e)
@@ -151,7 +143,7 @@ def main(args: Args) -> dict:
   if args.merge and path.exists():
     old = json.loads(path.read_text())
     out["simulators"] = {k: v for k, v in old["simulators"].items() if k not in args.simulators}
-    out["devices"] = {**old.get("devices", {k: old["device"] for k in old["simulators"]})}
+    out["devices"] = {k: old.get("devices", {}).get(k, old["device"]) for k in out["simulators"]}
   out.setdefault("devices", {})
   for sim in args.simulators:
     start = time.perf_counter()
