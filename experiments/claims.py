@@ -1,0 +1,135 @@
+"""The paper's claims 1-3 as numbers, per env, from ``train_modes.py``'s curves of one tag.
+
+For every env with ``results/curves_<env>_<tag>.csv``:
+
+  - per mode: decisions per seed reached, training-loop and compile seconds (run JSON), the
+    deterministic evaluation's return per seed at the last decision count that every mode has
+    evaluated (equal decisions), its mean ± s.d. over seeds;
+  - the mean return of the training episodes over the last ``--window`` chunks up to that point
+    (more episodes than the evaluation, the stochastic policy), mean ± s.d. over seeds;
+  - the on-policy mean decision time (decisions collected, decision-weighted) of the chunks after
+    the first quarter, as a multiple of Δ (min-max over seeds);
+  - Welch's t-test over seeds, constrained against mdp and ctc, on both returns.
+
+    python experiments/claims.py --tag gpu_h200_paper
+Writes results/claims_<tag>.json and prints Markdown tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+
+import numpy as np
+import scipy.stats
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import curves  # noqa: E402
+
+TARGET_DT = {"hopper": 0.008, "walker2d": 0.008, "ant": 0.05}
+"""Δ of Table 3 (the runs' target decision time)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+  tag: str = "gpu_h200_paper"
+  envs: tuple[str, ...] = tuple(TARGET_DT)
+  window: int = 5
+  """Training chunks (up to the common evaluation point) whose episode returns are averaged."""
+  results: str = curves.RESULTS
+
+
+def welch(a: np.ndarray, b: np.ndarray) -> dict:
+  """Welch's t-test over seeds (two-sided); NaN where a side has fewer than 2 values."""
+  a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+  if a.size < 2 or b.size < 2:
+    return {"t": float("nan"), "p": float("nan")}
+  t, p = scipy.stats.ttest_ind(a, b, equal_var=False)
+  return {"t": float(t), "p": float(p)}
+
+
+def at_steps(cols: dict, column: str, steps: float) -> np.ndarray:
+  """Per seed, ``column`` at the chunk ending at ``steps`` decisions (NaN where absent)."""
+  hit = cols["env_steps"] == steps
+  return np.array([row[h][0] if h.any() else np.nan for row, h in zip(cols[column], hit)])
+
+
+def window_mean(cols: dict, steps: float, window: int) -> np.ndarray:
+  """Per seed, the mean training-episode return over the ``window`` chunks ending at ``steps``."""
+  out = []
+  for s in range(cols["env_steps"].shape[0]):
+    idx = np.flatnonzero(cols["env_steps"][s] <= steps)[-window:]
+    out.append(np.nanmean(cols["episode_return"][s][idx]) if idx.size else np.nan)
+  return np.array(out)
+
+
+def summarise(env: str, data: dict, run: dict, window: int) -> dict:
+  evaluated = [set(cols["env_steps"][np.isfinite(cols["eval_return"])].tolist()) for cols in data.values()]
+  common = max(set.intersection(*evaluated))
+  out = {"common_eval_decisions": float(common), "modes": {}, "tests": {}}
+  for mode, cols in data.items():
+    chunks = cols["env_steps"].shape[1]
+    dt = cols["decision_dt"][:, chunks // 4:] / TARGET_DT[env]
+    record = (run.get("modes") or {}).get(mode, {})
+    ev, tr = at_steps(cols, "eval_return", common), window_mean(cols, common, window)
+    out["modes"][mode] = {
+        "decisions_per_seed": float(np.nanmax(cols["env_steps"])), "chunks": chunks,
+        "train_seconds": record.get("train_seconds"), "compile_seconds": record.get("compile_seconds"),
+        "ended": record.get("ended"), "eval_at_common": ev.tolist(), "eval_mean": float(np.nanmean(ev)),
+        "eval_sd": float(np.nanstd(ev, ddof=1)), "train_window": tr.tolist(), "train_mean": float(np.nanmean(tr)),
+        "train_sd": float(np.nanstd(tr, ddof=1)),
+        "decision_dt_over_target": [float(np.nanmin(dt)), float(np.nanmax(dt))],
+        "chunks_below_0.97": int(np.sum(dt < 0.97)), "chunks_after_quarter": int(np.sum(np.isfinite(dt)))}
+  if "constrained" in data:
+    c = out["modes"]["constrained"]
+    for other in ("mdp", "ctc"):
+      if other in data:
+        o = out["modes"][other]
+        out["tests"][f"constrained_vs_{other}"] = {
+            "eval": welch(np.array(c["eval_at_common"]), np.array(o["eval_at_common"])),
+            "train_window": welch(np.array(c["train_window"]), np.array(o["train_window"]))}
+  return out
+
+
+def table(env: str, s: dict) -> str:
+  lines = [f"### {env}: evaluation at {s['common_eval_decisions']:,.0f} decisions per seed (the last all modes have)", "",
+           "| mode | decisions per seed | loop (compile) | eval per seed (mean ± s.d.) | training episodes, last chunks (mean ± s.d.) | "
+           "on-policy δ/Δ after the first quarter |", "|---|---|---|---|---|---|"]
+  for mode, m in s["modes"].items():
+    loop = "-" if m["train_seconds"] is None else f"{m['train_seconds']:.0f} s ({m['compile_seconds']:.0f} s)"
+    per_seed = " / ".join(f"{x:.0f}" for x in m["eval_at_common"])
+    lines.append(f"| {mode} | {m['decisions_per_seed']:,.0f} | {loop} | {per_seed} ({m['eval_mean']:.0f} ± {m['eval_sd']:.0f}) | "
+                 f"{m['train_mean']:.0f} ± {m['train_sd']:.0f} | {m['decision_dt_over_target'][0]:.2f}–"
+                 f"{m['decision_dt_over_target'][1]:.2f} ({m['chunks_below_0.97']} of {m['chunks_after_quarter']} "
+                 f"seed-chunks < 0.97) |")
+  for name, test in s["tests"].items():
+    lines.append(f"\n{name}: eval Welch t = {test['eval']['t']:.2f}, p = {test['eval']['p']:.2f}; "
+                 f"training episodes t = {test['train_window']['t']:.2f}, p = {test['train_window']['p']:.2f}")
+  return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+  a = tyro.cli(Args, args=argv, description=__doc__)
+  results = {}
+  for env in a.envs:
+    path = os.path.join(a.results, f"curves_{env}_{a.tag}.csv")
+    if not os.path.exists(path):
+      continue
+    run_path = os.path.join(a.results, f"run_{env}_{a.tag}.json")
+    run = json.load(open(run_path)) if os.path.exists(run_path) else {}
+    results[env] = summarise(env, curves.load(path), run, a.window)
+    print(table(env, results[env]) + "\n")
+  if not results:
+    raise SystemExit(f"claims.py: error: no curves for tag {a.tag!r} under {a.results}")
+  out = os.path.join(a.results, f"claims_{a.tag}.json")
+  with open(out, "w") as f:
+    json.dump({"tag": a.tag, "window": a.window, "results": results}, f, indent=1)
+  print(f"wrote {out}")
+  return results
+
+
+if __name__ == "__main__":
+  main()

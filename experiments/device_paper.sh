@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# One GPU call (under 10 minutes): ENV's three modes at the paper's scale (3 seeds vmapped × 256 envs,
+# 1M decisions per seed, fast physics), one process per mode, all three at once on the one GPU (the
+# learner at this batch is latency-bound, so the processes fill each other's gaps). Each process
+# gets a third of the GPU memory. What each run logs lands under $OUT as it is made; at the end
+# one --collect-only writes the committed files of all three modes.
+# Run from the repository root after unpacking .whl/site.tar.xz (see README, Throughput):
+#   ENV=hopper bash experiments/device_paper.sh
+set -u
+ENV=${ENV:-hopper}
+CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -oiE "h100|h200|a100|l40s|b200" | tr "[:upper:]" "[:lower:]")
+TAG=${TAG:-gpu_${CARD:-unknown}_paper}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
+MODES=${MODES:-"mdp ctc constrained"}
+COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics fast --total-env-steps 1000000
+        --iterations-per-chunk 78 --updates-per-step 32 --eval-every 15 --tag "$TAG" --log-dir /tmp/runs)
+mkdir -p /tmp/res "$OUT/logs"
+nvidia-smi -L > "$OUT/logs/gpu.txt" 2>&1
+export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
+for mode in $MODES; do
+  ( timeout -s INT -k 20 "$TRAIN_S" python experiments/train_modes.py "${COMMON[@]}" --modes "$mode" \
+      --max-minutes "$MINUTES" --checkpoint-every 0 --out "/tmp/res_$mode" --no-progress \
+      > "$OUT/logs/$mode.log" 2>&1
+    echo "$mode rc=$?" >> "$OUT/logs/$mode.log"
+    d=/tmp/runs/$ENV-$TAG-$mode  # one archive per mode as soon as it ends ($OUT takes 8 files at most)
+    tar -czf "$OUT/$mode.tgz" -C /tmp "res_$mode" $(cd /tmp && ls "runs/$(basename "$d")"/*.json* 2>/dev/null) ) &
+done
+wait
+# shellcheck disable=SC2086
+python experiments/train_modes.py "${COMMON[@]}" --modes $MODES --out /tmp/res --collect-only \
+  > /tmp/res/collect.log 2>&1
+tar -czf "$OUT/res.tgz" -C /tmp res
