@@ -9,6 +9,7 @@ result of the run does not depend on where the calls end.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -16,6 +17,22 @@ from typing import Any, Callable, Optional
 
 import jax
 import numpy as np
+
+
+_IMPORTED = time.monotonic()
+
+
+def process_seconds() -> float:
+  """Seconds since this process started (its start time in /proc on Linux, so Python's and jax's
+  imports count; elsewhere, since this module was imported)."""
+  try:
+    with open("/proc/self/stat") as f:
+      start_ticks = float(f.read().rsplit(")", 1)[1].split()[19])  # field 22: starttime
+    with open("/proc/uptime") as f:
+      uptime = float(f.read().split()[0])
+    return max(uptime - start_ticks / os.sysconf("SC_CLK_TCK"), 0.0)
+  except (OSError, ValueError, IndexError):
+    return time.monotonic() - _IMPORTED
 
 
 def timed(fn: Callable, *args) -> tuple[Any, float]:

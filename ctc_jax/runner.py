@@ -25,7 +25,7 @@ from ctc_jax import checkpoint
 from ctc_jax.config import TrainConfig
 from ctc_jax.evaluate import deployed_policy
 from ctc_jax.logger import RunLogger, write_atomic
-from ctc_jax.pacing import Interrupts, Pacer, merge_chunk_metrics, timed
+from ctc_jax.pacing import Interrupts, Pacer, merge_chunk_metrics, process_seconds, timed
 from ctc_jax.plot import plot_run
 
 
@@ -219,7 +219,8 @@ class Runner:
       if not (chunk_end or interrupts.requested or iteration >= cfg.iterations):
         continue
       steps = sum(k for k, _ in parts) * cfg.num_envs * len(self.seeds)
-      timing = {"chunk_calls": len(parts), "chunk_seconds": seconds, "steps_per_second": steps / seconds}
+      timing = {"chunk_calls": len(parts), "chunk_seconds": seconds, "steps_per_second": steps / seconds,
+                "process_seconds": process_seconds()}
       merged = merge_chunk_metrics(parts, num_seeds=len(self.seeds))
       record = self.log("train", _first(metrics["env_steps"]), {**merged, **timing})
       parts, seconds = [], 0.0

@@ -1,18 +1,25 @@
-"""Learning speed: wall-clock time for each mode to reach a return threshold.
+"""Learning speed: wall-clock time for each mode to reach return thresholds.
 
-Reads the curves of ``train_modes.py`` (``results/curves_<env>_<tag>.csv``) and, per env, mode and
-seed, finds the first chunk whose return reaches the env's threshold, by two measures:
+Reads the curves of ``train_modes.py`` (``results/curves_<env>_<tag>.csv``) and, per env, threshold,
+mode and seed, finds the first chunk whose return reaches the threshold, by two measures:
 
   eval   the deterministic evaluation (``eval_return``, every ``--eval-every`` chunks), the number
          the table reports;
   train  the mean return of the training (stochastic) episodes that finished in that chunk.
 
-Times are the CSV's ``wall_seconds``: seconds of the training loop since its first chunk, all
-seeds of a mode trained at once (vmapped), compiles excluded (see the run JSON for those). Where no
-seed reaches the threshold the best return reached and its time are reported instead.
+The clock, best first, by what the curves hold (named in the output as ``clock``):
 
-    python experiments/learning_speed.py --tag gpu_h200
-    python experiments/learning_speed.py --tag cpu_small --threshold hopper=1000
+  process        ``process_seconds``: since the process started (imports, compiles, evaluations
+                 before the chunk included); the curves of runs from mid-December 2026 on;
+  loop+compile   ``wall_seconds`` (the training loop, evaluations excluded) plus the mode's
+                 compile seconds from ``run_<env>_<tag>.json``: a lower bound of the process clock;
+  loop           ``wall_seconds`` alone, where the run record is missing.
+
+All seeds of a mode trained at once (vmapped), so one mode's times are those of its three seeds
+together. Where no seed reaches a threshold the best return reached and its time are reported.
+
+    python experiments/learning_speed.py --tag gpu_h200_paper
+    python experiments/learning_speed.py --tag cpu_small --threshold hopper=1000,1500
 Writes results/learning_speed_<tag>.json and prints a Markdown table.
 """
 
@@ -31,8 +38,8 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import curves  # noqa: E402
 
-THRESHOLDS = {"hopper": 2500.0, "ant": 3000.0, "walker2d": 3500.0}
-"""Hopper and Ant: the issue's goals; Walker2d: the low end of Gymnasium SAC's 1M-step range."""
+THRESHOLDS = {"hopper": (2500.0, 3000.0), "walker2d": (3000.0, 4000.0), "ant": (3000.0,)}
+"""The returns the paper-scale protocol times (the paper's Figs. 2 and 4 reach them within 1M)."""
 
 
 def first_reach(values: np.ndarray, wall: np.ndarray, threshold: float) -> float | None:
@@ -50,13 +57,25 @@ def best(values: np.ndarray, wall: np.ndarray) -> tuple[float, float]:
   return float(values[i]), float(wall[i])
 
 
-def summarise(data: dict, threshold: float) -> dict:
-  """{mode: summary} for one env's curves (``curves.load`` output)."""
+def clock(data: dict, run: dict) -> tuple[str, dict]:
+  """(name, {mode: seconds (seeds, chunks)}): the best clock the curves and run record give."""
+  if all("process_seconds" in cols and np.isfinite(cols["process_seconds"]).any() for cols in data.values()):
+    return "process", {mode: cols["process_seconds"] for mode, cols in data.items()}
+  compiled = {mode: ((run.get("modes") or {}).get(mode) or {}).get("compile_seconds") for mode in data}
+  if all(c is not None for c in compiled.values()):
+    return "loop+compile", {mode: cols["wall_seconds"] + compiled[mode] for mode, cols in data.items()}
+  return "loop", {mode: cols["wall_seconds"] for mode, cols in data.items()}
+
+
+def summarise(data: dict, threshold: float, times: dict | None = None) -> dict:
+  """{mode: summary} for one env's curves (``curves.load`` output), timed by ``times``
+  ({mode: seconds (seeds, chunks)}; default the curves' ``wall_seconds``)."""
   out = {}
   for mode, cols in data.items():
     seeds = []
+    seconds = cols["wall_seconds"] if times is None else times[mode]
     for s in range(cols["wall_seconds"].shape[0]):
-      wall, ev, tr = cols["wall_seconds"][s], cols["eval_return"][s], cols["episode_return"][s]
+      wall, ev, tr = seconds[s], cols["eval_return"][s], cols["episode_return"][s]
       best_eval, best_eval_s = best(ev, wall)
       seeds.append(dict(seed=s, eval_reach_s=first_reach(ev, wall, threshold),
                         train_reach_s=first_reach(tr, wall, threshold), best_eval=best_eval,
@@ -66,7 +85,7 @@ def summarise(data: dict, threshold: float) -> dict:
     with np.errstate(all="ignore"), warnings.catch_warnings():
       warnings.simplefilter("ignore", RuntimeWarning)  # chunks without an evaluation: all-NaN columns
       mean_eval = np.nanmean(cols["eval_return"], 0)  # over seeds, at chunks with an evaluation
-      wall_mean = np.nanmean(cols["wall_seconds"], 0)
+      wall_mean = np.nanmean(seconds, 0)
     reached = [x["eval_reach_s"] for x in seeds if x["eval_reach_s"] is not None]
     out[mode] = dict(threshold=threshold, seeds=seeds, seeds_reached=len(reached), num_seeds=len(seeds),
                      first_seed_reach_s=min(reached) if reached else None,
@@ -80,14 +99,15 @@ def _fmt_s(x) -> str:
 
 
 def table(results: dict) -> str:
-  lines = ["| env | mode | threshold | seeds reaching it (eval) | first seed | mean over seeds | best eval per seed (at) |",
-           "|---|---|---|---|---|---|---|"]
-  for env, modes in results.items():
-    for mode, r in modes.items():
-      per_seed = ", ".join(f"{x['best_eval']:.0f} ({_fmt_s(x['best_eval_s'])})" for x in r["seeds"])
-      lines.append(f"| {env} | {mode} | {r['threshold']:.0f} | {r['seeds_reached']}/{r['num_seeds']} | "
-                   f"{_fmt_s(r['first_seed_reach_s'])} | {_fmt_s(r['seed_mean_reach_s'])} "
-                   f"(best {r['best_seed_mean_eval']:.0f}) | {per_seed} |")
+  lines = ["| env | mode | threshold | clock | seeds reaching it (eval) | first seed | mean over seeds | best eval per seed (at) |",
+           "|---|---|---|---|---|---|---|---|"]
+  for env, by_env in results.items():
+    for threshold, modes in by_env["thresholds"].items():
+      for mode, r in modes.items():
+        per_seed = ", ".join(f"{x['best_eval']:.0f} ({_fmt_s(x['best_eval_s'])})" for x in r["seeds"])
+        lines.append(f"| {env} | {mode} | {threshold} | {by_env['clock']} | {r['seeds_reached']}/{r['num_seeds']} | "
+                     f"{_fmt_s(r['first_seed_reach_s'])} | {_fmt_s(r['seed_mean_reach_s'])} "
+                     f"(best {r['best_seed_mean_eval']:.0f}) | {per_seed} |")
   return "\n".join(lines)
 
 
@@ -96,7 +116,7 @@ class Args:
   tag: str = "gpu"
   envs: tuple[str, ...] = tuple(THRESHOLDS)
   threshold: tuple[str, ...] = ()
-  """Thresholds to override, as ENV=RETURN (e.g. hopper=1000)."""
+  """Thresholds to override, as ENV=RETURN[,RETURN...] (e.g. hopper=1000,1500)."""
   results: str = curves.RESULTS
 
 
@@ -108,18 +128,21 @@ def main(argv=None) -> dict:
   a = tyro.cli(Args, args=argv, description=__doc__)
   thresholds = dict(THRESHOLDS)
   for item in a.threshold:
-    env, _, value = item.partition("=")
+    env, _, values = item.partition("=")
     try:
-      thresholds[env] = float(value)
+      thresholds[env] = tuple(float(v) for v in values.split(","))
     except ValueError:
-      _error(f"--threshold wants ENV=RETURN, got {item!r}")
+      _error(f"--threshold wants ENV=RETURN[,RETURN...], got {item!r}")
   results = {}
   for env in a.envs:
     path = os.path.join(a.results, f"curves_{env}_{a.tag}.csv")
     if os.path.exists(path):
       if env not in thresholds:
         _error(f"no threshold for {env}; pass --threshold {env}=RETURN")
-      results[env] = summarise(curves.load(path), thresholds[env])
+      run_path = os.path.join(a.results, f"run_{env}_{a.tag}.json")
+      data = curves.load(path)
+      name, times = clock(data, json.load(open(run_path)) if os.path.exists(run_path) else {})
+      results[env] = {"clock": name, "thresholds": {f"{t:.0f}": summarise(data, t, times) for t in thresholds[env]}}
   if not results:
     _error(f"no curves for tag {a.tag!r} under {a.results}")
   out = os.path.join(a.results, f"learning_speed_{a.tag}.json")

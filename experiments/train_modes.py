@@ -49,7 +49,7 @@ COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "w
            "episode_pooled_decision_dt", "eval_pooled_decision_dt", "eval_rule_decision_dt_expected",
            "eval_rule_decision_dt_tanh_mean", "deterministic_decision_dt", "deterministic_episode_return",
            "deterministic_episode_decision_dt", "eval_guard_share", "policy_decision_dt",
-           "train_guard_share")
+           "train_guard_share", "process_seconds")
 """``decision_dt``: mean decision time of the decisions collected in the chunk (on-policy,
 decision-weighted); ``pooled_decision_dt``: the dual window's mean (what ``collected`` feeds the
 dual); ``dual_penalty``: the mean n·δ/Δ − 1 the dual saw; ``policy_penalty``: the same for δ sampled
@@ -59,7 +59,9 @@ chunk (``episode_decision_dt`` is Eq. 7's per-episode ratio, ``episode_pooled_de
 none ran); ``eval_rule_decision_dt_*``: the decision time each deterministic time rule picks on the
 states the evaluation visited; ``eval_guard_share``: the share of deployed decisions the budget
 guard lengthened; ``policy_decision_dt`` / ``train_guard_share``: the sampled decisions' mean before the
-training guard (``--train-budget-guard``; what the dual sees) and the share it lengthened; ``wall_seconds``: the training loop's time up to the chunk's end."""
+training guard (``--train-budget-guard``; what the dual sees) and the share it lengthened; ``wall_seconds``: the training loop's time up to the chunk's end;
+``process_seconds``: the time since the process started (imports, compiles and evaluations included)
+at the chunk's end."""
 
 
 @dataclasses.dataclass(frozen=True)

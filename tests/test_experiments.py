@@ -37,7 +37,8 @@ def test_learning_speed_first_reach_and_best(tmp_path):
   _write_curves(tmp_path / "curves_hopper_t.csv", rows)
   out = learning_speed.main(["--tag", "t", "--envs", "hopper", "--threshold", "hopper=1050",
                              "--results", str(tmp_path)])
-  r = out["hopper"]["mdp"]
+  assert out["hopper"]["clock"] == "loop"  # no run record, no process_seconds
+  r = out["hopper"]["thresholds"]["1050"]["mdp"]
   s0, s1 = r["seeds"]
   assert s0["eval_reach_s"] == 40.0 and s0["train_reach_s"] == 30.0
   assert s1["eval_reach_s"] == 20.0 and s1["train_reach_s"] is None
@@ -46,7 +47,19 @@ def test_learning_speed_first_reach_and_best(tmp_path):
   assert r["seeds_reached"] == 2 and r["first_seed_reach_s"] == 20.0
   assert r["seed_mean_reach_s"] is None and r["best_seed_mean_eval"] == 1000.0  # mean 1000 at chunks 1 and 3
   saved = json.loads((tmp_path / "learning_speed_t.json").read_text())
-  assert saved["results"]["hopper"]["mdp"]["first_seed_reach_s"] == 20.0
+  assert saved["results"]["hopper"]["thresholds"]["1050"]["mdp"]["first_seed_reach_s"] == 20.0
+  # with a run record the clock adds the compile; with process_seconds it is the process's own
+  (tmp_path / "run_hopper_t.json").write_text(json.dumps({"modes": {"mdp": {"compile_seconds": 100.0}}}))
+  out = learning_speed.main(["--tag", "t", "--envs", "hopper", "--threshold", "hopper=1050,1150",
+                             "--results", str(tmp_path)])
+  assert out["hopper"]["clock"] == "loop+compile"
+  assert out["hopper"]["thresholds"]["1050"]["mdp"]["first_seed_reach_s"] == 120.0
+  assert out["hopper"]["thresholds"]["1150"]["mdp"]["seeds"][0]["eval_reach_s"] == 140.0
+  _write_curves(tmp_path / "curves_hopper_t.csv", [{**r, "process_seconds": 1000.0 + r["wall_seconds"]} for r in rows])
+  out = learning_speed.main(["--tag", "t", "--envs", "hopper", "--threshold", "hopper=1050",
+                             "--results", str(tmp_path)])
+  assert out["hopper"]["clock"] == "process"
+  assert out["hopper"]["thresholds"]["1050"]["mdp"]["first_seed_reach_s"] == 1020.0
 
 
 def test_learning_speed_refuses_bad_input(tmp_path):

@@ -1,10 +1,11 @@
 """The host's wall-clock pacing of compiled calls (ctc_jax/pacing.py)."""
 
 import math
+import time
 
 import pytest
 
-from ctc_jax.pacing import Pacer, merge_chunk_metrics
+from ctc_jax.pacing import Pacer, merge_chunk_metrics, process_seconds
 
 
 def test_pacer_sizes_calls_to_the_target_with_bounded_growth():
@@ -50,3 +51,10 @@ def test_merged_metrics_weight_iterations_episodes_and_keep_the_last_state():
   assert (merged["lam"], merged["env_steps"]) == (0.7, 160)
   none = merge_chunk_metrics([(1, a), (1, dict(a))])
   assert math.isnan(none["deterministic_episode_return"])
+
+
+def test_process_seconds_counts_from_the_process_start():
+  first = process_seconds()
+  time.sleep(0.05)
+  second = process_seconds()
+  assert first > 0.0 and 0.0 < second - first < 5.0  # pytest's own start-up came before the first
