@@ -6,6 +6,9 @@ from __future__ import annotations
 import functools
 import os
 import pathlib
+import subprocess
+import sys
+import tempfile
 
 import jax
 import numpy as np
@@ -39,3 +42,48 @@ def compiled(name: str, mode: str = "ctc", **overrides) -> Batched:
 @pytest.fixture(params=ENV_NAMES)
 def env_name(request):
   return request.param
+
+
+# The float64 run (test_float64.py) starts as soon as the tests are collected, in its own process
+# at the lowest CPU priority: its compiles then fill the cores the suite leaves idle, instead of
+# adding their minutes at the end. The test that waits for it runs last.
+FLOAT64_MODULES = ("test_parity.py", "test_mjx_contact.py")
+_float64: dict = {}
+
+
+def _start_float64() -> None:
+  log = tempfile.TemporaryFile("w+")
+  _float64["log"] = log
+  _float64["proc"] = subprocess.Popen(
+      [sys.executable, "-m", "pytest", *FLOAT64_MODULES, "-q", "-p", "no:cacheprovider"],
+      env={**os.environ, "JAX_ENABLE_X64": "1"}, stdout=log, stderr=subprocess.STDOUT,
+      cwd=os.path.dirname(os.path.abspath(__file__)), preexec_fn=lambda: os.nice(19))
+
+
+def float64_result() -> tuple[int, str]:
+  """(exit code, output) of the float64 run, started now if collection did not start it."""
+  if "proc" not in _float64:
+    _start_float64()
+  code = _float64["proc"].wait()
+  _float64["log"].seek(0)
+  return code, _float64["log"].read()
+
+
+def _is_float64_test(item) -> bool:
+  return item.name == "test_parity_and_contact_frames_hold_in_float64"
+
+
+def pytest_collection_modifyitems(session, config, items):
+  items.sort(key=_is_float64_test)  # stable: the others keep their order
+
+
+def pytest_collection_finish(session):
+  if not (X64 or session.config.option.collectonly) and any(_is_float64_test(item) for item in session.items):
+    _start_float64()
+
+
+def pytest_sessionfinish(session):
+  proc = _float64.get("proc")
+  if proc is not None and proc.poll() is None:  # the suite stopped before the test waited for it
+    proc.kill()
+    proc.wait()
