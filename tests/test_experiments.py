@@ -1,5 +1,6 @@
 """The experiment scripts that turn runs into the committed results: train_modes.py (a run that is
-cut short keeps its curves, policies and run record) and learning_speed.py (time to a threshold)."""
+cut short keeps its curves, policies and run record), learning_speed.py (time to a threshold) and
+claims.py (the modes compared at equal decisions)."""
 
 import csv
 import json
@@ -14,6 +15,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "experiments"))
+import claims  # noqa: E402
 import learning_speed  # noqa: E402
 import train_modes  # noqa: E402
 from train_modes import COLUMNS  # noqa: E402
@@ -60,6 +62,27 @@ def test_learning_speed_first_reach_and_best(tmp_path):
                              "--results", str(tmp_path)])
   assert out["hopper"]["clock"] == "process"
   assert out["hopper"]["thresholds"]["1050"]["mdp"]["first_seed_reach_s"] == 1020.0
+
+
+def test_claims_compare_the_modes_at_the_last_decision_count_all_have_evaluated(tmp_path):
+  # mdp evaluated at 200 and 400 decisions, constrained at 200 and 300: the common point is 200.
+  evals = {"mdp": {200: [10.0, 20.0, 30.0], 400: [99.0, 99.0, 99.0]},
+           "constrained": {200: [40.0, 50.0, 60.0], 300: [0.0, 0.0, 0.0]}}
+  last = {"mdp": 4, "constrained": 3}
+  dt = {"mdp": 0.008, "constrained": 0.0072}  # constrained 0.9·Δ in every chunk
+  rows = [dict(mode=m, seed=s, chunk=c, env_steps=100 * (c + 1), wall_seconds=c, episode_return=5.0 * s + c,
+               decision_dt=dt[m], eval_return=evals[m].get(100 * (c + 1), [""] * 3)[s])
+          for m in evals for s in range(3) for c in range(last[m])]
+  _write_curves(tmp_path / "curves_hopper_t.csv", rows)
+  out = claims.main(["--tag", "t", "--envs", "hopper", "--window", "2", "--results", str(tmp_path)])["hopper"]
+  assert out["common_eval_decisions"] == 200.0
+  c, m = out["modes"]["constrained"], out["modes"]["mdp"]
+  assert c["eval_at_common"] == [40.0, 50.0, 60.0] and m["eval_at_common"] == [10.0, 20.0, 30.0]
+  assert c["train_window"] == [0.5, 5.5, 10.5]  # chunks 0 and 1 (up to 200 decisions)
+  assert c["chunks_below_0.97"] == c["chunks_after_quarter"] == 3 * 3 and m["chunks_below_0.97"] == 0
+  test = out["tests"]["constrained_vs_mdp"]["eval"]
+  assert test["t"] == pytest.approx(30.0 / math.sqrt(100.0 / 3 + 100.0 / 3)) and 0.0 < test["p"] < 0.05
+  assert json.loads((tmp_path / "claims_t.json").read_text())["results"]["hopper"]["common_eval_decisions"] == 200.0
 
 
 def test_learning_speed_refuses_bad_input(tmp_path):
