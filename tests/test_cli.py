@@ -30,7 +30,7 @@ TINY = ["--num-envs", "4", "--iterations-per-chunk", "25", "--batch-size", "16",
         "--actor-hidden", "16", "16", "--critic-hidden", "16", "16", "--eval-envs", "2",
         "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress", "--chunk-seconds", "0"]
 REFERENCE_CHUNKS = 6
-TIMING = ("time", "chunk_seconds", "steps_per_second", "chunk_calls", "eval_wall_seconds")
+TIMING = ("time", "chunk_seconds", "steps_per_second", "chunk_calls", "eval_wall_seconds", "process_seconds")
 
 
 def _env() -> dict:
