@@ -27,16 +27,17 @@ import scipy.stats
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import curves  # noqa: E402
+from budget import TOLERANCE  # noqa: E402
 
-TARGET_DT = {"hopper": 0.008, "walker2d": 0.008, "ant": 0.05}
-"""Δ of Table 3 (the runs' target decision time)."""
+import envs  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
   tag: str = "gpu_h200_paper"
-  envs: tuple[str, ...] = tuple(TARGET_DT)
+  envs: tuple[str, ...] = ("hopper", "walker2d", "ant")
   window: int = 5
   """Training chunks (up to the common evaluation point) whose episode returns are averaged."""
   results: str = curves.RESULTS
@@ -72,7 +73,7 @@ def summarise(env: str, data: dict, run: dict, window: int) -> dict:
   out = {"common_eval_decisions": float(common), "modes": {}, "tests": {}}
   for mode, cols in data.items():
     chunks = cols["env_steps"].shape[1]
-    dt = cols["decision_dt"][:, chunks // 4:] / TARGET_DT[env]
+    dt = cols["decision_dt"][:, chunks // 4:] / envs.default_config(env).target_decision_dt
     record = (run.get("modes") or {}).get(mode, {})
     ev, tr = at_steps(cols, "eval_return", common), window_mean(cols, common, window)
     out["modes"][mode] = {
@@ -82,7 +83,7 @@ def summarise(env: str, data: dict, run: dict, window: int) -> dict:
         "eval_sd": float(np.nanstd(ev, ddof=1)), "train_window": tr.tolist(), "train_mean": float(np.nanmean(tr)),
         "train_sd": float(np.nanstd(tr, ddof=1)),
         "decision_dt_over_target": [float(np.nanmin(dt)), float(np.nanmax(dt))],
-        "chunks_below_0.97": int(np.sum(dt < 0.97)), "chunks_after_quarter": int(np.sum(np.isfinite(dt)))}
+        "chunks_below_0.97": int(np.sum(dt < TOLERANCE)), "chunks_after_quarter": int(np.sum(np.isfinite(dt)))}
   if "constrained" in data:
     c = out["modes"]["constrained"]
     for other in ("mdp", "ctc"):
@@ -118,9 +119,7 @@ def main(argv=None) -> dict:
     path = os.path.join(a.results, f"curves_{env}_{a.tag}.csv")
     if not os.path.exists(path):
       continue
-    run_path = os.path.join(a.results, f"run_{env}_{a.tag}.json")
-    run = json.load(open(run_path)) if os.path.exists(run_path) else {}
-    results[env] = summarise(env, curves.load(path), run, a.window)
+    results[env] = summarise(env, curves.load(path), curves.run_record(env, a.tag, a.results), a.window)
     print(table(env, results[env]) + "\n")
   if not results:
     raise SystemExit(f"claims.py: error: no curves for tag {a.tag!r} under {a.results}")

@@ -50,12 +50,20 @@ def tags_available() -> list[str]:
                  for p in glob.glob(os.path.join(RESULTS, "curves_*.csv"))})
 
 
+def run_record(env: str, tag: str, results: str) -> dict:
+  """``<results>/run_<env>_<tag>.json`` as written by train_modes.py ({} if absent)."""
+  path = os.path.join(results, f"run_{env}_{tag}.json")
+  if not os.path.exists(path):
+    return {}
+  with open(path) as f:
+    return json.load(f)
+
+
 def scale(env: str, tag: str) -> str:
   """One line naming the machine and scale of a run, from ``run_<env>_<tag>.json`` ('' if absent)."""
-  path = os.path.join(RESULTS, f"run_{env}_{tag}.json")
-  if not os.path.exists(path):
+  info = run_record(env, tag, RESULTS)
+  if not info:
     return ""
-  info = json.load(open(path))
   a = info.get("args") or info.get("settings") or {}
   g = (info.get("train_config") or {}).get("updates_per_step", a.get("updates_per_step"))
   host = f" (host {info['host']})" if "host" in info else ""

@@ -2,8 +2,9 @@
 # One GPU call (under 10 minutes): ENV's three modes at the paper's scale (3 seeds vmapped × 256 envs,
 # 1M decisions per seed, fast physics), one process per mode, all three at once on the one GPU (the
 # learner at this batch is latency-bound, so the processes fill each other's gaps). Each process
-# gets a third of the GPU memory. What each run logs lands under $OUT as it is made; at the end
-# one --collect-only writes the committed files of all three modes.
+# gets a third of the GPU memory. Each mode's log lands under $OUT/logs as it is written, its results
+# in $OUT/<mode>.tgz when it ends; at the end one --collect-only writes the committed files of all
+# the modes into $OUT/res.tgz ($OUT takes 8 files at most).
 # Run from the repository root after unpacking .whl/site.tar.xz (see README, Throughput):
 #   ENV=hopper bash experiments/device_paper.sh
 set -u
@@ -21,8 +22,7 @@ for mode in $MODES; do
       --max-minutes "$MINUTES" --checkpoint-every 0 --out "/tmp/res_$mode" --no-progress \
       > "$OUT/logs/$mode.log" 2>&1
     echo "$mode rc=$?" >> "$OUT/logs/$mode.log"
-    d=/tmp/runs/$ENV-$TAG-$mode  # one archive per mode as soon as it ends ($OUT takes 8 files at most)
-    tar -czf "$OUT/$mode.tgz" -C /tmp "res_$mode" $(cd /tmp && ls "runs/$(basename "$d")"/*.json* 2>/dev/null) ) &
+    tar -czf "$OUT/$mode.tgz" -C /tmp "res_$mode" $(cd /tmp && ls "runs/$ENV-$TAG-$mode"/*.json* 2>/dev/null) ) &
 done
 wait
 # shellcheck disable=SC2086

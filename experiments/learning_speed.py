@@ -67,13 +67,13 @@ def clock(data: dict, run: dict) -> tuple[str, dict]:
   return "loop", {mode: cols["wall_seconds"] for mode, cols in data.items()}
 
 
-def summarise(data: dict, threshold: float, times: dict | None = None) -> dict:
+def summarise(data: dict, threshold: float, times: dict) -> dict:
   """{mode: summary} for one env's curves (``curves.load`` output), timed by ``times``
-  ({mode: seconds (seeds, chunks)}; default the curves' ``wall_seconds``)."""
+  ({mode: seconds (seeds, chunks)}, from ``clock``)."""
   out = {}
   for mode, cols in data.items():
     seeds = []
-    seconds = cols["wall_seconds"] if times is None else times[mode]
+    seconds = times[mode]
     for s in range(cols["wall_seconds"].shape[0]):
       wall, ev, tr = seconds[s], cols["eval_return"][s], cols["episode_return"][s]
       best_eval, best_eval_s = best(ev, wall)
@@ -139,9 +139,8 @@ def main(argv=None) -> dict:
     if os.path.exists(path):
       if env not in thresholds:
         _error(f"no threshold for {env}; pass --threshold {env}=RETURN")
-      run_path = os.path.join(a.results, f"run_{env}_{a.tag}.json")
       data = curves.load(path)
-      name, times = clock(data, json.load(open(run_path)) if os.path.exists(run_path) else {})
+      name, times = clock(data, curves.run_record(env, a.tag, a.results))
       results[env] = {"clock": name, "thresholds": {f"{t:.0f}": summarise(data, t, times) for t in thresholds[env]}}
   if not results:
     _error(f"no curves for tag {a.tag!r} under {a.results}")
