@@ -4,16 +4,19 @@
 # learner at this batch is latency-bound, so the processes fill each other's gaps). Each process
 # gets a third of the GPU memory. Each mode's log lands under $OUT/logs as it is written, its results
 # in $OUT/<mode>.tgz when it ends; at the end one --collect-only writes the committed files of all
-# the modes into $OUT/res.tgz ($OUT takes 8 files at most).
+# the modes into $OUT/res.tgz ($OUT takes 8 files at most). COLLECT=0 leaves that last step to
+# the machine the archives come back to (train_modes.py --collect-only names the card the runs
+# trained on), which saves the call about 20 s. EVAL: chunks between evaluations (each late one
+# costs about a minute at this scale with three processes, so the default is 25: 0.5M and 1M).
 # Run from the repository root after unpacking .whl/site.tar.xz (see README, Throughput):
-#   ENV=hopper bash experiments/device_paper.sh
+#   ENV=hopper bash experiments/device_paper.sh      (TAG: gpu_<card>_$SUFFIX, SUFFIX=paper by default)
 set -u
 ENV=${ENV:-hopper}
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -oiE "h100|h200|a100|l40s|b200" | tr "[:upper:]" "[:lower:]")
-TAG=${TAG:-gpu_${CARD:-unknown}_paper}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
-MODES=${MODES:-"mdp ctc constrained"}
+TAG=${TAG:-gpu_${CARD:-unknown}_${SUFFIX:-paper}}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
+MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}
 COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics fast --total-env-steps 1000000
-        --iterations-per-chunk 78 --updates-per-step 32 --eval-every 15 --tag "$TAG" --log-dir /tmp/runs)
+        --iterations-per-chunk 78 --updates-per-step 32 --eval-every "$EVAL" --tag "$TAG" --log-dir /tmp/runs)
 mkdir -p /tmp/res "$OUT/logs"
 nvidia-smi -L > "$OUT/logs/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
@@ -25,6 +28,7 @@ for mode in $MODES; do
     tar -czf "$OUT/$mode.tgz" -C /tmp "res_$mode" $(cd /tmp && ls "runs/$ENV-$TAG-$mode"/*.json* 2>/dev/null) ) &
 done
 wait
+[ "$COLLECT" = 1 ] || exit 0
 # shellcheck disable=SC2086
 python experiments/train_modes.py "${COMMON[@]}" --modes $MODES --out /tmp/res --collect-only \
   > /tmp/res/collect.log 2>&1

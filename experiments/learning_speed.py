@@ -5,7 +5,8 @@ mode and seed, finds the first chunk whose return reaches the threshold, by two 
 
   eval   the deterministic evaluation (``eval_return``, every ``--eval-every`` chunks), the number
          the table reports;
-  train  the mean return of the training (stochastic) episodes that finished in that chunk.
+  train  the mean return of the training (stochastic) episodes that finished in that chunk (the
+         table's last two columns; every chunk has it, so it times runs with few evaluations).
 
 The clock, best first, by what the curves hold (named in the output as ``clock``):
 
@@ -87,8 +88,11 @@ def summarise(data: dict, threshold: float, times: dict) -> dict:
       mean_eval = np.nanmean(cols["eval_return"], 0)  # over seeds, at chunks with an evaluation
       wall_mean = np.nanmean(seconds, 0)
     reached = [x["eval_reach_s"] for x in seeds if x["eval_reach_s"] is not None]
+    train_reached = [x["train_reach_s"] for x in seeds if x["train_reach_s"] is not None]
     out[mode] = dict(threshold=threshold, seeds=seeds, seeds_reached=len(reached), num_seeds=len(seeds),
                      first_seed_reach_s=min(reached) if reached else None,
+                     train_seeds_reached=len(train_reached),
+                     train_first_seed_reach_s=min(train_reached) if train_reached else None,
                      seed_mean_reach_s=first_reach(mean_eval, wall_mean, threshold),
                      best_seed_mean_eval=best(mean_eval, wall_mean)[0])
   return out
@@ -99,15 +103,17 @@ def _fmt_s(x) -> str:
 
 
 def table(results: dict) -> str:
-  lines = ["| env | mode | threshold | clock | seeds reaching it (eval) | first seed | mean over seeds | best eval per seed (at) |",
-           "|---|---|---|---|---|---|---|---|"]
+  lines = ["| env | mode | threshold | clock | seeds reaching it (eval) | first seed | mean over seeds | best eval per seed (at) "
+           "| seeds reaching it (training episodes) | first seed |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
   for env, by_env in results.items():
     for threshold, modes in by_env["thresholds"].items():
       for mode, r in modes.items():
         per_seed = ", ".join(f"{x['best_eval']:.0f} ({_fmt_s(x['best_eval_s'])})" for x in r["seeds"])
         lines.append(f"| {env} | {mode} | {threshold} | {by_env['clock']} | {r['seeds_reached']}/{r['num_seeds']} | "
                      f"{_fmt_s(r['first_seed_reach_s'])} | {_fmt_s(r['seed_mean_reach_s'])} "
-                     f"(best {r['best_seed_mean_eval']:.0f}) | {per_seed} |")
+                     f"(best {r['best_seed_mean_eval']:.0f}) | {per_seed} | {r['train_seeds_reached']}/{r['num_seeds']} | "
+                     f"{_fmt_s(r['train_first_seed_reach_s'])} |")
   return "\n".join(lines)
 
 

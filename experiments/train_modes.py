@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import json
 import math
 import os
 import pathlib
@@ -119,16 +120,31 @@ def mode_record(directory: pathlib.Path, config) -> dict:
           "stopped_early": last != "finished", "ended": last, "run_dir": str(directory)}
 
 
+def trained_on(args: Args) -> dict:
+  """device and jax of the machines the runs trained on (their config.json, so a --collect-only
+  elsewhere names the right ones; joined by " + " where the modes differ), and the host: this
+  machine where it trained them, else left out."""
+  here = jax.devices()[0]
+  found = {}
+  for mode in args.modes:
+    path = run_dir(args, mode) / CONFIG_FILE
+    if path.exists():
+      derived = json.loads(path.read_text())["derived"]
+      found.setdefault(f"{derived['backend']}:{derived['device_kind']}", derived["jax"])
+  found = found or {f"{here.platform}:{here.device_kind}": jax.__version__}
+  here_only = list(found) == [f"{here.platform}:{here.device_kind}"]
+  return {"device": " + ".join(found), "jax": " + ".join(dict.fromkeys(found.values())),
+          **({"host": f"{platform.machine()}, {os.cpu_count()} CPUs"} if here_only else {})}
+
+
 def collect(args: Args) -> None:
   """The committed files from the run directories of the modes that have one."""
   args.out.mkdir(parents=True, exist_ok=True)
   cfg = args.run.train
-  device = jax.devices()[0]
   flat = {**{k: v for k, v in dataclasses.asdict(args.run).items() if k != "train"},
           **dataclasses.asdict(args.run.train), "seeds": args.run.num_seeds, "modes": list(args.modes),
           "tag": args.tag}
-  info = {"env": args.run.env, "device": f"{device.platform}:{device.device_kind}", "jax": jax.__version__,
-          "host": f"{platform.machine()}, {os.cpu_count()} CPUs", "args": flat,
+  info = {"env": args.run.env, **trained_on(args), "args": flat,
           "train_config": dataclasses.asdict(cfg), "modes": {}}
   rows = []
   for mode in args.modes:

@@ -47,6 +47,7 @@ def test_learning_speed_first_reach_and_best(tmp_path):
   assert (s0["best_eval"], s0["best_eval_s"], s0["final_eval"]) == (1200.0, 40.0, 1200.0)
   assert (s1["best_eval"], s1["best_eval_s"], s1["final_eval"]) == (1100.0, 20.0, 800.0)
   assert r["seeds_reached"] == 2 and r["first_seed_reach_s"] == 20.0
+  assert r["train_seeds_reached"] == 1 and r["train_first_seed_reach_s"] == 30.0
   assert r["seed_mean_reach_s"] is None and r["best_seed_mean_eval"] == 1000.0  # mean 1000 at chunks 1 and 3
   saved = json.loads((tmp_path / "learning_speed_t.json").read_text())
   assert saved["results"]["hopper"]["thresholds"]["1050"]["mdp"]["first_seed_reach_s"] == 20.0
@@ -134,6 +135,14 @@ def test_train_modes_cut_short_keeps_everything(tmp_path):
   (tmp_path / "curves_hopper_tiny.csv").unlink()
   assert train_modes.main(argv + ["--collect-only"]) == 0
   assert (tmp_path / "curves_hopper_tiny.csv").read_text() == before
+  # collected on another machine than the one that trained: the record names the one that trained
+  config_path = tmp_path / "runs" / "hopper-tiny-mdp" / "config.json"
+  config = json.loads(config_path.read_text())
+  config["derived"].update(backend="gpu", device_kind="NVIDIA H200", jax="0.11.2")
+  config_path.write_text(json.dumps(config))
+  assert train_modes.main(argv + ["--collect-only"]) == 0
+  info = json.loads((tmp_path / "run_hopper_tiny.json").read_text())
+  assert info["device"] == "gpu:NVIDIA H200" and info["jax"] == "0.11.2" and "host" not in info
 
 
 def test_figure_scale_line_names_machine_and_scale(tmp_path, monkeypatch):
