@@ -9,7 +9,8 @@ For every env with ``results/curves_<env>_<tag>.csv``:
     (more episodes than the evaluation, the stochastic policy), mean ± s.d. over seeds;
   - the on-policy mean decision time (decisions collected, decision-weighted) of the chunks after
     the first quarter, as a multiple of Δ (min-max over seeds);
-  - Welch's t-test over seeds, constrained against mdp and ctc, on both returns.
+  - Welch's t-test over seeds, constrained against mdp and ctc, on both returns, each pair at the
+    last decision count both have evaluated (a mode cut short still meets the others there).
 
     python experiments/claims.py --tag gpu_h200_paper
 Writes results/claims_<tag>.json and prints Markdown tables.
@@ -21,6 +22,7 @@ import dataclasses
 import json
 import os
 import sys
+import warnings
 
 import numpy as np
 import scipy.stats
@@ -67,48 +69,71 @@ def window_mean(cols: dict, steps: float, window: int) -> np.ndarray:
   return np.array(out)
 
 
+def last_common(*modes: dict) -> float | None:
+  """The last decision count every one of ``modes`` (curves.load columns) has evaluated."""
+  common = set.intersection(*[set(c["env_steps"][np.isfinite(c["eval_return"])].tolist()) for c in modes])
+  return float(max(common)) if common else None
+
+
 def summarise(env: str, data: dict, run: dict, window: int) -> dict:
-  evaluated = [set(cols["env_steps"][np.isfinite(cols["eval_return"])].tolist()) for cols in data.values()]
-  common = max(set.intersection(*evaluated))
-  out = {"common_eval_decisions": float(common), "modes": {}, "tests": {}}
+  """Per mode, returns at the last decision count all modes have evaluated (NaN where there is
+  none, e.g. a mode cut short before the others' evaluation), and at its own last evaluation; each
+  test compares its two modes at the last count both have evaluated."""
+  common = last_common(*data.values())
+  out = {"common_eval_decisions": common, "modes": {}, "tests": {}}
   for mode, cols in data.items():
     chunks = cols["env_steps"].shape[1]
     dt = cols["decision_dt"][:, chunks // 4:] / envs.default_config(env).target_decision_dt
     record = (run.get("modes") or {}).get(mode, {})
-    ev, tr = at_steps(cols, "eval_return", common), window_mean(cols, common, window)
-    out["modes"][mode] = {
-        "decisions_per_seed": float(np.nanmax(cols["env_steps"])), "chunks": chunks,
-        "train_seconds": record.get("train_seconds"), "compile_seconds": record.get("compile_seconds"),
-        "ended": record.get("ended"), "eval_at_common": ev.tolist(), "eval_mean": float(np.nanmean(ev)),
-        "eval_sd": float(np.nanstd(ev, ddof=1)), "train_window": tr.tolist(), "train_mean": float(np.nanmean(tr)),
-        "train_sd": float(np.nanstd(tr, ddof=1)),
-        "decision_dt_over_target": [float(np.nanmin(dt)), float(np.nanmax(dt))],
-        "chunks_below_0.97": int(np.sum(dt < TOLERANCE)), "chunks_after_quarter": int(np.sum(np.isfinite(dt)))}
+    own = last_common(cols)
+    ev = at_steps(cols, "eval_return", common) if common is not None else np.full(cols["env_steps"].shape[0], np.nan)
+    tr = window_mean(cols, common if common is not None else np.inf, window)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+      warnings.simplefilter("ignore", RuntimeWarning)  # no common evaluation: NaN summaries
+      out["modes"][mode] = {
+          "decisions_per_seed": float(np.nanmax(cols["env_steps"])), "chunks": chunks,
+          "train_seconds": record.get("train_seconds"), "compile_seconds": record.get("compile_seconds"),
+          "ended": record.get("ended"), "eval_at_common": ev.tolist(), "eval_mean": float(np.nanmean(ev)),
+          "eval_sd": float(np.nanstd(ev, ddof=1)), "train_window": tr.tolist(), "train_mean": float(np.nanmean(tr)),
+          "train_sd": float(np.nanstd(tr, ddof=1)), "last_eval_decisions": own,
+          "eval_at_last": at_steps(cols, "eval_return", own).tolist() if own is not None else None,
+          "decision_dt_over_target": [float(np.nanmin(dt)), float(np.nanmax(dt))],
+          "chunks_below_0.97": int(np.sum(dt < TOLERANCE)), "chunks_after_quarter": int(np.sum(np.isfinite(dt)))}
   if "constrained" in data:
-    c = out["modes"]["constrained"]
+    c = data["constrained"]
     for other in ("mdp", "ctc"):
       if other in data:
-        o = out["modes"][other]
+        o, at = data[other], last_common(c, data[other])
+        if at is None:
+          continue
         out["tests"][f"constrained_vs_{other}"] = {
-            "eval": welch(np.array(c["eval_at_common"]), np.array(o["eval_at_common"])),
-            "train_window": welch(np.array(c["train_window"]), np.array(o["train_window"]))}
+            "decisions": at,
+            "eval": welch(at_steps(c, "eval_return", at), at_steps(o, "eval_return", at)),
+            "train_window": welch(window_mean(c, at, window), window_mean(o, at, window))}
   return out
 
 
 def table(env: str, s: dict) -> str:
-  lines = [f"### {env}: evaluation at {s['common_eval_decisions']:,.0f} decisions per seed (the last all modes have)", "",
+  at = s["common_eval_decisions"]
+  heading = f"evaluation at {at:,.0f} decisions per seed (the last all modes have)" if at is not None \
+      else "no decision count every mode has evaluated: each mode at its own last evaluation"
+  lines = [f"### {env}: {heading}", "",
            "| mode | decisions per seed | loop (compile) | eval per seed (mean ± s.d.) | training episodes, last chunks (mean ± s.d.) | "
            "on-policy δ/Δ after the first quarter |", "|---|---|---|---|---|---|"]
   for mode, m in s["modes"].items():
     loop = "-" if m["train_seconds"] is None else f"{m['train_seconds']:.0f} s ({m['compile_seconds']:.0f} s)"
-    per_seed = " / ".join(f"{x:.0f}" for x in m["eval_at_common"])
-    lines.append(f"| {mode} | {m['decisions_per_seed']:,.0f} | {loop} | {per_seed} ({m['eval_mean']:.0f} ± {m['eval_sd']:.0f}) | "
+    values = m["eval_at_common"] if at is not None else (m["eval_at_last"] or [])
+    where = "" if at is not None or m["last_eval_decisions"] is None else f" at {m['last_eval_decisions']:,.0f}"
+    per_seed = " / ".join(f"{x:.0f}" for x in values)
+    lines.append(f"| {mode} | {m['decisions_per_seed']:,.0f} | {loop} | {per_seed} ({np.nanmean(values):.0f} ± "
+                 f"{np.nanstd(values, ddof=1):.0f}){where} | "
                  f"{m['train_mean']:.0f} ± {m['train_sd']:.0f} | {m['decision_dt_over_target'][0]:.2f}–"
                  f"{m['decision_dt_over_target'][1]:.2f} ({m['chunks_below_0.97']} of {m['chunks_after_quarter']} "
                  f"seed-chunks < 0.97) |")
   for name, test in s["tests"].items():
-    lines.append(f"\n{name}: eval Welch t = {test['eval']['t']:.2f}, p = {test['eval']['p']:.2f}; "
-                 f"training episodes t = {test['train_window']['t']:.2f}, p = {test['train_window']['p']:.2f}")
+    lines.append(f"\n{name} (at {test['decisions']:,.0f} decisions): eval Welch t = {test['eval']['t']:.2f}, "
+                 f"p = {test['eval']['p']:.2f}; training episodes t = {test['train_window']['t']:.2f}, "
+                 f"p = {test['train_window']['p']:.2f}")
   return "\n".join(lines)
 
 

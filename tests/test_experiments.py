@@ -84,6 +84,17 @@ def test_claims_compare_the_modes_at_the_last_decision_count_all_have_evaluated(
   test = out["tests"]["constrained_vs_mdp"]["eval"]
   assert test["t"] == pytest.approx(30.0 / math.sqrt(100.0 / 3 + 100.0 / 3)) and 0.0 < test["p"] < 0.05
   assert json.loads((tmp_path / "claims_t.json").read_text())["results"]["hopper"]["common_eval_decisions"] == 200.0
+  # a ctc run evaluated only at 300 decisions: no count all three share, so each mode is shown at its
+  # own last evaluation and each test runs at the last count its two modes share
+  rows += [dict(mode="ctc", seed=s, chunk=c, env_steps=100 * (c + 1), wall_seconds=c, episode_return=1.0 + s,
+                decision_dt=0.004, eval_return=[1.0, 2.0, 3.0][s] if c == 2 else "") for s in range(3) for c in range(3)]
+  _write_curves(tmp_path / "curves_hopper_t.csv", rows)
+  out = claims.main(["--tag", "t", "--envs", "hopper", "--window", "2", "--results", str(tmp_path)])["hopper"]
+  assert out["common_eval_decisions"] is None and math.isnan(out["modes"]["mdp"]["eval_mean"])
+  assert out["modes"]["mdp"]["last_eval_decisions"] == 400.0 and out["modes"]["mdp"]["eval_at_last"] == [99.0] * 3
+  assert out["tests"]["constrained_vs_mdp"]["decisions"] == 200.0
+  assert out["tests"]["constrained_vs_mdp"]["eval"]["t"] == pytest.approx(test["t"])
+  assert out["tests"]["constrained_vs_ctc"]["decisions"] == 300.0
 
 
 def test_learning_speed_refuses_bad_input(tmp_path):
