@@ -5,8 +5,27 @@
 # what no GPU job imports: matplotlib (plots are drawn here), mujoco's studio viewer, and brax's
 # serving/rendering extras (grpc, cryptography, OpenGL, uvloop, aiohttp). trimesh stays (mjx imports it).
 # On the GPU:  mkdir -p /tmp/site && tar -C /tmp/site -xJf .whl/site.tar.xz && export PYTHONPATH=/tmp/site:$PWD
+#
+# experiments/device_site.sh --slim derives .whl/slim/site.tar.xz (28 MiB) from .whl/site.tar.xz for
+# training calls, once the committed results make the working tree too large to travel with the
+# full pack: without brax and its cloud and serving dependencies (only bench_train.py needs them),
+# and without mujoco's test assets and viewer modules. Carry ".whl/slim" and unpack
+# .whl/slim/site.tar.xz instead.
 set -euo pipefail
 root=$(git rev-parse --show-toplevel); cd "$root"
+if [ "${1:-}" = "--slim" ]; then
+  work=$(mktemp -d); trap 'rm -rf "$work"' EXIT
+  tar -C "$work" -xJf .whl/site.tar.xz
+  ( cd "$work" && rm -rf brax brax-* jaxopt* ml_collections* gcsfs* flask* werkzeug* \
+      websockets* yarl* multidict* propcache* frozenlist* aiosignal* tzdata* google_api_core* google_auth* \
+      google_cloud* google_resumable* grpc_google* google/cloud google/api_core google/auth google/oauth2 \
+      google/resumable_media google/iam google/logging google/longrunning google/gapic \
+      mujoco/mjx/test_data mujoco/experimental )
+  mkdir -p .whl/slim
+  tar -C "$work" -cf - . | xz -T0 -6 > .whl/slim/site.tar.xz
+  echo "slim .whl/slim/site.tar.xz: $(du -m .whl/slim/site.tar.xz | cut -f1) MiB"
+  exit 0
+fi
 # the runtime dependencies plus the bench extra (brax, for bench_train.py)
 mapfile -t reqs < <(python3 - <<'PY'
 import tomllib
