@@ -84,6 +84,24 @@ def band(ax, x, y, mode):
   ax.fill_between(x[keep], lo, hi, color=color, alpha=0.2, linewidth=0)
 
 
+def evaluated_densely(cols: dict) -> bool:
+  """Whether Figs. 2 and 4 draw a mode's evaluations as its curve: at least 3 of them, and one
+  every 6 chunks or more often. Otherwise (e.g. evaluations only every 15 chunks, or at the end)
+  the curve is the training episodes and the evaluations are points over it."""
+  count = int(np.min(np.sum(np.isfinite(cols["eval_return"]), axis=1)))  # the fewest over seeds
+  return count >= max(3, cols["eval_return"].shape[1] / 6)
+
+
+def points(ax, x, y, mode):
+  """Mean over seeds at the chunks every seed evaluated, with min-max bars."""
+  color, _ = MODE_STYLE.get(mode, (None, mode))
+  keep = np.all(np.isfinite(y), 0)
+  if keep.any():
+    mean = np.mean(y[:, keep], 0)
+    ax.errorbar(np.nanmean(x, 0)[keep], mean, yerr=[mean - np.min(y[:, keep], 0), np.max(y[:, keep], 0) - mean],
+                fmt="o", color=color, capsize=3, markersize=5)
+
+
 def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, path: str) -> str:
   """Two rows (episode return, decisions per episode) by one column per env."""
   import matplotlib
@@ -93,14 +111,20 @@ def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, pat
   fig, axes = plt.subplots(2, len(envs_), figsize=(max(4.2 * len(envs_), 7.0), 6.5 + 0.2 * len(envs_)), squeeze=False)
   for j, env in enumerate(envs_):
     data = load(find(env, tag))
+    source = "eval" if all(evaluated_densely(cols) for cols in data.values()) else "episode"
     for mode, cols in data.items():
-      y_return = cols["eval_return"] if np.isfinite(cols["eval_return"]).any() else cols["episode_return"]
-      band(axes[0, j], cols[x_col], y_return, mode)
-      band(axes[1, j], cols[x_col], cols["eval_decisions"], mode)
+      band(axes[0, j], cols[x_col], cols[f"{source}_return"], mode)
+      band(axes[1, j], cols[x_col], cols[f"{source}_decisions"], mode)
+      if source == "episode":  # the few evaluations there are, as points over the training curve
+        points(axes[0, j], cols[x_col], cols["eval_return"], mode)
+        points(axes[1, j], cols[x_col], cols["eval_decisions"], mode)
     axes[0, j].set_title(env)
-    axes[0, j].set_ylabel("episode return (deterministic eval)")
-    axes[1, j].set_ylabel("decision steps per episode (eval)")
+    what = "deterministic eval" if source == "eval" else "training episodes; points: eval"
+    axes[0, j].set_ylabel(f"episode return ({what})")
+    axes[1, j].set_ylabel(f"decision steps per episode ({'eval' if source == 'eval' else 'training'})")
     axes[1, j].set_xlabel(x_label)
+    for ax in axes[:, j]:
+      ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
   axes[0, 0].legend(fontsize=8)
   lines = [f"{title} [{tag}]"] + [line for line in (scale(e, tag) for e in envs_) if line]
   fig.suptitle("\n".join(lines), fontsize=9)
