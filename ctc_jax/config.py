@@ -102,6 +102,11 @@ class TrainConfig:
   and sampled), so each training episode's mean decision time stays ≥ Δ too; the replay holds the
   decisions taken, and the dual sees the policy's own δ (before the guard), so λ still teaches
   the policy the budget. False: training decisions are the policy's alone (the paper's method)."""
+  train_budget_per_chunk: bool = False
+  """With ``train_budget_guard``: the guard also keeps each env's decisions since the start of the
+  chunk (``iterations_per_chunk`` iterations) at a mean ≥ Δ, so every chunk's collected mean
+  decision time is ≥ Δ as well as every episode's (an episode no longer spends in one chunk the
+  time it banked in an earlier one). False: per episode only."""
   normalize_observations: bool = True
   """Normalise observations with running mean/var (kept in the train state)."""
   reward_scale: float = 1.0
@@ -159,6 +164,8 @@ class TrainConfig:
     if not 0 <= self.deterministic_envs < self.num_envs:
       raise ValueError(f"deterministic_envs must be in [0, num_envs={self.num_envs}), got "
                        f"{self.deterministic_envs}")
+    if self.train_budget_per_chunk and not self.train_budget_guard:
+      raise ValueError("train_budget_per_chunk scopes the training guard: it needs train_budget_guard")
     if self.dual_window < 1:
       raise ValueError(f"dual_window must be >= 1, got {self.dual_window}")
     if not self.init_alpha > 0:

@@ -41,12 +41,16 @@ def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std:
   return action, rules
 
 
-def budget_guard(env_config, action: jax.Array, episode) -> tuple[jax.Array, jax.Array]:
-  """The deployed policy's budget guard (constrained mode): lengthens a decision just enough that
-  the episode's time credit Σ n·δ − k·Δ (``episode`` holds the running totals before this
-  decision) stays ≥ 0, so every deployed episode's mean decision time is ≥ Δ. A decision the
-  policy already makes long enough passes unchanged. Returns (action, lengthened)."""
-  credit = episode.seconds - env_config.target_decision_dt * episode.decisions
+def time_credit(env_config, totals) -> jax.Array:
+  """Σ n·δ − k·Δ of ``totals`` (running ``decisions`` and ``seconds``, e.g. an episode's)."""
+  return totals.seconds - env_config.target_decision_dt * totals.decisions
+
+
+def budget_guard(env_config, action: jax.Array, credit: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """The budget guard: lengthens a decision just enough that the time credit Σ n·δ − k·Δ
+  (``credit``, before this decision; ``time_credit`` of an episode's running totals) stays ≥ 0,
+  so the mean decision time of what the credit covers is ≥ Δ. A decision the policy already
+  makes long enough passes unchanged. Returns (action, lengthened)."""
   needed_sim_dt = (env_config.target_decision_dt - credit) / env_config.frame_skip
   taken = env_config.sim_dt_from_action(env_config.time_action(action))
   lengthened = taken < needed_sim_dt
@@ -61,7 +65,7 @@ def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: j
   with λ on). Returns (action, n·δ under each time rule, lengthened by the guard)."""
   action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
   if config.eval_budget_guard and config.lambda_on(env_config):
-    action, lengthened = budget_guard(env_config, action, episode)
+    action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode))
   else:
     lengthened = jnp.zeros(rules.shape[1:], bool)
   return action, rules, lengthened

@@ -41,3 +41,4 @@ class TrainState:
   dt_window: jax.Array  # (dual_window, 2) float32: recent iterations' mean decision time (s) of
   # the sampling envs and of the deterministic ones
   dt_window_count: jax.Array  # int32: iterations written into dt_window so far
+  chunk_credit: jax.Array  # (num_envs,) float32: Σ (n·δ − Δ) of each env's decisions in this chunk

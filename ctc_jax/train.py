@@ -18,7 +18,7 @@ from ctc_jax import buffer as replay
 from ctc_jax import dual as dual_lib
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
-from ctc_jax.evaluate import budget_guard, deployed_action
+from ctc_jax.evaluate import budget_guard, deployed_action, time_credit
 from ctc_jax.networks import Networks, make_networks, sample_tanh_gaussian
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner, TrainState
@@ -79,7 +79,8 @@ class _Trainer:
         learner=learner, normalizer=obs_norm.init(self.env.observation_size), buffer=buffer,
         env_state=env_state, key=key_loop, iteration=zero_i, env_steps=zero_i, grad_steps=zero_i,
         sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.env_config.decision_dt_ori),
-        dt_window=jnp.zeros((cfg.dual_window, 2), jnp.float32), dt_window_count=zero_i)
+        dt_window=jnp.zeros((cfg.dual_window, 2), jnp.float32), dt_window_count=zero_i,
+        chunk_credit=self.placement.split(jnp.zeros((cfg.num_envs,), jnp.float32)))
 
   def _place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
     return buffer.replace(data=self.placement.split(buffer.data, axis=1),
@@ -112,8 +113,12 @@ class _Trainer:
     # the dual sees the behaviour policy's own δ, before the training guard lengthens any
     intended_dt = self.env_config.decision_dt(action)
     lengthened = jnp.zeros(intended_dt.shape, bool)
+    chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, ts.chunk_credit)
     if self.train_guard:
-      action, lengthened = budget_guard(self.env_config, action, ts.env_state.episode)
+      credit = time_credit(self.env_config, ts.env_state.episode)
+      if cfg.train_budget_per_chunk:
+        credit = jnp.minimum(credit, chunk_credit)
+      action, lengthened = budget_guard(self.env_config, action, credit)
     action = self.placement.split(action)
     next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
     buffer = self._place_buffer(replay.insert(
@@ -127,7 +132,9 @@ class _Trainer:
                     sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
                     episode_decision_dt=ema,
                     dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual_window].set(dual_dt),
-                    dt_window_count=ts.dt_window_count + 1)
+                    dt_window_count=ts.dt_window_count + 1,
+                    chunk_credit=chunk_credit + next_state.decision_dt.astype(jnp.float32)
+                    - self.env_config.target_decision_dt)
     metrics = {"reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
                "deterministic_decision_dt": decision_dt[1], "policy_decision_dt": dual_dt[0],
                "train_guard_share": self._group_means(lengthened)[0], **episode_metrics}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ctc_jax import TrainConfig, make_evaluate, make_train
-from ctc_jax.evaluate import budget_guard, make_evaluation_steps
+from ctc_jax.evaluate import budget_guard, make_evaluation_steps, time_credit
 from envs.config import EnvConfig
 from envs.probe import PROBE_CONFIG, TrackingProbe
 from envs.state import EpisodeStats
@@ -30,7 +30,7 @@ def test_guarded_running_mean_never_falls_below_target(time_map):
   lengthened_count, raw_means, guarded_means = 0, [], []
   for k in range(u.shape[0]):
     action = jnp.concatenate([jnp.zeros((1,)), u[k]])
-    out, lengthened = budget_guard(cfg, action, guarded)
+    out, lengthened = budget_guard(cfg, action, time_credit(cfg, guarded))
     before = float(guarded.seconds - target * guarded.decisions)
     needed = (target - before) / cfg.frame_skip
     if float(cfg.sim_dt_from_action(action[-1])) >= needed:  # long enough: passes unchanged
@@ -107,3 +107,40 @@ def test_training_guard_keeps_collected_decisions_at_budget_and_the_dual_sees_th
   # ... while the dual sees the policy's own short decisions, so λ rises from its start of 1
   assert float(metrics["policy_decision_dt"]) < 0.25 * target  # δ_min is 0.2·Δ
   assert float(metrics["pooled_decision_dt"]) < 0.25 * target and float(metrics["lam"]) > 1.0
+
+
+def _time_bias(state, env, bias: float):
+  """The actor made deterministic (its log-std at the floor) and constant: torque 0, so the probe's
+  point stays within reach of its target and every episode runs to the horizon, and the time
+  action's mean at ``bias`` (pre-tanh): +8 the longest δ, −8 the shortest."""
+  params = jax.tree_util.tree_map(lambda x: x, state.learner.actor_params)
+  mlp = params["params"]["MLP_0"]
+  last = mlp[sorted(mlp, key=lambda name: int(name.split("_")[-1]))[-1]]
+  n = env.action_size
+  last["kernel"] = last["kernel"] * 0.0
+  last["bias"] = last["bias"].at[:n].set(0.0).at[n - 1].set(bias).at[n:].set(-20.0)
+  return state.replace(learner=state.learner.replace(actor_params=params))
+
+
+def test_per_chunk_guard_keeps_every_chunk_at_budget_where_the_episode_guard_spends_banked_time():
+  """A chunk of the longest decisions banks time in each episode; in the next chunk the policy
+  wants the shortest. Per episode only, the guard lets it spend the banked time, so that chunk's
+  collected mean falls far below Δ; with the per-chunk scope every chunk is >= Δ."""
+  env = TrackingProbe("constrained")
+  target = env.config.target_decision_dt
+  base = dataclasses.replace(TINY, learning_starts=0, iterations_per_chunk=10, total_env_steps=4 * 10 * 2,
+                             train_budget_guard=True)
+  means = {}
+  for per_chunk in (False, True):
+    cfg = dataclasses.replace(base, train_budget_per_chunk=per_chunk)
+    init, train_chunk, _ = make_train(cfg, env)
+    step = jax.jit(train_chunk)
+    state, first = step(_time_bias(init(jax.random.PRNGKey(8)), env, 8.0))
+    state, second = step(_time_bias(state, env, -8.0))
+    assert int(np.asarray(jax.device_get(state.env_state.episode.decisions)).min()) > 10  # the episodes span both chunks
+    means[per_chunk] = (float(first["decision_dt"]), float(second["decision_dt"]))
+  assert means[False][0] > 1.5 * target and means[True][0] > 1.5 * target  # long decisions pass unchanged
+  assert means[False][1] < 0.5 * target  # the banked time is spent in the second chunk
+  assert means[True][1] >= target * (1 - 1e-5) and means[True][1] < 1.1 * target  # at Δ, no more
+  with pytest.raises(ValueError, match="needs train_budget_guard"):
+    dataclasses.replace(base, train_budget_guard=False, train_budget_per_chunk=True).validate()
