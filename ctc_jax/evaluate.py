@@ -59,6 +59,16 @@ def budget_guard(env_config, action: jax.Array, credit: jax.Array) -> tuple[jax.
   return env_config.with_time_action(action, u), lengthened
 
 
+def training_guard(config: TrainConfig, env_config, action: jax.Array, episode, chunk_credit: jax.Array):
+  """The guard on training decisions (``train_budget_guard``): the episode's credit, and with
+  ``train_budget_per_chunk`` also the env's credit since the chunk began (``chunk_credit``), so
+  both stay ≥ 0. Returns (action, lengthened)."""
+  credit = time_credit(env_config, episode)
+  if config.train_budget_per_chunk:
+    credit = jnp.minimum(credit, chunk_credit)
+  return budget_guard(env_config, action, credit)
+
+
 def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: jax.Array, episode):
   """The action the deployed policy takes (evaluation and ``deterministic_envs``): the time rule of
   ``deterministic_policy_action``, then the budget guard where it is on (``eval_budget_guard``

@@ -18,7 +18,7 @@ from ctc_jax import buffer as replay
 from ctc_jax import dual as dual_lib
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
-from ctc_jax.evaluate import budget_guard, deployed_action, time_credit
+from ctc_jax.evaluate import deployed_action, training_guard
 from ctc_jax.networks import Networks, make_networks, sample_tanh_gaussian
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner, TrainState
@@ -115,10 +115,7 @@ class _Trainer:
     lengthened = jnp.zeros(intended_dt.shape, bool)
     chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, ts.chunk_credit)
     if self.train_guard:
-      credit = time_credit(self.env_config, ts.env_state.episode)
-      if cfg.train_budget_per_chunk:
-        credit = jnp.minimum(credit, chunk_credit)
-      action, lengthened = budget_guard(self.env_config, action, credit)
+      action, lengthened = training_guard(cfg, self.env_config, action, ts.env_state.episode, chunk_credit)
     action = self.placement.split(action)
     next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
     buffer = self._place_buffer(replay.insert(
