@@ -47,13 +47,19 @@ def test_guarded_running_mean_never_falls_below_target(time_map):
   assert guarded_means[-1] < 1.1 * target  # and lengthens no more than the budget needs
 
 
-def _short_sighted(state, env):
-  """The initial actor with its time mean pushed to the shortest δ."""
+def _edit_output_layer(state, edit):
+  """``state`` with ``edit(layer)`` applied to (a copy of) the actor's output layer's params."""
   params = jax.tree_util.tree_map(lambda x: x, state.learner.actor_params)
   mlp = params["params"]["MLP_0"]
-  last = sorted(mlp, key=lambda name: int(name.split("_")[-1]))[-1]
-  mlp[last]["bias"] = mlp[last]["bias"].at[env.action_size - 1].set(-8.0)
+  edit(mlp[sorted(mlp, key=lambda name: int(name.split("_")[-1]))[-1]])
   return state.replace(learner=state.learner.replace(actor_params=params))
+
+
+def _short_sighted(state, env):
+  """The initial actor with its time mean pushed to the shortest δ."""
+  def edit(layer):
+    layer["bias"] = layer["bias"].at[env.action_size - 1].set(-8.0)
+  return _edit_output_layer(state, edit)
 
 
 def test_evaluation_with_the_guard_keeps_the_budget_and_without_it_does_not():
@@ -113,13 +119,11 @@ def _time_bias(state, env, bias: float):
   """The actor made deterministic (its log-std at the floor) and constant: torque 0, so the probe's
   point stays within reach of its target and every episode runs to the horizon, and the time
   action's mean at ``bias`` (pre-tanh): +8 the longest δ, −8 the shortest."""
-  params = jax.tree_util.tree_map(lambda x: x, state.learner.actor_params)
-  mlp = params["params"]["MLP_0"]
-  last = mlp[sorted(mlp, key=lambda name: int(name.split("_")[-1]))[-1]]
   n = env.action_size
-  last["kernel"] = last["kernel"] * 0.0
-  last["bias"] = last["bias"].at[:n].set(0.0).at[n - 1].set(bias).at[n:].set(-20.0)
-  return state.replace(learner=state.learner.replace(actor_params=params))
+  def edit(layer):
+    layer["kernel"] = layer["kernel"] * 0.0
+    layer["bias"] = layer["bias"].at[:n].set(0.0).at[n - 1].set(bias).at[n:].set(-20.0)
+  return _edit_output_layer(state, edit)
 
 
 def test_per_chunk_guard_keeps_every_chunk_at_budget_where_the_episode_guard_spends_banked_time():
