@@ -113,7 +113,9 @@ class _Trainer:
     # the dual sees the behaviour policy's own δ, before the training guard lengthens any
     intended_dt = self.env_config.decision_dt(action)
     lengthened = jnp.zeros(intended_dt.shape, bool)
-    chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, ts.chunk_credit)
+    chunk_credit = ts.chunk_credit  # only per chunk is the program tied to where chunks end
+    if cfg.train_budget_per_chunk:
+      chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, chunk_credit)
     if self.train_guard:
       action, lengthened = training_guard(cfg, self.env_config, action, ts.env_state.episode, chunk_credit)
     action = self.placement.split(action)
@@ -124,14 +126,15 @@ class _Trainer:
     ema = self._update_episode_ema(ts.episode_decision_dt, episode_metrics)
     decision_dt = self._group_means(next_state.decision_dt)
     dual_dt = self._group_means(jnp.where(self.deterministic, next_state.decision_dt, intended_dt))
+    if cfg.train_budget_per_chunk:
+      chunk_credit += next_state.decision_dt.astype(jnp.float32) - self.env_config.target_decision_dt
     ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
                     env_steps=ts.env_steps + cfg.num_envs,
                     sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
                     episode_decision_dt=ema,
                     dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual_window].set(dual_dt),
                     dt_window_count=ts.dt_window_count + 1,
-                    chunk_credit=chunk_credit + next_state.decision_dt.astype(jnp.float32)
-                    - self.env_config.target_decision_dt)
+                    chunk_credit=chunk_credit)
     metrics = {"reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
                "deterministic_decision_dt": decision_dt[1], "policy_decision_dt": dual_dt[0],
                "train_guard_share": self._group_means(lengthened)[0], **episode_metrics}
