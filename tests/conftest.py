@@ -25,6 +25,12 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 
 ENV_NAMES = ("hopper", "walker2d", "ant")
 
+# The learner of the tiny command-line runs (train.py in test_cli, experiments/train_modes.py in
+# test_experiments): one hopper config, so the runs compile its chunk and evaluation once.
+TINY_CLI_LEARNER = ["--num-envs", "4", "--iterations-per-chunk", "25", "--batch-size", "16",
+                    "--updates-per-step", "2", "--buffer-size", "1000", "--learning-starts", "100",
+                    "--actor-hidden", "16", "16", "--critic-hidden", "16", "16", "--eval-envs", "2"]
+
 
 # Precision is per process (jax's x64 flag cannot be mixed safely inside one process): the suite
 # runs in float32, and the float64 parity tests run the same module again in a subprocess.

@@ -20,15 +20,13 @@ import time
 import numpy as np
 import pytest
 
-from conftest import _CACHE
+from conftest import _CACHE, TINY_CLI_LEARNER
 from ctc_jax.logger import read_metrics
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CHUNK = 4 * 25  # env steps per chunk of TINY
-TINY = ["--num-envs", "4", "--iterations-per-chunk", "25", "--batch-size", "16",
-        "--updates-per-step", "2", "--buffer-size", "1000", "--learning-starts", "100",
-        "--actor-hidden", "16", "16", "--critic-hidden", "16", "16", "--eval-envs", "2",
-        "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress", "--chunk-seconds", "0"]
+TINY = [*TINY_CLI_LEARNER, "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress",
+        "--chunk-seconds", "0"]
 REFERENCE_CHUNKS = 6
 TIMING = ("time", "chunk_seconds", "steps_per_second", "chunk_calls", "eval_wall_seconds", "process_seconds")
 

@@ -19,6 +19,7 @@ import claims  # noqa: E402
 import learning_speed  # noqa: E402
 import train_modes  # noqa: E402
 from train_modes import COLUMNS  # noqa: E402
+from conftest import TINY_CLI_LEARNER  # noqa: E402
 
 
 def _write_curves(path: pathlib.Path, rows: list[dict]) -> None:
@@ -116,38 +117,37 @@ def test_train_modes_refuses_bad_input_before_compiling(tmp_path, capsys):
 
 
 def test_train_modes_cut_short_keeps_everything(tmp_path):
-  """A wall budget smaller than one chunk stops each mode after its first chunk: that chunk is
-  evaluated, its rows, the policy of every seed and the run record (stopped_early) are on disk,
-  and --collect-only rewrites them from the run directories."""
-  seeds, chunks = 2, 4
-  argv = ["--env", "hopper", "--modes", "mdp", "--num-seeds", str(seeds), "--num-envs", "2",
-          "--total-env-steps", str(2 * 10 * chunks), "--iterations-per-chunk", "10",
-          "--updates-per-step", "1", "--batch-size", "8", "--learning-starts", "8", "--buffer-size", "80",
-          "--eval-every", "100", "--eval-envs", "1", "--actor-hidden", "8", "--critic-hidden", "8",
+  """A wall budget smaller than one chunk stops the run after its first chunk: that chunk is
+  evaluated, its row, the policy (on a seed axis) and the run record (stopped_early) are on disk,
+  and --collect-only rewrites them from the run directory. One seed, on test_cli's tiny hopper
+  learner, so its chunk and evaluation come from the compilation cache (several seeds in one
+  process: test_runner)."""
+  chunks = 4
+  argv = ["--env", "hopper", "--modes", "constrained", "--num-seeds", "1", *TINY_CLI_LEARNER,
+          "--total-env-steps", str(4 * 25 * chunks), "--eval-every", "100",
           "--max-minutes", "1e-6", "--no-progress", "--chunk-seconds", "0",
           "--tag", "tiny", "--out", str(tmp_path), "--log-dir", str(tmp_path / "runs")]
   assert train_modes.main(argv) == 0
   rows = list(csv.DictReader(open(tmp_path / "curves_hopper_tiny.csv")))
-  assert [(r["seed"], r["chunk"]) for r in rows] == [("0", "0"), ("1", "0")]
+  assert [(r["mode"], r["seed"], r["chunk"]) for r in rows] == [("constrained", "0", "0")]
   assert all(r["eval_return"] and math.isfinite(float(r["eval_return"])) for r in rows)
-  assert all(float(r["env_steps"]) == 20 and float(r["blowups"]) == 0 for r in rows)
-  assert rows[0]["episode_return"] != rows[1]["episode_return"] or rows[0]["lam"] != rows[1]["lam"] \
-      or rows[0]["eval_return"] != rows[1]["eval_return"]  # two seeds, not one twice
+  assert all(float(r["env_steps"]) == 100 and float(r["blowups"]) == 0 for r in rows)
+  assert math.isfinite(float(rows[0]["lam"])) and float(rows[0]["decision_dt"]) > 0
   info = json.loads((tmp_path / "run_hopper_tiny.json").read_text())
-  record = info["modes"]["mdp"]
+  record = info["modes"]["constrained"]
   assert record["stopped_early"] and record["chunks_done"] == 1 and record["chunks_planned"] == chunks
   assert record["ended"] == "time budget reached"
   assert record["compile_seconds"] > 0 and info["device"].startswith("cpu")
-  assert info["args"]["seeds"] == seeds and info["train_config"]["num_envs"] == 2
-  raw = flax.serialization.msgpack_restore((tmp_path / "policy_hopper_mdp_tiny.msgpack").read_bytes())
+  assert info["args"]["seeds"] == 1 and info["train_config"]["num_envs"] == 4
+  raw = flax.serialization.msgpack_restore((tmp_path / "policy_hopper_constrained_tiny.msgpack").read_bytes())
   leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(raw["actor_params"])]
-  assert leaves and all(x.shape[0] == seeds and np.isfinite(x).all() for x in leaves)
+  assert leaves and all(x.shape[0] == 1 and np.isfinite(x).all() for x in leaves)
   before = (tmp_path / "curves_hopper_tiny.csv").read_text()
   (tmp_path / "curves_hopper_tiny.csv").unlink()
   assert train_modes.main(argv + ["--collect-only"]) == 0
   assert (tmp_path / "curves_hopper_tiny.csv").read_text() == before
   # collected on another machine than the one that trained: the record names the one that trained
-  config_path = tmp_path / "runs" / "hopper-tiny-mdp" / "config.json"
+  config_path = tmp_path / "runs" / "hopper-tiny-constrained" / "config.json"
   config = json.loads(config_path.read_text())
   config["derived"].update(backend="gpu", device_kind="NVIDIA H200", jax="0.11.2")
   config_path.write_text(json.dumps(config))

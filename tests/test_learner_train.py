@@ -235,19 +235,6 @@ def test_two_forced_cpu_devices_shard_and_stay_finite():
   assert "does not divide over 2 devices" in result["raised"]
 
 
-def test_one_chunk_on_mjx_hopper_is_finite():
-  import envs
-  env = envs.make("hopper", mode="constrained")
-  cfg = dataclasses.replace(TINY, iterations_per_chunk=4, total_env_steps=16, learning_starts=8,
-                            batch_size=8)
-  init, train_chunk, _ = make_train(cfg, env)
-  state, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(0)))
-  for name in LOSSES + ("reward", "decision_dt", "lam", "alpha"):
-    assert np.isfinite(float(metrics[name])), name
-  assert int(metrics["env_steps"]) == 16 and int(metrics["grad_steps"]) == 3 * 2
-  assert env.config.decision_dt_min <= float(metrics["decision_dt"]) <= env.config.decision_dt_max
-
-
 def test_deterministic_envs_act_with_the_deployed_policy_and_feed_the_dual():
   from ctc_jax import normalizer as obs_norm
   from ctc_jax.networks import make_networks

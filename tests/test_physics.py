@@ -75,9 +75,10 @@ def test_one_decision_parity(env_name, profile):
 
 # Small-batch version of the study's statistics check: 120 fixed episodes per env, run 120 at a
 # time (the batch shape the parity tests compiled, so no extra compilation). Ant's random
-# episodes run up to 1000 decisions, so here they are cut at 100 (the statistics of 5 s episodes).
+# episodes run up to 1000 decisions, so here they are cut at 50 (the statistics of 2.5 s episodes;
+# experiments/physics_study.py runs the long ones).
 STATS_EPISODES = 120
-STATS_MAX_DECISIONS = {"ant": 100}
+STATS_MAX_DECISIONS = {"ant": 50}
 
 
 ACTION_NUDGE = 1e-4  # about the float32 one-decision error we accept (test_parity: 2e-4)
