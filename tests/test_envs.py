@@ -49,16 +49,22 @@ def test_each_element_advances_its_own_physical_time(env_name):
 
 
 def test_batched_element_matches_a_single_env_run_at_its_own_timestep():
+  """Element i of the batch (its own δ) gives what element i gives alone: a batch of B copies of
+  it returns its result in every slot, whatever the other elements' δ were (the same compiled
+  step, so no compile of an unbatched one)."""
   c = _short_hopper()
   state = c.reset(_keys())
   actions = _actions(c, torque=0.3)
   batched = c.step(state, actions)
-  single_step = jax.jit(c.env.step)
   for i in range(B):
-    alone = single_step(jax.tree.map(lambda x: x[i], state), actions[i])
-    np.testing.assert_allclose(np.asarray(batched.data.qpos[i]), np.asarray(alone.data.qpos), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(batched.obs[i]), np.asarray(alone.obs), atol=1e-6)
-    np.testing.assert_allclose(float(batched.reward[i]), float(alone.reward), atol=1e-6)
+    copies = c.step(jax.tree.map(lambda x: jnp.repeat(x[i:i + 1], B, axis=0), state),
+                    jnp.repeat(actions[i:i + 1], B, axis=0))
+    for got in range(B):
+      np.testing.assert_allclose(np.asarray(copies.data.qpos[got]), np.asarray(batched.data.qpos[i]), atol=1e-6)
+      np.testing.assert_allclose(np.asarray(copies.obs[got]), np.asarray(batched.obs[i]), atol=1e-6)
+      np.testing.assert_allclose(float(copies.reward[got]), float(batched.reward[i]), atol=1e-6)
+    assert float(copies.sim_dt[0]) == float(batched.sim_dt[i])
+  assert len(set(np.asarray(batched.sim_dt).round(7))) == B  # the elements really differ in δ
 
 
 def test_reward_is_gymnasium_reward_scaled_by_timestep_over_nominal():
