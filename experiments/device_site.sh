@@ -11,6 +11,10 @@
 # full pack: without brax and its cloud and serving dependencies (only bench_train.py needs them),
 # and without mujoco's test assets and viewer modules. Carry ".whl/slim" and unpack
 # .whl/slim/site.tar.xz instead.
+# Since the Walker2d 1M results the tracked tree is 38 MB, and tree + slim pack (29.6 MB) no
+# longer fit one carry. Most of the slim pack is tensorstore (93 MB unpacked), which the device
+# image also has: the slim pack without it is 13.8 MB, but it has not yet run on the device (whether
+# our orbax works with the image's tensorstore is not known).
 set -euo pipefail
 root=$(git rev-parse --show-toplevel); cd "$root"
 if [ "${1:-}" = "--slim" ]; then
