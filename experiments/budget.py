@@ -100,8 +100,10 @@ def main(args: Args) -> dict:
     ax.set_title("λ")
     ax.set_xlabel("decisions per seed")
   run = json.loads((args.results / f"run_{panels[0][0]}_{args.tag}.json").read_text()) if panels else {}
-  fig.suptitle(f"constrained mode, tag {args.tag} ({run.get('device', '?')}, {run.get('host', '')})",
-               fontsize=9)
+  a = run.get("args", {})
+  where = ", ".join(x for x in (run.get("device", "?"), run.get("host")) if x)
+  fig.suptitle(f"constrained mode, tag {args.tag} ({where}; {a.get('seeds', '?')} seeds × "
+               f"{a.get('num_envs', '?')} envs)", fontsize=9)
   fig.tight_layout()
   fig.savefig(args.results / f"budget_{args.tag}.png", dpi=110)
   write_json(args.results / f"budget_{args.tag}.json", result)
