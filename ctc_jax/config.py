@@ -95,7 +95,7 @@ class TrainConfig:
   eval_budget_guard: bool = True
   """Constrained mode: the deployed policy (evaluation, ``deterministic_envs``) lengthens a
   decision whenever its episode's mean decision time would otherwise fall below Δ, so each
-  deployed episode keeps the budget (ctc_jax/evaluate.budget_guard). False: the learned policy
+  deployed episode keeps the budget (ctc_jax/deployed.budget_guard). False: the learned policy
   alone (the earlier behaviour)."""
   train_budget_guard: bool = False
   """Constrained mode: the budget guard also acts on the decisions collected in training (warm-up

@@ -12,14 +12,13 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ctc_jax import buffer as replay
 from ctc_jax import dual as dual_lib
 from ctc_jax import normalizer as obs_norm
+from ctc_jax.collect import Collector, episode_summary, transition
 from ctc_jax.config import TrainConfig
-from ctc_jax.evaluate import deployed_action, training_guard
-from ctc_jax.networks import Networks, make_networks, sample_tanh_gaussian
+from ctc_jax.networks import Networks, make_networks
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner, TrainState
 from ctc_jax.updates import Optimisers, Terms, make_gradient_step
@@ -44,15 +43,14 @@ class _Trainer:
     self.env_config = env.config
     self.mode = env.config.mode
     self.constrained = self.config.lambda_on(env.config)
-    self.train_guard = config.train_budget_guard and self.constrained
     self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
     self.opt = Optimisers.of(config)
     self.terms = Terms(self.config, env.config, self.constrained)
     self.target_entropy = config.resolved_target_entropy(env.action_size, env.config.learns_dt)
     self.gradient_step = make_gradient_step(self.config, self.terms, self.networks, self.opt,
                                             self.target_entropy, self.placement)
-    # static: which envs act with the deployed policy (the last ``deterministic_envs``)
-    self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
+    self.collector = Collector(self.config, env, self.networks, self.terms.normalize, self.placement,
+                               train_guard=config.train_budget_guard and self.constrained)
 
   # -- init -------------------------------------------------------------------------------------
 
@@ -72,8 +70,8 @@ class _Trainer:
     # Strip weak types an env's reset may leave, so init's state and a chunk's output state have
     # the same types and train_chunk compiles once.
     env_state = self.placement.split(jax.tree.map(lambda x: jnp.array(x, dtype=x.dtype), env_state))
-    example = self._transition(env_state, jnp.zeros((cfg.num_envs, self.env.action_size)), env_state)
-    buffer = self._place_buffer(replay.init(cfg.buffer_slots, example))
+    example = transition(env_state, jnp.zeros((cfg.num_envs, self.env.action_size)), env_state)
+    buffer = self.collector.place_buffer(replay.init(cfg.buffer_slots, example))
     zero_i = jnp.zeros((), jnp.int32)
     return TrainState(
         learner=learner, normalizer=obs_norm.init(self.env.observation_size), buffer=buffer,
@@ -82,107 +80,12 @@ class _Trainer:
         dt_window=jnp.zeros((cfg.dual_window, 2), jnp.float32), dt_window_count=zero_i,
         chunk_credit=self.placement.split(jnp.zeros((cfg.num_envs,), jnp.float32)))
 
-  def _place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
-    return buffer.replace(data=self.placement.split(buffer.data, axis=1),
-                          ptr=self.placement.split(buffer.ptr), count=self.placement.split(buffer.count))
-
-  # -- acting -----------------------------------------------------------------------------------
-
-  @staticmethod
-  def _transition(env_state, action, next_state) -> replay.Transition:
-    return replay.Transition(
-        obs=env_state.obs.astype(jnp.float32), action=action.astype(jnp.float32),
-        reward=next_state.reward.astype(jnp.float32),
-        next_obs=next_state.final_obs.astype(jnp.float32),
-        terminal=next_state.terminal.astype(jnp.float32),
-        decision_dt=next_state.decision_dt.astype(jnp.float32))
-
-  def collect(self, ts: TrainState, key: jax.Array):
-    """One decision from every environment; inserts the finite transitions (nonfinite masked)."""
-    cfg = self.config
-    key_policy, key_random = jax.random.split(key)
-    obs = ts.env_state.obs
-    normalizer = obs_norm.update(ts.normalizer, obs) if cfg.normalize_observations else ts.normalizer
-    mean, log_std = self.networks.actor_apply(ts.learner.actor_params, self.terms.normalize(normalizer, obs))
-    policy_action, _ = sample_tanh_gaussian(key_policy, mean, log_std)
-    if cfg.deterministic_envs:
-      deployed, _, _ = deployed_action(cfg, self.env_config, mean, log_std, ts.env_state.episode)
-      policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
-    random_action = self.env_config.random_action(key_random, policy_action.shape)
-    action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)
-    # the dual sees the behaviour policy's own δ, before the training guard lengthens any
-    intended_dt = self.env_config.decision_dt(action)
-    lengthened = jnp.zeros(intended_dt.shape, bool)
-    chunk_credit = ts.chunk_credit  # only per chunk is the program tied to where chunks end
-    if cfg.train_budget_per_chunk:
-      chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, chunk_credit)
-    if self.train_guard:
-      action, lengthened = training_guard(cfg, self.env_config, action, ts.env_state.episode, chunk_credit)
-    action = self.placement.split(action)
-    next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
-    buffer = self._place_buffer(replay.insert(
-        ts.buffer, self._transition(ts.env_state, action, next_state), valid=~next_state.nonfinite))
-    episode_metrics = self._episode_metrics(next_state, ~self.deterministic)
-    ema = self._update_episode_ema(ts.episode_decision_dt, episode_metrics)
-    decision_dt = self._group_means(next_state.decision_dt)
-    dual_dt = self._group_means(jnp.where(self.deterministic, next_state.decision_dt, intended_dt))
-    if cfg.train_budget_per_chunk:
-      chunk_credit += next_state.decision_dt.astype(jnp.float32) - self.env_config.target_decision_dt
-    ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
-                    env_steps=ts.env_steps + cfg.num_envs,
-                    sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
-                    episode_decision_dt=ema,
-                    dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual_window].set(dual_dt),
-                    dt_window_count=ts.dt_window_count + 1,
-                    chunk_credit=chunk_credit)
-    metrics = {"reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
-               "deterministic_decision_dt": decision_dt[1], "policy_decision_dt": dual_dt[0],
-               "train_guard_share": self._group_means(lengthened)[0], **episode_metrics}
-    if cfg.deterministic_envs:
-      deployed = self._episode_metrics(next_state, self.deterministic)
-      metrics.update({f"deterministic_{k}": v for k, v in deployed.items()})
-    return ts, metrics
-
-  def _group_means(self, x: jax.Array) -> jax.Array:
-    """(mean over the sampling envs, mean over the deterministic ones; the first if there are none)."""
-    x = x.astype(jnp.float32)
-    sampling = jnp.sum(jnp.where(self.deterministic, 0.0, x)) / float(np.sum(~self.deterministic))
-    if not self.config.deterministic_envs:
-      return jnp.stack([sampling, sampling])
-    deployed = jnp.sum(jnp.where(self.deterministic, x, 0.0)) / float(self.config.deterministic_envs)
-    return jnp.stack([sampling, deployed])
-
-  def pooled_decision_dt(self, ts: TrainState) -> jax.Array:
-    """Mean decision time (sampling envs, deterministic envs) of the decisions taken in the last
-    ``dual_window`` iterations (each iteration has the same number of decisions per group, so
-    this is the decision-weighted mean)."""
-    filled = jnp.minimum(ts.dt_window_count, self.config.dual_window)
-    valid = (jnp.arange(self.config.dual_window) < filled)[:, None]
-    return jnp.sum(jnp.where(valid, ts.dt_window, 0.0), 0) / jnp.maximum(filled, 1).astype(jnp.float32)
-
-  @staticmethod
-  def _episode_metrics(next_state, envs_mask) -> dict[str, jax.Array]:
-    """Sums over the episodes of ``envs_mask`` that ended in this decision (env bookkeeping)."""
-    done = (next_state.done & envs_mask).astype(jnp.float32)
-    last = next_state.last_episode
-    return {"episodes": jnp.sum(done),
-            "episode_return_sum": jnp.sum(done * last.ret),
-            "episode_decisions_sum": jnp.sum(done * last.decisions),
-            "episode_seconds_sum": jnp.sum(done * last.seconds),
-            "episode_decision_dt_sum": jnp.sum(done * last.mean_decision_dt)}
-
-  def _update_episode_ema(self, ema, episode_metrics):
-    n = episode_metrics["episodes"]
-    batch_mean = episode_metrics["episode_decision_dt_sum"] / jnp.maximum(n, 1.0)
-    rate = self.config.episode_ema_rate
-    return jnp.where(n > 0, (1.0 - rate) * ema + rate * batch_mean, ema).astype(jnp.float32)
-
   # -- learning ---------------------------------------------------------------------------------
 
   def measured_decision_dt(self, ts: TrainState) -> jax.Array:
     """The mean decision time an on-policy dual estimator sees (unused by ``policy``)."""
     if self.config.dual_estimator == "collected":
-      return jnp.min(self.pooled_decision_dt(ts))  # the budget holds for both groups
+      return jnp.min(self.collector.pooled_decision_dt(ts))  # the budget holds for both groups
     return ts.episode_decision_dt
 
   def update(self, ts: TrainState, key: jax.Array, learn=None):
@@ -210,9 +113,9 @@ class _Trainer:
 
   def iteration(self, ts: TrainState, learn=None):
     key, key_collect, key_update = jax.random.split(ts.key, 3)
-    ts, collect_metrics = self.collect(ts.replace(key=key), key_collect)
+    ts, collect_metrics = self.collector.collect(ts.replace(key=key), key_collect)
     ts, update_metrics = self.update(ts, key_update, learn)
-    pooled = self.pooled_decision_dt(ts)
+    pooled = self.collector.pooled_decision_dt(ts)
     return ts.replace(iteration=ts.iteration + 1), {
         **collect_metrics, **update_metrics, "pooled_decision_dt": pooled[0],
         "pooled_deterministic_decision_dt": pooled[1]}
@@ -247,21 +150,6 @@ class _Trainer:
     ts, sums = self._iterations(ts, self._zero_sums(ts), count, first_iteration)
     return ts, self._chunk_metrics(ts, sums, jnp.maximum(jnp.asarray(count), 1).astype(jnp.float32))
 
-  @staticmethod
-  def _episode_summary(sums, prefix: str = "") -> dict[str, jax.Array]:
-    """Per-episode means over the chunk's finished episodes (NaN if none finished)."""
-    sums = {name: sums[prefix + name] for name in
-            ("episodes", "episode_return_sum", "episode_decisions_sum", "episode_seconds_sum",
-             "episode_decision_dt_sum")}
-    episodes = sums["episodes"]
-    ratio = lambda a, b: jnp.where(episodes > 0, a / jnp.maximum(b, 1.0), jnp.nan)
-    out = {name[:-4]: ratio(sums[name], episodes) for name in sums if name.endswith("_sum")}
-    # episode_decision_dt is Eq. 7's per-episode ratio; the pooled one is Σ seconds / Σ decisions
-    # over the finished episodes, decision-weighted like the dual's input.
-    out["episode_pooled_decision_dt"] = ratio(sums["episode_seconds_sum"], sums["episode_decisions_sum"])
-    out["episodes"] = episodes
-    return {prefix + k: v for k, v in out.items()}
-
   def _chunk_metrics(self, ts: TrainState, sums, iterations) -> dict[str, jax.Array]:
     """Means over the chunk's ``iterations`` from the per-iteration ``sums``; finished-episode
     stats are per episode (NaN if none finished)."""
@@ -270,9 +158,9 @@ class _Trainer:
                 "pooled_decision_dt", "deterministic_decision_dt",
                 "pooled_deterministic_decision_dt", "critic_loss", "actor_loss", "alpha_loss",
                 "dual_loss", "entropy", "policy_penalty", "dual_penalty")}
-    metrics.update(self._episode_summary(sums))
+    metrics.update(episode_summary(sums))
     if self.config.deterministic_envs:
-      metrics.update(self._episode_summary(sums, "deterministic_"))
+      metrics.update(episode_summary(sums, "deterministic_"))
     metrics.update(
         episode_decision_dt_ema=ts.episode_decision_dt,
         alpha=jnp.exp(ts.learner.log_alpha), lam=self.terms.lam(ts.learner),

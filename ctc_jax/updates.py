@@ -19,7 +19,7 @@ from ctc_jax import dual as dual_lib
 from ctc_jax import losses
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
-from ctc_jax.evaluate import deterministic_policy_action
+from ctc_jax.deployed import deterministic_policy_action
 from ctc_jax.networks import Networks, sample_tanh_gaussian
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner

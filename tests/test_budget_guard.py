@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from ctc_jax import TrainConfig, make_evaluate, make_train
-from ctc_jax.evaluate import budget_guard, make_evaluation_steps, time_credit
+from ctc_jax.deployed import budget_guard, time_credit
+from ctc_jax.evaluate import make_evaluation_steps
 from envs.config import EnvConfig
 from envs.probe import PROBE_CONFIG, TrackingProbe
 from envs.state import EpisodeStats

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ctc_jax import losses
+from ctc_jax.collect import transition
 from ctc_jax.config import TrainConfig
-from ctc_jax.train import _Trainer
 from ctc_jax.updates import Terms
 from envs.probe import TrackingProbe
 
@@ -50,7 +50,7 @@ def _fake_next_state(terminal, truncation):
 
 def test_truncation_is_stored_as_bootstrapping_and_terminal_is_not():
   nxt = _fake_next_state([False, True], [True, False])
-  t = _Trainer._transition(nxt, jnp.zeros((2, 2)), nxt)
+  t = transition(nxt, jnp.zeros((2, 2)), nxt)
   np.testing.assert_array_equal(t.terminal, [0.0, 1.0])
 
 

@@ -1,0 +1,139 @@
+"""Acting: one decision from every environment into the replay, and the per-episode and
+on-policy decision-time bookkeeping that the dual and the logs read from it.
+
+The last ``deterministic_envs`` environments act with the deployed policy; the rest sample. Every
+statistic comes as a pair (sampling envs, deterministic envs), the first repeated when there are
+no deterministic envs.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctc_jax import buffer as replay
+from ctc_jax import normalizer as obs_norm
+from ctc_jax.config import TrainConfig
+from ctc_jax.deployed import deployed_action, training_guard
+from ctc_jax.networks import Networks, sample_tanh_gaussian
+from ctc_jax.sharding import Placement
+from ctc_jax.state import TrainState
+
+EPISODE_SUMS = ("episodes", "episode_return_sum", "episode_decisions_sum", "episode_seconds_sum",
+                "episode_decision_dt_sum")
+
+
+def transition(env_state, action, next_state) -> replay.Transition:
+  return replay.Transition(
+      obs=env_state.obs.astype(jnp.float32), action=action.astype(jnp.float32),
+      reward=next_state.reward.astype(jnp.float32),
+      next_obs=next_state.final_obs.astype(jnp.float32),
+      terminal=next_state.terminal.astype(jnp.float32),
+      decision_dt=next_state.decision_dt.astype(jnp.float32))
+
+
+def episode_metrics(next_state, envs_mask) -> dict[str, jax.Array]:
+  """Sums over the episodes of ``envs_mask`` that ended in this decision (env bookkeeping)."""
+  done = (next_state.done & envs_mask).astype(jnp.float32)
+  last = next_state.last_episode
+  return dict(zip(EPISODE_SUMS, (jnp.sum(done), jnp.sum(done * last.ret), jnp.sum(done * last.decisions),
+                                 jnp.sum(done * last.seconds), jnp.sum(done * last.mean_decision_dt))))
+
+
+def episode_summary(sums, prefix: str = "") -> dict[str, jax.Array]:
+  """Per-episode means over a chunk's finished episodes from summed ``episode_metrics`` (NaN if
+  none finished)."""
+  sums = {name: sums[prefix + name] for name in EPISODE_SUMS}
+  episodes = sums["episodes"]
+  ratio = lambda a, b: jnp.where(episodes > 0, a / jnp.maximum(b, 1.0), jnp.nan)
+  out = {name[:-4]: ratio(sums[name], episodes) for name in sums if name.endswith("_sum")}
+  # episode_decision_dt is Eq. 7's per-episode ratio; the pooled one is Σ seconds / Σ decisions
+  # over the finished episodes, decision-weighted like the dual's input.
+  out["episode_pooled_decision_dt"] = ratio(sums["episode_seconds_sum"], sums["episode_decisions_sum"])
+  out["episodes"] = episodes
+  return {prefix + k: v for k, v in out.items()}
+
+
+class Collector:
+  """The static pieces of acting; ``collect`` and ``pooled_decision_dt`` are pure."""
+
+  def __init__(self, config: TrainConfig, env, networks: Networks, normalize, placement: Placement,
+               train_guard: bool):
+    self.config, self.env, self.env_config = config, env, env.config
+    self.networks, self.normalize, self.placement = networks, normalize, placement
+    self.train_guard = train_guard
+    # static: which envs act with the deployed policy (the last ``deterministic_envs``)
+    self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
+
+  def place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
+    return buffer.replace(data=self.placement.split(buffer.data, axis=1),
+                          ptr=self.placement.split(buffer.ptr), count=self.placement.split(buffer.count))
+
+  def collect(self, ts: TrainState, key: jax.Array):
+    """One decision from every environment; inserts the finite transitions (nonfinite masked)."""
+    cfg, env_config = self.config, self.env_config
+    key_policy, key_random = jax.random.split(key)
+    obs = ts.env_state.obs
+    normalizer = obs_norm.update(ts.normalizer, obs) if cfg.normalize_observations else ts.normalizer
+    mean, log_std = self.networks.actor_apply(ts.learner.actor_params, self.normalize(normalizer, obs))
+    policy_action, _ = sample_tanh_gaussian(key_policy, mean, log_std)
+    if cfg.deterministic_envs:
+      deployed, _, _ = deployed_action(cfg, env_config, mean, log_std, ts.env_state.episode)
+      policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
+    random_action = env_config.random_action(key_random, policy_action.shape)
+    action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)
+    # the dual sees the behaviour policy's own δ, before the training guard lengthens any
+    intended_dt = env_config.decision_dt(action)
+    lengthened = jnp.zeros(intended_dt.shape, bool)
+    chunk_credit = ts.chunk_credit  # only per chunk is the program tied to where chunks end
+    if cfg.train_budget_per_chunk:
+      chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, chunk_credit)
+    if self.train_guard:
+      action, lengthened = training_guard(cfg, env_config, action, ts.env_state.episode, chunk_credit)
+    action = self.placement.split(action)
+    next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
+    buffer = self.place_buffer(replay.insert(
+        ts.buffer, transition(ts.env_state, action, next_state), valid=~next_state.nonfinite))
+    sampled = episode_metrics(next_state, ~self.deterministic)
+    decision_dt = self._group_means(next_state.decision_dt)
+    dual_dt = self._group_means(jnp.where(self.deterministic, next_state.decision_dt, intended_dt))
+    if cfg.train_budget_per_chunk:
+      chunk_credit += next_state.decision_dt.astype(jnp.float32) - env_config.target_decision_dt
+    ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
+                    env_steps=ts.env_steps + cfg.num_envs,
+                    sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
+                    episode_decision_dt=self._update_episode_ema(ts.episode_decision_dt, sampled),
+                    dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual_window].set(dual_dt),
+                    dt_window_count=ts.dt_window_count + 1,
+                    chunk_credit=chunk_credit)
+    metrics = {"reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
+               "deterministic_decision_dt": decision_dt[1], "policy_decision_dt": dual_dt[0],
+               "train_guard_share": self._group_means(lengthened)[0], **sampled}
+    if cfg.deterministic_envs:
+      deployed = episode_metrics(next_state, self.deterministic)
+      metrics.update({f"deterministic_{k}": v for k, v in deployed.items()})
+    return ts, metrics
+
+  def _group_means(self, x: jax.Array) -> jax.Array:
+    """(mean over the sampling envs, mean over the deterministic ones; the first if there are none)."""
+    x = x.astype(jnp.float32)
+    sampling = jnp.sum(jnp.where(self.deterministic, 0.0, x)) / float(np.sum(~self.deterministic))
+    if not self.config.deterministic_envs:
+      return jnp.stack([sampling, sampling])
+    deployed = jnp.sum(jnp.where(self.deterministic, x, 0.0)) / float(self.config.deterministic_envs)
+    return jnp.stack([sampling, deployed])
+
+  def pooled_decision_dt(self, ts: TrainState) -> jax.Array:
+    """Mean decision time (sampling envs, deterministic envs) of the decisions taken in the last
+    ``dual_window`` iterations (each iteration has the same number of decisions per group, so
+    this is the decision-weighted mean)."""
+    filled = jnp.minimum(ts.dt_window_count, self.config.dual_window)
+    valid = (jnp.arange(self.config.dual_window) < filled)[:, None]
+    return jnp.sum(jnp.where(valid, ts.dt_window, 0.0), 0) / jnp.maximum(filled, 1).astype(jnp.float32)
+
+  def _update_episode_ema(self, ema, sums):
+    n = sums["episodes"]
+    batch_mean = sums["episode_decision_dt_sum"] / jnp.maximum(n, 1.0)
+    rate = self.config.episode_ema_rate
+    return jnp.where(n > 0, (1.0 - rate) * ema + rate * batch_mean, ema).astype(jnp.float32)

@@ -1,0 +1,78 @@
+"""The deployed policy's action: tanh(mean) torques, the time action by ``TrainConfig.eval_time_action``
+(the stochastic policy's expected δ, or tanh(mean)), and the budget guard that lengthens a decision
+just enough to keep the mean decision time of an episode (or a chunk, in training) at or above Δ."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctc_jax.config import TrainConfig
+from ctc_jax.networks import deterministic_action
+
+
+_NODES, _WEIGHTS = np.polynomial.hermite.hermgauss(16)
+
+
+def expected_sim_dt(env_config, mean: jax.Array, log_std: jax.Array) -> jax.Array:
+  """E[δ(tanh(x))] for x ~ N(mean, exp(log_std)): Gauss-Hermite quadrature with 16 nodes."""
+  x = mean[..., None] + math.sqrt(2.0) * jnp.exp(log_std)[..., None] * _NODES
+  sim_dt = env_config.sim_dt_from_action(jnp.tanh(x))
+  return jnp.sum(sim_dt * _WEIGHTS, axis=-1) / math.sqrt(math.pi)
+
+
+def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std: jax.Array):
+  """The deployed action: tanh(mean) torques; the time action by ``rule`` (see
+  ``TrainConfig.eval_time_action``). Returns (action, n·δ under each rule (expected, tanh_mean))."""
+  action = deterministic_action(mean)
+  if not env_config.learns_dt:
+    return action, jnp.zeros((2, *action.shape[:-1]))
+  n = env_config.frame_skip
+  expected = expected_sim_dt(env_config, env_config.time_action(mean), env_config.time_action(log_std))
+  rules = jnp.stack([n * expected, env_config.decision_dt(action)])
+  if rule == "expected":
+    action = env_config.with_time_action(action, env_config.action_from_sim_dt(expected))
+  return action, rules
+
+
+def time_credit(env_config, totals) -> jax.Array:
+  """Σ n·δ − k·Δ of ``totals`` (running ``decisions`` and ``seconds``, e.g. an episode's)."""
+  return totals.seconds - env_config.target_decision_dt * totals.decisions
+
+
+def budget_guard(env_config, action: jax.Array, credit: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """The budget guard: lengthens a decision just enough that the time credit Σ n·δ − k·Δ
+  (``credit``, before this decision; ``time_credit`` of an episode's running totals) stays ≥ 0,
+  so the mean decision time of what the credit covers is ≥ Δ. A decision the policy already
+  makes long enough passes unchanged. Returns (action, lengthened)."""
+  needed_sim_dt = (env_config.target_decision_dt - credit) / env_config.frame_skip
+  taken = env_config.sim_dt_from_action(env_config.time_action(action))
+  lengthened = taken < needed_sim_dt
+  guarded = env_config.action_from_sim_dt(jnp.minimum(needed_sim_dt, env_config.sim_dt_max))
+  u = jnp.where(lengthened, guarded.astype(action.dtype), env_config.time_action(action))
+  return env_config.with_time_action(action, u), lengthened
+
+
+def training_guard(config: TrainConfig, env_config, action: jax.Array, episode, chunk_credit: jax.Array):
+  """The guard on training decisions (``train_budget_guard``): the episode's credit, and with
+  ``train_budget_per_chunk`` also the env's credit since the chunk began (``chunk_credit``), so
+  both stay ≥ 0. Returns (action, lengthened)."""
+  credit = time_credit(env_config, episode)
+  if config.train_budget_per_chunk:
+    credit = jnp.minimum(credit, chunk_credit)
+  return budget_guard(env_config, action, credit)
+
+
+def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: jax.Array, episode):
+  """The action the deployed policy takes (evaluation and ``deterministic_envs``): the time rule of
+  ``deterministic_policy_action``, then the budget guard where it is on (``eval_budget_guard``
+  with λ on). Returns (action, n·δ under each time rule, lengthened by the guard)."""
+  action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
+  if config.eval_budget_guard and config.lambda_on(env_config):
+    action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode))
+  else:
+    lengthened = jnp.zeros(rules.shape[1:], bool)
+  return action, rules, lengthened
