@@ -23,7 +23,7 @@ from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner, TrainState
 from ctc_jax.updates import Optimisers, Terms, make_gradient_step
 
-__all__ = ["Learner", "TrainState", "make_train"]
+__all__ = ["Learner", "TrainState", "make_train", "make_update"]
 
 
 def _f32(x) -> jax.Array:
@@ -189,3 +189,11 @@ def make_train(config: TrainConfig, env, devices=None) -> tuple[Callable, Callab
   """
   trainer = _Trainer(config, env, Placement(devices))
   return trainer.init, trainer.train_chunk, trainer.train
+
+
+def make_update(config: TrainConfig, env, devices=None) -> tuple[Callable, Callable]:
+  """The learner alone, for benchmarks and profiles: ``(init, update)`` with ``init`` as in
+  ``make_train`` and ``update(state, key) -> (state, metrics)`` running the G gradient steps of
+  one iteration on whatever the state's replay holds (no collection, no prefill phase)."""
+  trainer = _Trainer(config, env, Placement(devices))
+  return trainer.init, lambda ts, key: trainer.update(ts, key, learn=True)

@@ -11,23 +11,25 @@
 # full pack: without brax and its cloud and serving dependencies (only bench_train.py needs them),
 # and without mujoco's test assets and viewer modules. Carry ".whl/slim" and unpack
 # .whl/slim/site.tar.xz instead.
-# Since the Walker2d 1M results the tracked tree is 38 MB, and tree + slim pack (29.6 MB) no
-# longer fit one carry. Most of the slim pack is tensorstore (93 MB unpacked), which the device
-# image also has: the slim pack without it is 13.8 MB, but it has not yet run on the device (whether
-# our orbax works with the image's tensorstore is not known).
+# experiments/device_site.sh --lean derives .whl/lean/site.tar.xz (about 15 MiB) the same way, but
+# keeps brax (1.5 MiB, for the learner and trainer benchmarks) and drops tensorstore (93 MB
+# unpacked, 16 MiB of the slim pack), which the device image has: since the Walker2d 1M results the
+# tracked tree is 38 MB, and tree + slim pack no longer fit one carry. Carry ".whl/lean".
 set -euo pipefail
 root=$(git rev-parse --show-toplevel); cd "$root"
-if [ "${1:-}" = "--slim" ]; then
+if [ "${1:-}" = "--slim" ] || [ "${1:-}" = "--lean" ]; then
+  name=${1#--}
   work=$(mktemp -d); trap 'rm -rf "$work"' EXIT
   tar -C "$work" -xJf .whl/site.tar.xz
-  ( cd "$work" && rm -rf brax brax-* jaxopt* ml_collections* gcsfs* flask* werkzeug* \
+  if [ "$name" = lean ]; then drop=(tensorstore tensorstore-*); else drop=(brax brax-*); fi
+  ( cd "$work" && rm -rf "${drop[@]}" jaxopt* ml_collections* gcsfs* flask* werkzeug* \
       websockets* yarl* multidict* propcache* frozenlist* aiosignal* tzdata* google_api_core* google_auth* \
       google_cloud* google_resumable* grpc_google* google/cloud google/api_core google/auth google/oauth2 \
       google/resumable_media google/iam google/logging google/longrunning google/gapic \
       mujoco/mjx/test_data mujoco/experimental )
-  mkdir -p .whl/slim
-  tar -C "$work" -cf - . | xz -T0 -6 > .whl/slim/site.tar.xz
-  echo "slim .whl/slim/site.tar.xz: $(du -m .whl/slim/site.tar.xz | cut -f1) MiB"
+  mkdir -p ".whl/$name"
+  tar -C "$work" -cf - . | xz -T0 -6 > ".whl/$name/site.tar.xz"
+  echo "$name .whl/$name/site.tar.xz: $(du -m ".whl/$name/site.tar.xz" | cut -f1) MiB"
   exit 0
 fi
 # the runtime dependencies plus the bench extra (brax, for bench_train.py)
