@@ -81,6 +81,20 @@ def sample(state: BufferState, key: jax.Array, batch_size: int, num_shards: int 
   return _gather(state.data, slot, col, batch_size, num_shards)
 
 
+def sample_batches(state: BufferState, key: jax.Array, num_batches: int, batch_size: int,
+                   num_shards: int = 1) -> Transition:
+  """``num_batches`` independent ``sample`` batches in one gather: leaves (num_batches,
+  batch_size, ...), each batch laid out like ``sample``'s (shard d's draws in block d)."""
+  flat = sample(state, key, num_batches * batch_size, num_shards)
+
+  def arrange(leaf):  # (shard, batch, draw) -> (batch, shard, draw)
+    per_shard = batch_size // num_shards
+    x = leaf.reshape((num_shards, num_batches, per_shard) + leaf.shape[1:])
+    return jnp.swapaxes(x, 0, 1).reshape((num_batches, batch_size) + leaf.shape[1:])
+
+  return jax.tree.map(arrange, flat)
+
+
 def sample_recent(state: BufferState, key: jax.Array, batch_size: int, window: int,
                   num_shards: int = 1) -> Transition:
   """Like ``sample``, but only from each column's newest ``window`` transitions (the decisions of

@@ -9,6 +9,7 @@ from typing import Optional
 DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
 DUAL_UPDATES = ("pid", "log_adam")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
+REPLAY_GATHERS = ("per_step", "per_iteration")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,6 +27,13 @@ class TrainConfig:
   """Transitions per gradient step."""
   updates_per_step: int = 16
   """Gradient steps G per iteration (update-to-data ratio is G / num_envs)."""
+  replay_gather: str = "per_step"
+  """How an iteration's G batches are drawn: ``per_step`` (one replay gather per gradient step) or
+  ``per_iteration`` (all G in one gather before the steps, as Brax's SAC does: the same
+  distribution, another random stream)."""
+  fused_critics: bool = False
+  """The twin critics as one MLP vmapped over the pair (one batched matmul per layer for both)
+  instead of two MLPs: the same function class, another parameter layout and initial draw."""
   buffer_size: int = 1_000_000
   """Replay capacity in transitions (split evenly into one ring per environment)."""
   learning_starts: int = 10_000
@@ -158,7 +166,7 @@ class TrainConfig:
     if self.buffer_slots < 1:
       raise ValueError(f"buffer_size={self.buffer_size} is smaller than num_envs={self.num_envs}")
     for name, choices in (("dual_estimator", DUAL_ESTIMATORS), ("dual_update", DUAL_UPDATES),
-                          ("eval_time_action", EVAL_TIME_ACTIONS)):
+                          ("eval_time_action", EVAL_TIME_ACTIONS), ("replay_gather", REPLAY_GATHERS)):
       if getattr(self, name) not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
     if not 0 <= self.deterministic_envs < self.num_envs:

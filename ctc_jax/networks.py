@@ -41,13 +41,19 @@ class Actor(nn.Module):
 
 
 class TwinCritic(nn.Module):
-  """(obs, action) -> Q of shape (num_critics, ...)."""
+  """(obs, action) -> Q of shape (num_critics, ...). ``fused``: one MLP vmapped over the critics
+  (parameters stacked on a leading axis, one batched matmul per layer) instead of separate MLPs."""
   hidden: Sequence[int]
   num_critics: int = 2
+  fused: bool = False
 
   @nn.compact
   def __call__(self, obs, action):
     x = jnp.concatenate([obs, action], axis=-1)
+    if self.fused:
+      ensemble = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
+                         out_axes=0, axis_size=self.num_critics)
+      return ensemble(self.hidden, 1)(x)[..., 0]
     return jnp.stack([MLP(self.hidden, 1)(x)[..., 0] for _ in range(self.num_critics)], axis=0)
 
 
@@ -86,5 +92,7 @@ class Networks:
     return self.critic.apply
 
 
-def make_networks(action_size: int, actor_hidden: Sequence[int], critic_hidden: Sequence[int]) -> Networks:
-  return Networks(actor=Actor(tuple(actor_hidden), action_size), critic=TwinCritic(tuple(critic_hidden)))
+def make_networks(action_size: int, actor_hidden: Sequence[int], critic_hidden: Sequence[int],
+                  fused_critics: bool = False) -> Networks:
+  return Networks(actor=Actor(tuple(actor_hidden), action_size),
+                  critic=TwinCritic(tuple(critic_hidden), fused=fused_critics))

@@ -43,7 +43,8 @@ class _Trainer:
     self.env_config = env.config
     self.mode = env.config.mode
     self.constrained = self.config.lambda_on(env.config)
-    self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
+    self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden,
+                                            config.fused_critics)
     self.opt = Optimisers.of(config)
     self.terms = Terms(self.config, env.config, self.constrained)
     self.target_entropy = config.resolved_target_entropy(env.action_size, env.config.learns_dt)
@@ -93,11 +94,20 @@ class _Trainer:
     are in). ``learn`` None reads the phase from the state (a batched predicate under ``vmap``,
     where both branches then run); an unbatched bool says it, and only one branch runs."""
     measured_decision_dt = self.measured_decision_dt(ts)
+    cfg = self.config
 
     def run(learner):
-      def body(learner, key_step):
-        return self.gradient_step(learner, ts.normalizer, ts.buffer, measured_decision_dt, key_step)
-      learner, metrics = jax.lax.scan(body, learner, jax.random.split(key, self.config.updates_per_step))
+      keys, batches = jax.random.split(key, cfg.updates_per_step), None
+      if cfg.replay_gather == "per_iteration":  # all G batches in one gather, then the steps
+        key_batches, key_steps = jax.random.split(key)
+        keys = jax.random.split(key_steps, cfg.updates_per_step)
+        batches = replay.sample_batches(ts.buffer, key_batches, cfg.updates_per_step, cfg.batch_size,
+                                        self.placement.num_devices)
+
+      def body(learner, inputs):
+        key_step, batch = inputs
+        return self.gradient_step(learner, ts.normalizer, batch, ts.buffer, measured_decision_dt, key_step)
+      learner, metrics = jax.lax.scan(body, learner, (keys, batches))
       return learner, jax.tree.map(jnp.mean, metrics)
 
     def skip(learner):

@@ -75,7 +75,8 @@ class Terms:
 
 def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, opt: Optimisers,
                        target_entropy: float, placement: Placement) -> Callable:
-  """``step(learner, normalizer, buffer, measured_decision_dt, key) -> (learner, metrics)``;
+  """``step(learner, normalizer, batch, buffer, measured_decision_dt, key) -> (learner, metrics)``
+  on one replay ``batch`` (None: drawn here from ``buffer``, which also serves ``recent``);
   ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π itself."""
   env_config = terms.env_config
 
@@ -119,9 +120,11 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
                                              jnp.mean(terms.penalty(deployed))))
 
-  def step(learner: Learner, normalizer, buffer, measured_decision_dt, key):
+  def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, key):
     key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)
-    batch = placement.split(replay.sample(buffer, key_sample, config.batch_size, placement.num_devices))
+    if batch is None:
+      batch = replay.sample(buffer, key_sample, config.batch_size, placement.num_devices)
+    batch = placement.split(batch)
     obs, next_obs = terms.normalize(normalizer, batch.obs), terms.normalize(normalizer, batch.next_obs)
     c_loss, _, critic_params, critic_opt = gradient_update(
         critic_loss, opt.critic, learner.critic_params, learner.critic_opt_state, learner, batch,

@@ -8,7 +8,8 @@ statically in ``mdp`` mode), 2×256 ReLU networks, Adam 3e-4, observation normal
 statistics.
 
 - ``ours``: ``ctc_jax.train.make_update`` (the G gradient steps of one iteration, as train_chunk runs
-  them: one replay sample of ``batch_size`` per step), jitted with the state donated.
+  them: one replay sample of ``batch_size`` per step), jitted with the state donated; the
+  ``ours_*`` variants change only ``replay_gather`` and/or ``fused_critics`` (see ``VARIANTS``).
 - ``brax``: Brax 0.14's SAC update assembled from its public pieces the way its ``train.py``
   assembles it (``make_sac_networks``, ``sac_losses.make_losses``, ``gradients.gradient_update_fn``,
   ``UniformSamplingQueue``): one sample of ``batch_size·G`` transitions, then a ``lax.scan`` of
@@ -55,7 +56,9 @@ class Args:
   """Replay columns of ours (one ring per env); Brax's replay is one queue."""
   hidden: tuple[int, ...] = (256, 256)
   min_seconds: float = 5.0
-  which: tuple[Literal["ours", "brax"], ...] = ("ours", "brax")
+  which: tuple[Literal["ours", "ours_gather", "ours_fused", "ours_both", "brax"], ...] = ("ours", "brax")
+  """``ours`` (today's defaults), ``ours_gather`` (``replay_gather=per_iteration``), ``ours_fused``
+  (``fused_critics``), ``ours_both``, ``brax``."""
   seed: int = 0
   out: Optional[str] = None
 
@@ -95,9 +98,14 @@ def time_interleaved(programs: dict, a: Args) -> dict:
   return out
 
 
-def ours(a: Args, env):
+VARIANTS = {"ours": {}, "ours_gather": {"replay_gather": "per_iteration"},
+            "ours_fused": {"fused_critics": True},
+            "ours_both": {"replay_gather": "per_iteration", "fused_critics": True}}
+
+
+def ours(a: Args, env, **overrides):
   """(jitted call, carry, gradient steps per call) of our learner."""
-  config = TrainConfig(num_envs=a.num_envs, batch_size=a.batch_size, updates_per_step=a.updates_per_step,
+  config = TrainConfig(**overrides, num_envs=a.num_envs, batch_size=a.batch_size, updates_per_step=a.updates_per_step,
                        buffer_size=a.buffer_size, actor_hidden=a.hidden, critic_hidden=a.hidden,
                        total_env_steps=a.num_envs, iterations_per_chunk=1, learning_starts=0,
                        seed=a.seed)
@@ -188,17 +196,17 @@ def main(argv=None) -> dict:
   result = {"args": dataclasses.asdict(a), "device_kind": jax.devices()[0].device_kind,
             "platform": jax.default_backend(), "machine": platform.machine(), "jax": jax.__version__,
             "observation_size": env.observation_size, "action_size": env.action_size}
-  builders = {"ours": ours, "brax": brax}
-  result.update(time_interleaved({name: builders[name](a, env) for name in a.which}, a))
+  build = lambda name: brax(a, env) if name == "brax" else ours(a, env, **VARIANTS[name])
+  result.update(time_interleaved({name: build(name) for name in a.which}, a))
   for name in a.which:
     print(f"{name}: {result[name]['grad_steps_per_s']:.1f} grad steps/s "
           f"(fastest call {result[name]['grad_steps_per_s_best']:.1f}; first call {result[name]['first_call_s']:.1f} s)",
           flush=True)
-  if "ours" in result and "brax" in result:
-    result["ours_over_brax"] = result["ours"]["grad_steps_per_s"] / result["brax"]["grad_steps_per_s"]
-    result["ours_over_brax_best"] = result["ours"]["grad_steps_per_s_best"] / result["brax"]["grad_steps_per_s_best"]
-    print(f"ours / brax: {result['ours_over_brax']:.2f}x (fastest calls {result['ours_over_brax_best']:.2f}x) "
-          f"on {result['device_kind']}", flush=True)
+  for name in (n for n in a.which if n != "brax" and "brax" in a.which):
+    ratio = result[name]["grad_steps_per_s"] / result["brax"]["grad_steps_per_s"]
+    best = result[name]["grad_steps_per_s_best"] / result["brax"]["grad_steps_per_s_best"]
+    result[f"{name}_over_brax"], result[f"{name}_over_brax_best"] = ratio, best
+    print(f"{name} / brax: {ratio:.2f}x (fastest calls {best:.2f}x) on {result['device_kind']}", flush=True)
   if a.out:
     with open(a.out, "w") as f:
       json.dump(result, f, indent=1)

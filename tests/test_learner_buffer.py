@@ -52,6 +52,18 @@ def test_sharded_sampling_draws_each_shard_from_its_own_columns():
   assert set(first.tolist()) <= {1.0, 101.0} and set(second.tolist()) <= {201.0, 301.0}
 
 
+def test_batches_in_one_gather_keep_each_shards_block_and_are_independent_draws():
+  state = replay.init(2, _batch(0.0, num_envs=4))
+  state = replay.insert(state, _batch(1.0, num_envs=4), valid=jnp.ones(4, bool))
+  batches = replay.sample_batches(state, jax.random.PRNGKey(5), 8, 64, num_shards=2)
+  reward = np.asarray(batches.reward)
+  assert reward.shape == (8, 64) and batches.obs.shape[:2] == (8, 64)
+  # in every batch, the first half comes from shard 0's columns and the second from shard 1's
+  assert set(reward[:, :32].ravel().tolist()) == {1.0, 101.0}
+  assert set(reward[:, 32:].ravel().tolist()) == {201.0, 301.0}
+  assert len({tuple(row) for row in reward}) == 8  # not one batch repeated
+
+
 def test_recent_sampling_reads_only_the_newest_window_across_the_wrap():
   state = replay.init(4, _batch(0.0))
   for value in range(1, 7):  # 6 inserts into 4 slots: the ring holds 3, 4, 5, 6; newest two 5, 6

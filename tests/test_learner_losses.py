@@ -88,3 +88,16 @@ def test_entropy_per_time_scales_the_bonus_by_the_decision_time():
   np.testing.assert_allclose(y, [1.0 + 0.9 * 9.0], rtol=1e-6)
   loss = losses.actor_loss(jnp.zeros(1), jnp.array([2.0]), jnp.zeros(1), 0.5, 0.0, entropy_weight=3.0)
   assert float(loss) == pytest.approx(3.0)
+
+
+def test_fused_twin_critics_compute_the_two_separate_critics_with_the_same_weights():
+  from ctc_jax.networks import TwinCritic
+  obs, act = jax.random.normal(jax.random.PRNGKey(0), (5, 4)), jax.random.uniform(jax.random.PRNGKey(1), (5, 2))
+  fused = TwinCritic((8, 8), fused=True)
+  params = fused.init(jax.random.PRNGKey(2), obs, act)
+  stacked = params["params"]["VmapMLP_0"]
+  separate = {"params": {f"MLP_{i}": jax.tree.map(lambda x: x[i], stacked) for i in range(2)}}
+  q_fused, q_separate = fused.apply(params, obs, act), TwinCritic((8, 8)).apply(separate, obs, act)
+  assert q_fused.shape == (2, 5)
+  np.testing.assert_allclose(q_fused, q_separate, rtol=1e-5, atol=1e-6)
+  assert not np.allclose(q_fused[0], q_fused[1])  # two critics, not one drawn twice

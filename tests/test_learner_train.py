@@ -206,6 +206,10 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     init, train_chunk, _ = make_train(cfg, env)
     state, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(0)))
     ev = jax.jit(make_evaluate(cfg, env))(state, jax.random.PRNGKey(1))
+    # the learner's alternatives: all G batches in one gather, the twin critics fused
+    fast = dataclasses.replace(cfg, replay_gather="per_iteration", fused_critics=True)
+    init_f, chunk_f, _ = make_train(fast, env)
+    state_f, metrics_f = jax.jit(chunk_f)(init_f(jax.random.PRNGKey(0)))
     try:
         make_train(dataclasses.replace(cfg, num_envs=3, total_env_steps=60), env)
         raised = ""
@@ -216,9 +220,11 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
         "obs_devices": len(state.env_state.obs.sharding.device_set),
         "buffer_devices": len(state.buffer.data.obs.sharding.device_set),
         "obs_shape": list(state.env_state.obs.shape),
-        "finite": bool(all(np.isfinite(float(metrics[k])) for k in
-                           ("critic_loss", "actor_loss", "reward", "lam"))
+        "finite": bool(all(np.isfinite(float(m[k])) for k in
+                           ("critic_loss", "actor_loss", "reward", "lam") for m in (metrics, metrics_f))
                        and np.isfinite(float(ev["eval_return"]))),
+        "grad_steps": [int(state.grad_steps), int(state_f.grad_steps)],
+        "fused_critic_devices": len(jax.tree.leaves(state_f.learner.critic_params)[0].sharding.device_set),
         "raised": raised}))
 """)
 
@@ -232,6 +238,8 @@ def test_two_forced_cpu_devices_shard_and_stay_finite():
   result = json.loads(out.stdout.strip().splitlines()[-1])
   assert result["devices"] == 2 and result["obs_devices"] == 2 and result["buffer_devices"] == 2
   assert result["obs_shape"] == [4, 4] and result["finite"]
+  # G = 2 steps in each iteration whose collection brings env_steps to >= 40: the last 11 of 20
+  assert result["grad_steps"] == [11 * 2] * 2
   assert "does not divide over 2 devices" in result["raised"]
 
 
