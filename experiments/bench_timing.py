@@ -35,6 +35,7 @@ class Settings:
   seed: int = 0
   donate: bool = True
   physics: str | None = None
+  num_seeds: int = 1  # ours: seeds vmapped in one program, rates summed over them
 
   def updates(self, num_envs: int) -> int:
     if self.updates_per_step:
@@ -110,7 +111,12 @@ def measure_ours(env, n: int, s: Settings, row: dict) -> int:
       actor_hidden=s.hidden, critic_hidden=s.hidden, normalize_observations=True, eval_envs=1,
       seed=s.seed)
   init, train_chunk, _ = make_train(config, env, devices=[jax.devices()[0]])
-  ts = _block(jax.jit(init)(jax.random.PRNGKey(s.seed)))
+  seeds = s.num_seeds
+  if seeds > 1:  # seeds vmapped; the batched prefill predicate then runs both branches, so the
+    # collect-only phase is not timed (its numbers would include discarded gradient steps)
+    init, train_chunk = jax.vmap(init), jax.vmap(train_chunk)
+  key = jax.random.PRNGKey(s.seed)
+  ts = _block(jax.jit(init)(jax.random.split(key, seeds) if seeds > 1 else key))
   t0 = time.perf_counter()
   compiled = jax.jit(train_chunk, donate_argnums=(0,) if s.donate else ()).lower(ts).compile()
   compile_s = time.perf_counter() - t0
@@ -122,7 +128,7 @@ def measure_ours(env, n: int, s: Settings, row: dict) -> int:
     return ts
 
   def time_phase(ts):
-    counters = lambda ts: (int(ts.env_steps), int(ts.grad_steps))
+    counters = lambda ts: (int(jnp.sum(ts.env_steps)), int(jnp.sum(ts.grad_steps)))
     ts, elapsed, per_call, (env0, grad0), (env1, grad1) = _time_calls(call, ts, s, counters)
     calls = len(per_call)
     if (env1 - env0) % calls or (grad1 - grad0) % calls:
@@ -130,17 +136,18 @@ def measure_ours(env, n: int, s: Settings, row: dict) -> int:
     return ts, dict(_rates((env1 - env0) // calls, (grad1 - grad0) // calls, elapsed, per_call),
                     compile_s=compile_s)
 
-  ts, row["collect"] = time_phase(ts)
-  if row["collect"]["grad_steps_per_s"] != 0:
-    raise RuntimeError("collect-only timing did gradient steps (learning_starts not respected)")
-  collected_iters = int(ts.iteration)
+  if seeds == 1:
+    ts, row["collect"] = time_phase(ts)
+    if row["collect"]["grad_steps_per_s"] != 0:
+      raise RuntimeError("collect-only timing did gradient steps (learning_starts not respected)")
+  collected_iters = int(jnp.max(ts.iteration))
   ts = ts.replace(env_steps=ts.env_steps + jnp.int32(LEARNING_STARTS_NEVER))
   ts, train = time_phase(ts)
   if train["grad_steps_per_s"] <= 0:
     raise RuntimeError("training timing did no gradient steps")
-  critic_loss = float(last["metrics"]["critic_loss"])
-  train.update(critic_loss=critic_loss, finite=bool(math.isfinite(critic_loss)),
-               buffer_full=int(ts.iteration) > config.buffer_slots,
+  critic_loss = float(jnp.mean(last["metrics"]["critic_loss"]))
+  train.update(critic_loss=critic_loss, finite=bool(math.isfinite(critic_loss)), num_seeds=seeds,
+               buffer_full=int(jnp.max(ts.iteration)) > config.buffer_slots,
                buffer_full_before_training_timing=collected_iters > config.buffer_slots,
                blowups=int(jnp.sum(ts.env_state.blowups)))
   row["ours"] = train

@@ -100,7 +100,8 @@ def print_table(result: dict):
   s = result["settings"]
   print(f"\n# training throughput on {result['device_kind']} ({result['platform']}), "
         f"batch {s['batch_size']}, UTD {s['utd_rule']}, replay {s['buffer_size']:,}, "
-        f"{s['iters']} iterations per timed call")
+        f"{s['iters']} iterations per timed call"
+        + (f"; ours: {s['num_seeds']} seeds vmapped, rates summed" if s.get("num_seeds", 1) > 1 else ""))
   print(f"{'env':6} {'N':>5} {'G':>4} {'ceiling':>10} {'collect':>10} {'%ceil':>6} {'ours env/s':>11} "
         f"{'ours grad/s':>11} {'brax env/s':>11} {'brax grad/s':>11} {'ours/brax':>9}")
   for r in result["rows"]:
@@ -157,6 +158,10 @@ class Args:
   donate: bool = True
   """Donate state buffers to our jits (--no-donate: do not)."""
   seed: int = 0
+  num_seeds: int = 1
+  """Ours trains this many seeds vmapped in one program, its rates summed over them (no
+  collect-only row then); Brax runs one seed, which is its rate per device for seeds run one after
+  another, so ours/brax is the per-device ratio."""
   out: Optional[str] = None
   """JSON path; None: experiments/results/bench_train_<platform>.json."""
 
@@ -173,7 +178,7 @@ def main(argv=None):
                min_seconds=args.min_seconds if args.min_seconds is not None else (2.0 if small else 3.0),
                max_calls=args.max_calls, brax_max_epochs=args.brax_max_epochs,
                brax_min_replay=args.brax_min_replay, seed=args.seed, donate=args.donate,
-               physics=args.physics)
+               physics=args.physics, num_seeds=args.num_seeds)
   out = args.out or os.path.join(HERE, "results", f"bench_train_{plat}.json")
   device = jax.devices()[0]
   patch = (brax_adapter.restore_device_put_replicated()
