@@ -15,6 +15,7 @@
 # keeps brax (1.5 MiB, for the learner and trainer benchmarks) and drops tensorstore (93 MB
 # unpacked, 16 MiB of the slim pack), which the device image has: since the Walker2d 1M results the
 # tracked tree is 38 MB, and tree + slim pack no longer fit one carry. Carry ".whl/lean".
+# (Not yet run on a device: no machine came in the session that built it.)
 set -euo pipefail
 root=$(git rev-parse --show-toplevel); cd "$root"
 if [ "${1:-}" = "--slim" ] || [ "${1:-}" = "--lean" ]; then
