@@ -30,7 +30,6 @@ import json
 import os
 import platform
 import sys
-import time
 from typing import Literal, Optional
 
 import jax
@@ -72,9 +71,7 @@ def _random_like(key, tree):
 def _warm(call, carry):
   """Compiles and runs ``call`` once; returns (carry, seconds)."""
   carry = jax.tree.map(jnp.copy, carry)  # no two leaves share a buffer (target = online at init)
-  start = time.perf_counter()
-  carry = jax.block_until_ready(call(carry))
-  return carry, time.perf_counter() - start
+  return timed(call, carry)
 
 
 def time_interleaved(programs: dict, a: Args) -> dict:
