@@ -10,7 +10,9 @@ the committed files under ``--out`` (default experiments/results/):
   run_<env>_<tag>.json               settings, machine, compile and wall times, chunks done per mode
 
 The run directories keep everything as it is logged, so a run that is killed loses nothing it had;
-``--collect-only`` rewrites the three files from them.
+``--collect-only`` rewrites the three files from them. Modes with no run directory here keep their
+committed rows and run records, so modes trained in different calls or on different machines
+are collected one at a time.
 
     python experiments/train_modes.py --env hopper --num-seeds 3 --num-envs 256 --total-env-steps 1000000 \
         --iterations-per-chunk 80 --updates-per-step 32 --eval-every 5 --tag gpu
@@ -137,8 +139,24 @@ def trained_on(args: Args) -> dict:
           **({"host": f"{platform.machine()}, {os.cpu_count()} CPUs"} if here_only else {})}
 
 
+def _kept(curves: pathlib.Path, record: pathlib.Path, collected: set) -> tuple[list[dict], dict]:
+  """The rows and run records already committed for modes not collected now (so collecting one
+  mode on another day keeps the others'): (CSV rows as written, the old run record or {})."""
+  rows = list(csv.DictReader(open(curves, newline=""))) if curves.exists() else []
+  old = json.loads(record.read_text()) if record.exists() else {}
+  old["modes"] = {m: r for m, r in old.get("modes", {}).items() if m not in collected}
+  kept = [{k: v for k, v in r.items() if k in COLUMNS} for r in rows
+          if r["mode"] not in collected and r["mode"] in old["modes"]]
+  return kept, old
+
+
+def _joined(*values: str) -> str:
+  return " + ".join(dict.fromkeys(part for v in values if v for part in v.split(" + ")))
+
+
 def collect(args: Args) -> None:
-  """The committed files from the run directories of the modes that have one."""
+  """The committed files from the run directories of the modes that have one; the committed
+  rows and records of the other modes are kept (their machine joins ``device`` where it differs)."""
   args.out.mkdir(parents=True, exist_ok=True)
   cfg = args.run.train
   flat = {**{k: v for k, v in dataclasses.asdict(args.run).items() if k != "train"},
@@ -146,10 +164,17 @@ def collect(args: Args) -> None:
           "tag": args.tag}
   info = {"env": args.run.env, **trained_on(args), "args": flat,
           "train_config": dataclasses.asdict(cfg), "modes": {}}
-  rows = []
+  curves = args.out / f"curves_{args.run.env}_{args.tag}.csv"
+  record = args.out / f"run_{args.run.env}_{args.tag}.json"
+  collected = {mode for mode in args.modes if (run_dir(args, mode) / CONFIG_FILE).exists()}
+  rows, old = _kept(curves, record, collected)
+  if old["modes"]:
+    info["modes"].update(old["modes"])
+    info.update(device=_joined(old.get("device"), info["device"]), jax=_joined(old.get("jax"), info["jax"]))
+    info["kept_modes"] = sorted(old["modes"])
   for mode in args.modes:
     directory = run_dir(args, mode)
-    if not (directory / CONFIG_FILE).exists():
+    if mode not in collected:
       continue
     rows += curve_rows(mode, read_metrics(directory), cfg.num_envs * cfg.iterations_per_chunk, cfg.seed)
     info["modes"][mode] = mode_record(directory, cfg)
@@ -159,13 +184,12 @@ def collect(args: Args) -> None:
         policy = jax.tree.map(lambda x: np.asarray(x)[None], policy)
       write_atomic(args.out / f"policy_{args.run.env}_{mode}_{args.tag}.msgpack",
                    flax.serialization.msgpack_serialize(policy))
-  curves = args.out / f"curves_{args.run.env}_{args.tag}.csv"
   table = io.StringIO(newline="")
   writer = csv.DictWriter(table, COLUMNS)
   writer.writeheader()
   writer.writerows(rows)
   write_atomic(curves, table.getvalue())
-  write_json(args.out / f"run_{args.run.env}_{args.tag}.json", info)
+  write_json(record, info)
   print(f"wrote {curves}", flush=True)
 
 

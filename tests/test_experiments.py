@@ -154,6 +154,19 @@ def test_train_modes_cut_short_keeps_everything(tmp_path):
   assert train_modes.main(argv + ["--collect-only"]) == 0
   info = json.loads((tmp_path / "run_hopper_tiny.json").read_text())
   assert info["device"] == "gpu:NVIDIA H200" and info["jax"] == "0.11.2" and "host" not in info
+  # another mode committed earlier from elsewhere (no run directory here) survives a collect
+  mdp_row = {**rows[0], "mode": "mdp", "eval_return": "123.5"}
+  _write_curves(tmp_path / "curves_hopper_tiny.csv", rows + [mdp_row])
+  info["modes"]["mdp"] = {"chunks_done": 7}
+  info["device"] = "gpu:NVIDIA H100 80GB HBM3"
+  (tmp_path / "run_hopper_tiny.json").write_text(json.dumps(info))
+  assert train_modes.main(argv + ["--collect-only"]) == 0
+  after = list(csv.DictReader(open(tmp_path / "curves_hopper_tiny.csv")))
+  assert [(r["mode"], r["eval_return"]) for r in after if r["mode"] == "mdp"] == [("mdp", "123.5")]
+  assert [r for r in after if r["mode"] == "constrained"] == rows
+  info = json.loads((tmp_path / "run_hopper_tiny.json").read_text())
+  assert info["modes"]["mdp"] == {"chunks_done": 7} and info["kept_modes"] == ["mdp"]
+  assert info["device"] == "gpu:NVIDIA H100 80GB HBM3 + gpu:NVIDIA H200"
 
 
 def test_figure_scale_line_names_machine_and_scale(tmp_path, monkeypatch):
