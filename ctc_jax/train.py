@@ -97,12 +97,12 @@ class _Trainer:
     cfg = self.config
 
     def run(learner):
-      keys, batches = jax.random.split(key, cfg.updates_per_step), None
+      step_key, batches = key, None  # per_step: each step draws its own batch
       if cfg.replay_gather == "per_iteration":  # all G batches in one gather, then the steps
-        key_batches, key_steps = jax.random.split(key)
-        keys = jax.random.split(key_steps, cfg.updates_per_step)
+        key_batches, step_key = jax.random.split(key)
         batches = replay.sample_batches(ts.buffer, key_batches, cfg.updates_per_step, cfg.batch_size,
                                         self.placement.num_devices)
+      keys = jax.random.split(step_key, cfg.updates_per_step)
 
       def body(learner, inputs):
         key_step, batch = inputs

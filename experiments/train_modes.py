@@ -142,7 +142,7 @@ def trained_on(args: Args) -> dict:
 def _kept(curves: pathlib.Path, record: pathlib.Path, collected: set) -> tuple[list[dict], dict]:
   """The rows and run records already committed for modes not collected now (so collecting one
   mode on another day keeps the others'): (CSV rows as written, the old run record or {})."""
-  rows = list(csv.DictReader(open(curves, newline=""))) if curves.exists() else []
+  rows = list(csv.DictReader(io.StringIO(curves.read_text()))) if curves.exists() else []
   old = json.loads(record.read_text()) if record.exists() else {}
   old["modes"] = {m: r for m, r in old.get("modes", {}).items() if m not in collected}
   kept = [{k: v for k, v in r.items() if k in COLUMNS} for r in rows

@@ -224,7 +224,6 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
                            ("critic_loss", "actor_loss", "reward", "lam") for m in (metrics, metrics_f))
                        and np.isfinite(float(ev["eval_return"]))),
         "grad_steps": [int(state.grad_steps), int(state_f.grad_steps)],
-        "fused_critic_devices": len(jax.tree.leaves(state_f.learner.critic_params)[0].sharding.device_set),
         "raised": raised}))
 """)
 
