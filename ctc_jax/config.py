@@ -55,6 +55,10 @@ class TrainConfig:
   """``pid``: proportional gain K_p on the relative violation (0: plain projected descent)."""
   dual_kd: float = 0.0
   """``pid``: derivative gain K_d on the rise of the violation between gradient steps (0: none)."""
+  dual_kp_slack: Optional[float] = None
+  """``pid``: proportional gain while the mean is above the target (slack); None: ``dual_kp``
+  (symmetric). 0: the P term acts on violations only, so slack lowers λ through the integral
+  alone instead of dropping it to 0 at once."""
   gamma: float = 0.99
   """Discount per nominal decision Δ_ref = n·δ_ori; a decision of n·δ s is discounted γ^(n·δ/Δ_ref)."""
   tau: float = 0.005
@@ -180,7 +184,9 @@ class TrainConfig:
       raise ValueError(f"init_alpha must be > 0 (it is stored as a log), got {self.init_alpha}")
     if not (self.init_lambda > 0 if self.dual_update == "log_adam" else self.init_lambda >= 0):
       raise ValueError(f"init_lambda must be >= 0 (> 0 with dual_update=log_adam), got {self.init_lambda}")
-    for name in ("dual_lr", "dual_kp", "dual_kd", "dual_margin"):
+    for name in ("dual_lr", "dual_kp", "dual_kd", "dual_margin", "dual_kp_slack"):
+      if getattr(self, name) is None:
+        continue
       if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
         raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
     if not (0 < self.gamma <= 1 and 0 < self.tau <= 1 and math.isfinite(self.gamma)):

@@ -2,7 +2,7 @@
 
 ``pid`` (default): λ = max(0, K_p·e + I + K_d·max(0, e − e_prev)) with I ← max(0, I + K_i·e), where
 e = 1 + m − n·δ̄/Δ is the relative violation of the target (1 + m)·Δ, m = ``dual_margin`` (Stooke
-et al. 2020). With K_p = K_d = 0 it is projected
+et al. 2020); ``dual_kp_slack`` sets a separate K_p for e < 0 (0: the P term on violations only). With K_p = K_d = 0 it is projected
 gradient descent on Eq. 14's λ·(n·δ̄/Δ − 1): each step moves λ by K_i·|e|, whatever λ is, so λ
 re-engages from 0 within |Δλ|/(K_i·|e|) steps. ``log_adam`` is the earlier update (Adam on log λ),
 whose step is proportional to λ and so freezes once λ has decayed (kept to reproduce that).
@@ -49,7 +49,9 @@ def update(config, dual: DualState, mean_penalty: jax.Array) -> DualState:
     return dual.replace(lam=jnp.exp(log_lam), log_lam=log_lam, opt_state=opt_state)
   error = config.dual_margin - mean_penalty  # > 0: below (1 + margin)·Δ
   integral = jnp.maximum(0.0, dual.integral + config.dual_lr * error)
-  lam = jnp.maximum(0.0, config.dual_kp * error + integral
+  kp_slack = config.dual_kp if config.dual_kp_slack is None else config.dual_kp_slack
+  proportional = jnp.where(error > 0, config.dual_kp, kp_slack) * error
+  lam = jnp.maximum(0.0, proportional + integral
                     + config.dual_kd * jnp.maximum(0.0, error - dual.prev_error))
   return dual.replace(lam=lam, integral=integral, prev_error=error)
 

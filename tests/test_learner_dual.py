@@ -54,6 +54,19 @@ def test_pid_proportional_term_answers_at_the_first_step():
   np.testing.assert_allclose(lams, [0.0, 0.1 + 2e-4 + 0.075, 0.1 + 4e-4], rtol=1e-5)
 
 
+def test_p_term_on_violations_only_releases_lambda_through_the_integral():
+  symmetric = dataclasses.replace(PROJECTED, dual_kp=10.0, init_lambda=1.0)
+  one_sided = dataclasses.replace(symmetric, dual_kp_slack=0.0)
+  penalties = [-0.1, 0.3, 0.3]  # a violation, then slack of 30 %
+  _, lams = _run(symmetric, penalties)
+  np.testing.assert_allclose(lams, [1.0 + 1e-4 + 1.0, 0.0, 0.0], rtol=1e-5)  # slack: 10·(-0.3) + I < 0
+  _, lams = _run(one_sided, penalties)
+  # the violation answers as before; in slack λ = I, which falls by K_i·0.3 per step
+  np.testing.assert_allclose(lams, [1.0 + 1e-4 + 1.0, 1.0 + 1e-4 - 3e-4, 1.0 + 1e-4 - 6e-4], rtol=1e-5)
+  _, same = _run(dataclasses.replace(symmetric, dual_kp_slack=10.0), penalties)
+  np.testing.assert_array_equal(same, _run(symmetric, penalties)[1])
+
+
 def test_margin_moves_the_held_target_to_one_plus_margin_times_delta():
   config = dataclasses.replace(PROJECTED, dual_margin=0.05, init_lambda=0.0)
   # decisions at exactly Δ (penalty 0) violate the 1.05·Δ target: λ rises by K_i·0.05 per step
@@ -72,7 +85,8 @@ def test_negative_or_bad_dual_settings_are_refused():
                           (dict(init_lambda=-0.1), "init_lambda must be >= 0"),
                           (dict(dual_update="log_adam", init_lambda=0.0), "init_lambda must be >= 0"),
                           (dict(dual_window=0), "dual_window must be >= 1"),
-                          (dict(dual_margin=-0.1), "dual_margin must be a finite number >= 0")):
+                          (dict(dual_margin=-0.1), "dual_margin must be a finite number >= 0"),
+                          (dict(dual_kp_slack=-1.0), "dual_kp_slack must be a finite number >= 0")):
     with pytest.raises(ValueError, match=message):
       TrainConfig(**kwargs).validate()
 
