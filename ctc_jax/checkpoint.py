@@ -10,7 +10,8 @@ once complete, so an interrupted save never touches an earlier checkpoint):
 - ``config``: the resolved configuration as JSON (env name, ``EnvConfig``, ``TrainConfig``).
 
 ``restore`` refuses a checkpoint whose stored config differs from the current one in anything
-but ``RESUMABLE_FIELDS``, naming every differing field old -> new. Because all randomness lives in
+but ``RESUMABLE_FIELDS``, naming every differing field old -> new (a field added since the
+checkpoint was written counts as its ``ADDED_FIELDS`` value, the behaviour before it existed). Because all randomness lives in
 the state, a restored state runs the next chunk bit-for-bit like the uninterrupted run.
 """
 
@@ -38,6 +39,13 @@ RESUMABLE_FIELDS = frozenset({
     # train state: none of them shapes the state or changes what an iteration computes.
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
 })
+
+ADDED_FIELDS = {
+    # Fields added after FORMAT 3 checkpoints were first written, each with the value that
+    # reproduces the code from before it existed: a stored config without the field is read as
+    # having that value (so it resumes under the defaults, and is refused if the field is set).
+    "train.replay_gather": "per_step", "train.fused_critics": False, "train.dual_kp_slack": None,
+}
 
 _STATE, _CONFIG = "state", "config"
 
@@ -73,6 +81,7 @@ _MISSING = "<missing>"
 def incompatibilities(stored: dict[str, Any], current: dict[str, Any]) -> list[str]:
   """``field: old -> new`` for every field that differs, except ``RESUMABLE_FIELDS``."""
   old, new = _flatten(_json_roundtrip(stored)), _flatten(_json_roundtrip(current))
+  old.update({name: value for name, value in ADDED_FIELDS.items() if name in new and name not in old})
   return [f"{name}: {old.get(name, _MISSING)!r} -> {new.get(name, _MISSING)!r}"
           for name in sorted(set(old) | set(new))
           if name not in RESUMABLE_FIELDS and old.get(name, _MISSING) != new.get(name, _MISSING)]

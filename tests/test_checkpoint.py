@@ -84,6 +84,18 @@ def test_budget_chunking_and_eval_envs_may_change_on_resume():
     check_compatible(stored, resolved_config(TINY, TrackingProbe(target_decision_dt=0.12)))
 
 
+def test_a_config_from_before_a_field_existed_reads_it_as_the_old_behaviour():
+  env = TrackingProbe("constrained")
+  stored = resolved_config(TINY, env)
+  for name in ("replay_gather", "fused_critics", "dual_kp_slack"):
+    del stored["train"][name]  # as written by the code before these options
+  check_compatible(stored, resolved_config(TINY, env))
+  with pytest.raises(ValueError, match=r"train.fused_critics: False -> True"):
+    check_compatible(stored, resolved_config(dataclasses.replace(TINY, fused_critics=True), env))
+  with pytest.raises(ValueError, match=r"train.dual_kp_slack: None -> 0.0"):
+    check_compatible(stored, resolved_config(dataclasses.replace(TINY, dual_kp_slack=0.0), env))
+
+
 def test_state_of_another_layout_is_refused_naming_the_leaf(trained, tmp_path):
   env, _, state0, state1, _, _ = trained
   with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
