@@ -11,8 +11,9 @@ once complete, so an interrupted save never touches an earlier checkpoint):
 
 ``restore`` refuses a checkpoint whose stored config differs from the current one in anything
 but ``RESUMABLE_FIELDS``, naming every differing field old -> new (a field added since the
-checkpoint was written counts as its ``ADDED_FIELDS`` value, the behaviour before it existed). Because all randomness lives in
-the state, a restored state runs the next chunk bit-for-bit like the uninterrupted run.
+checkpoint was written counts as its ``ADDED_FIELDS`` value, the behaviour before it existed).
+Because all randomness lives in the state, a restored state runs the next chunk bit-for-bit like
+the uninterrupted run.
 """
 
 from __future__ import annotations

@@ -2,9 +2,9 @@
 
 ``pid`` (default): λ = max(0, K_p·e + I + K_d·max(0, e − e_prev)) with I ← max(0, I + K_i·e), where
 e = 1 + m − n·δ̄/Δ is the relative violation of the target (1 + m)·Δ, m = ``dual_margin`` (Stooke
-et al. 2020); ``dual_kp_slack`` sets a separate K_p for e < 0 (0: the P term on violations only). With K_p = K_d = 0 it is projected
-gradient descent on Eq. 14's λ·(n·δ̄/Δ − 1): each step moves λ by K_i·|e|, whatever λ is, so λ
-re-engages from 0 within |Δλ|/(K_i·|e|) steps. ``log_adam`` is the earlier update (Adam on log λ),
+et al. 2020); ``dual_kp_slack`` sets a separate K_p for e < 0 (0: the P term on violations only).
+With K_p = K_d = 0 it is projected gradient descent on Eq. 14's λ·(n·δ̄/Δ − 1): each step moves
+λ by K_i·|e|, whatever λ is, so λ re-engages from 0 within |Δλ|/(K_i·|e|) steps. ``log_adam`` is the earlier update (Adam on log λ),
 whose step is proportional to λ and so freezes once λ has decayed (kept to reproduce that).
 """
 

@@ -58,13 +58,13 @@ def test_p_term_on_violations_only_releases_lambda_through_the_integral():
   symmetric = dataclasses.replace(PROJECTED, dual_kp=10.0, init_lambda=1.0)
   one_sided = dataclasses.replace(symmetric, dual_kp_slack=0.0)
   penalties = [-0.1, 0.3, 0.3]  # a violation, then slack of 30 %
-  _, lams = _run(symmetric, penalties)
-  np.testing.assert_allclose(lams, [1.0 + 1e-4 + 1.0, 0.0, 0.0], rtol=1e-5)  # slack: 10·(-0.3) + I < 0
+  _, symmetric_lams = _run(symmetric, penalties)
+  np.testing.assert_allclose(symmetric_lams, [1.0 + 1e-4 + 1.0, 0.0, 0.0], rtol=1e-5)  # slack: 10·(-0.3) + I < 0
   _, lams = _run(one_sided, penalties)
   # the violation answers as before; in slack λ = I, which falls by K_i·0.3 per step
   np.testing.assert_allclose(lams, [1.0 + 1e-4 + 1.0, 1.0 + 1e-4 - 3e-4, 1.0 + 1e-4 - 6e-4], rtol=1e-5)
   _, same = _run(dataclasses.replace(symmetric, dual_kp_slack=10.0), penalties)
-  np.testing.assert_array_equal(same, _run(symmetric, penalties)[1])
+  np.testing.assert_array_equal(same, symmetric_lams)
 
 
 def test_margin_moves_the_held_target_to_one_plus_margin_times_delta():
