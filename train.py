@@ -156,11 +156,13 @@ def parse_args(argv: list[str]) -> Args:
 # -- validation (nothing here compiles) -----------------------------------------------------------
 
 
+TIME_OPTIONS = ("sim_dt_min", "sim_dt_max", "episode_seconds", "target_decision_dt", "time_map",
+                "decisions_per_episode")
+
+
 def env_overrides(args: Args) -> dict[str, Any]:
   """EnvConfig overrides from the time options (envs.make turns a decision budget D into Δ)."""
-  return {name: getattr(args, name) for name in
-          ("sim_dt_min", "sim_dt_max", "episode_seconds", "target_decision_dt", "time_map",
-           "decisions_per_episode") if getattr(args, name) is not None}
+  return {name: getattr(args, name) for name in TIME_OPTIONS if getattr(args, name) is not None}
 
 
 def _run_dir(args: Args) -> pathlib.Path:

@@ -32,12 +32,11 @@ import numpy as np
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.networks import make_networks, sample_tanh_gaussian  # noqa: E402
-from eval_rules import RESULTS, load_run  # noqa: E402
+from eval_rules import RESULTS, load_run, run_env  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,8 +87,7 @@ def training_chunks(results: pathlib.Path, env: str, tag: str, mode: str) -> dic
 
 def main(args: Args) -> dict:
   run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
-  env = envs.make(args.env, mode=args.mode, physics=run["args"].get("physics", "exact"),
-                  time_map=run["args"].get("time_map", "linear"))
+  env = run_env(run, args.env, args.mode)
   config = TrainConfig(**train)
   target = env.config.target_decision_dt
   num_envs = config.num_envs - config.deterministic_envs

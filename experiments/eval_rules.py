@@ -29,6 +29,7 @@ from ctc_jax import normalizer as obs_norm  # noqa: E402
 from ctc_jax.config import EVAL_TIME_ACTIONS  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
+from train import TIME_OPTIONS  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
@@ -57,10 +58,18 @@ def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict
   return run, train, load_policy(results / f"policy_{env}_{mode}_{tag}.msgpack")
 
 
+def run_env(run: dict, env: str, mode: str):
+  """The env a ``train_modes.py`` run trained in, from its record's physics and time options (a
+  record from before the time-map option has none: it trained with the linear map)."""
+  recorded = run["args"]
+  overrides = {name: recorded[name] for name in TIME_OPTIONS if recorded.get(name) is not None}
+  overrides.setdefault("time_map", "linear")
+  return envs.make(env, mode=mode, physics=recorded.get("physics", "exact"), **overrides)
+
+
 def main(args: Args) -> dict:
   run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
-  env = envs.make(args.env, mode=args.mode, physics=run["args"].get("physics", "exact"),
-                  time_map=run["args"].get("time_map", "linear"))
+  env = run_env(run, args.env, args.mode)
   seeds = jax.tree.leaves(policy)[0].shape[0]
   keys = jax.random.split(jax.random.PRNGKey(20_000), seeds)
   out = {"env": args.env, "tag": args.tag, "mode": args.mode, "episodes": args.episodes,
