@@ -177,3 +177,32 @@ def test_figure_scale_line_names_machine_and_scale(tmp_path, monkeypatch):
       {"device": "gpu:NVIDIA H200", "host": "x86_64, 16 CPUs", "args": {"seeds": 3, "num_envs": 256, "physics": "fast"},
        "train_config": {"updates_per_step": 32}}))
   assert curves.scale("hopper", "t") == "hopper: gpu:NVIDIA H200 (host x86_64, 16 CPUs), 3 seeds x 256 envs, G=32, physics fast"
+
+
+def test_compare_runs_counts_per_seed_tests_and_flags_a_confound(tmp_path):
+  import compare_runs
+  import envs
+  target = envs.default_config("hopper").target_decision_dt
+  # 8 chunks, the first quarter (2) not checked; A dips below 0.97·Δ in 3 checked chunks, B in none.
+  runs = {"a": ([1.0, 0.5, 1.1, 0.9, 1.1, 0.95, 1.2, 0.9], 0.08, 5000, 800, [100.0, 200.0, 300.0]),
+          "b": ([0.5, 1.1, 1.1, 1.0, 1.2, 1.1, 1.2, 1.0], 0.15, 10000, 10**6, [150.0, 250.0, 350.0])}
+  for tag, (dts, margin, starts, buffer, returns) in runs.items():
+    rows = [dict(mode="constrained", seed=0, chunk=c, env_steps=100 * (c + 1), lam=1.0,
+                 decision_dt=d * target, eval_decision_dt=target if c >= 5 else "",
+                 eval_return=returns[c - 5] if c >= 5 else "") for c, d in enumerate(dts)]
+    _write_curves(tmp_path / f"curves_hopper_{tag}.csv", rows)
+    (tmp_path / f"run_hopper_{tag}.json").write_text(json.dumps({"train_config": {
+        "seed": 3, "dual_margin": margin, "learning_starts": starts, "gamma": 0.99,
+        "buffer_size": buffer, "total_env_steps": 800}}))
+  out = compare_runs.main(compare_runs.Args(a=("hopper:a",), b=("hopper:b",), name="t", results=tmp_path))
+  (ra,), (rb,) = out["a"], out["b"]
+  assert (ra["seed"], ra["chunks_below"], ra["chunks_checked"]) == (3, 3, 6)
+  assert rb["chunks_below"] == 0 and math.isclose(rb["worst"], 1.0)
+  assert ra["return_last"] == 200.0 and rb["return_last"] == 250.0
+  assert out["chunks_below"]["a_total"] == 3 and out["chunks_below"]["U"] == 0.0
+  # gamma equal, the seed ignored, both buffers hold the whole run: only two settings differ
+  assert set(out["differs"]) == {"dual_margin", "learning_starts"}
+  assert out["confounds"] == ["learning_starts"]
+  assert (tmp_path / "compare_t.json").exists()
+  with pytest.raises(SystemExit, match="pair by position"):
+    compare_runs.main(compare_runs.Args(a=("hopper:a",), b=("hopper:b", "hopper:a"), name="t", results=tmp_path))
