@@ -31,7 +31,6 @@ import tyro
 from scipy import stats
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
 from ctc_jax.deployed import deployed_action  # noqa: E402
@@ -40,7 +39,7 @@ from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.networks import make_networks  # noqa: E402
 from envs import reference  # noqa: E402
 from envs.state import EpisodeStats  # noqa: E402
-from eval_rules import load_run  # noqa: E402
+from eval_rules import load_run, run_env  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
@@ -134,7 +133,6 @@ def main(args: Args) -> dict:
   run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
   config = TrainConfig(**train)
   trained_with = run["args"].get("physics", "exact")
-  time_map = run["args"].get("time_map", "linear")
   seeds = jax.tree.leaves(policy)[0].shape[0]
   out = {"env": args.env, "tag": args.tag, "mode": args.mode, "trained_with": trained_with,
          "trained_on": run.get("device"), "episodes": args.episodes, "margin": args.margin,
@@ -148,8 +146,7 @@ def main(args: Args) -> dict:
   out.setdefault("devices", {})
   for sim in args.simulators:
     start = time.perf_counter()
-    env = envs.make(args.env, mode=args.mode, physics="exact" if sim == "gymnasium" else sim,
-                    time_map=time_map)
+    env = run_env(run, args.env, args.mode, physics="exact" if sim == "gymnasium" else sim)
     run_sim = gym_episodes if sim == "gymnasium" else mjx_episodes
     metrics = run_sim(env, config, policy, seeds, args.episodes)
     out["simulators"][sim] = {k: v.round(5).tolist() for k, v in metrics.items()}
