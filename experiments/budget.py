@@ -2,10 +2,13 @@
 
 After the first quarter of the chunks it checks every chunk's on-policy mean decision time (the
 decisions collected, decision-weighted) and every evaluation's (deterministic policy) against
-0.97·Δ, and draws both with λ against total decisions.
+0.97·Δ, and draws both with λ against total decisions. ``--pool K`` checks the mean of each K
+consecutive chunks instead (a window K times as long; chunks hold equal numbers of decisions), to see
+on what time scale the budget holds.
 
-    python experiments/budget.py --tag cpu_budget --envs hopper walker2d ant
-Writes results/budget_<tag>.json and results/budget_<tag>.png.
+    python experiments/budget.py --tag cpu_budget --envs hopper walker2d ant [--pool 2]
+Writes results/budget_<tag>.json and results/budget_<tag>.png (budget_<tag>_pool<K>.json, no figure,
+with --pool).
 """
 
 from __future__ import annotations
@@ -37,17 +40,23 @@ class Args:
   tag: str = "cpu_budget"
   envs: tuple[str, ...] = ("hopper", "walker2d", "ant")
   mode: str = "constrained"
+  pool: int = 1
   results: pathlib.Path = pathlib.Path(curves.RESULTS)
 
 
-def check(table: dict[str, np.ndarray], target: float) -> dict:
-  """Per seed: the chunks after the first quarter and the evaluations there, against 0.97·Δ."""
+def check(table: dict[str, np.ndarray], target: float, pool: int = 1) -> dict:
+  """Per seed: the chunks after the first quarter and the evaluations there, against 0.97·Δ; with
+  ``pool`` > 1 the on-policy check is on the means of consecutive blocks of that many chunks (a
+  trailing partial block dropped)."""
+  if pool < 1:
+    raise ValueError(f"pool must be >= 1, got {pool}")
   chunks = table["decision_dt"].shape[1]
   start = chunks // 4
   out = []
   for s in range(table["decision_dt"].shape[0]):
     on_policy = table["decision_dt"][s, start:]
     on_policy = on_policy[np.isfinite(on_policy)]
+    on_policy = on_policy[:len(on_policy) // pool * pool].reshape(-1, pool).mean(axis=1)
     evals = table["eval_decision_dt"][s, start:]
     evals = evals[np.isfinite(evals)]
     returns = table["eval_return"][s]
@@ -61,6 +70,7 @@ def check(table: dict[str, np.ndarray], target: float) -> dict:
         "eval_return_last": float(returns[-1]) if len(returns) else None,
         "lam_last": float(table["lam"][s, np.isfinite(table["lam"][s])][-1])})
   return {"target_decision_dt": target, "threshold": TOLERANCE * target, "first_chunk_checked": start,
+          "pool": pool,
           "holds": all(r["on_policy_chunks_below"] == 0 and r["eval_evals_below"] == 0 for r in out),
           "seeds": out}
 
@@ -74,12 +84,15 @@ def main(args: Args) -> dict:
       continue
     table = curves.load(str(path))[args.mode]
     target = envs.default_config(env).target_decision_dt
-    result[env] = check(table, target)
+    result[env] = check(table, target, args.pool)
     panels.append((env, table, target))
     for s, r in enumerate(result[env]["seeds"]):
       print(f"{env} seed {s}: on-policy min {r['on_policy_min']:.5f} ({r['on_policy_chunks_below']} of "
-            f"{r['chunks_checked']} chunks < {TOLERANCE}Δ), eval min {r['eval_min']} "
+            f"{r['chunks_checked']} {'chunks' if args.pool == 1 else f'blocks of {args.pool} chunks'} < {TOLERANCE}Δ), eval min {r['eval_min']} "
             f"({r['eval_evals_below']} of {r['evals_checked']} below), λ {r['lam_last']:.3g}")
+  if args.pool > 1:
+    write_json(args.results / f"budget_{args.tag}_pool{args.pool}.json", result)
+    return result
   fig, axes = plt.subplots(2, len(panels), figsize=(4.5 * len(panels), 6), squeeze=False)
   for col, (env, table, target) in enumerate(panels):
     steps = table["env_steps"]

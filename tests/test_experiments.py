@@ -206,3 +206,21 @@ def test_compare_runs_counts_per_seed_tests_and_flags_a_confound(tmp_path):
   assert (tmp_path / "compare_t.json").exists()
   with pytest.raises(SystemExit, match="pair by position"):
     compare_runs.main(compare_runs.Args(a=("hopper:a",), b=("hopper:b", "hopper:a"), name="t", results=tmp_path))
+
+
+def test_budget_check_pools_consecutive_chunks():
+  import budget
+  # 8 chunks, the first 2 not checked; pairs (0.9, 1.1), (0.9, 1.1), (1.0, 0.8) after them
+  dts = np.array([[0.5, 0.5, 0.9, 1.1, 0.9, 1.1, 1.0, 0.8]])
+  table = {"decision_dt": dts, "eval_decision_dt": np.full_like(dts, np.nan),
+           "eval_return": np.full_like(dts, np.nan), "lam": np.ones_like(dts)}
+  (one,) = budget.check(table, 1.0)["seeds"]
+  assert (one["on_policy_chunks_below"], one["chunks_checked"]) == (3, 6)
+  pooled = budget.check(table, 1.0, pool=2)
+  (two,) = pooled["seeds"]
+  assert pooled["pool"] == 2 and (two["on_policy_chunks_below"], two["chunks_checked"]) == (1, 3)
+  assert math.isclose(two["on_policy_min"], 0.9)
+  (four,) = budget.check(table, 1.0, pool=4)["seeds"]  # one block of 4, the trailing 2 dropped
+  assert four["chunks_checked"] == 1 and four["on_policy_chunks_below"] == 0
+  with pytest.raises(ValueError, match="pool"):
+    budget.check(table, 1.0, pool=0)
