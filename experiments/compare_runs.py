@@ -5,8 +5,9 @@ what return? One row per seed-run, a Mann–Whitney test on each, and the settin
         --a ant:cpu_margin8_ant_ls10k ant:cpu_margin8_s23 --b ant:cpu_margin15_ant ant:cpu_margin15_ant_s23
 
 A run is ``env:tag`` (its curves CSV and run record in results/); each holds one or more seeds. The
-runs pair by position: ``--a``'s i-th and ``--b``'s i-th are the same env and seeds. Per seed-run: chunks below 0.97·Δ after the first quarter (``budget.check``) and the mean of the
-last 3 evaluation returns. Chunks below are pooled over envs (one-sided test, B fewer than A);
+runs pair by position: ``--a``'s i-th and ``--b``'s i-th are the same env and seeds. Per seed-run:
+chunks below 0.97·Δ after the first quarter (``budget.check``) and the mean of the last 3
+evaluation returns. Chunks below are pooled over envs (one-sided test, B fewer than A);
 returns are compared within each env (two-sided). A training setting that differs within a pair is
 listed under ``differs``; one not named in ``--varied`` is a confound, and the script says so (a
 replay buffer as large as the run counts as equal to any larger one). Writes
@@ -46,11 +47,17 @@ class Args:
 
 def seed_runs(spec: str, mode: str, last: int, results: pathlib.Path) -> tuple[list[dict], dict]:
   """Per seed of one run: env, tag, seed, chunks below, worst chunk / Δ, mean of the last evals."""
-  env, tag = spec.split(":", 1)
+  env, sep, tag = spec.partition(":")
+  if not sep or not env or not tag:
+    raise SystemExit(f"{spec!r}: a run is env:tag, e.g. ant:cpu_margin8_s23")
   record = curves.run_record(env, tag, str(results))
-  if not record:
-    raise SystemExit(f"{spec}: no results/run_{env}_{tag}.json")
-  table = curves.load(str(results / f"curves_{env}_{tag}.csv"))[mode]
+  path = results / f"curves_{env}_{tag}.csv"
+  if not record or not path.exists():
+    raise SystemExit(f"{spec}: needs {results}/run_{env}_{tag}.json and {path.name}")
+  tables = curves.load(str(path))
+  if mode not in tables:
+    raise SystemExit(f"{spec}: no {mode!r} rows in {path.name} (modes: {', '.join(tables)})")
+  table = tables[mode]
   target = envs.default_config(env).target_decision_dt
   first = record["train_config"].get("seed", 0)
   rows = []

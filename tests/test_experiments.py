@@ -206,6 +206,13 @@ def test_compare_runs_counts_per_seed_tests_and_flags_a_confound(tmp_path):
   assert (tmp_path / "compare_t.json").exists()
   with pytest.raises(SystemExit, match="pair by position"):
     compare_runs.main(compare_runs.Args(a=("hopper:a",), b=("hopper:b", "hopper:a"), name="t", results=tmp_path))
+  for spec, message in (("hopper-a", "a run is env:tag"), ("hopper:missing", "needs"),
+                        ("walker2d:a", "needs")):
+    with pytest.raises(SystemExit, match=message):
+      compare_runs.main(compare_runs.Args(a=(spec,), b=("hopper:b",), name="t", results=tmp_path))
+  with pytest.raises(SystemExit, match="no 'mdp' rows"):
+    compare_runs.main(compare_runs.Args(a=("hopper:a",), b=("hopper:b",), name="t", mode="mdp",
+                                        results=tmp_path))
 
 
 def test_budget_check_pools_consecutive_chunks():
