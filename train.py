@@ -45,6 +45,9 @@ class Args:
   with a Lagrange multiplier λ holding the mean decision time at >= Δ."""
   physics: str = "exact"
   """Physics profile (envs.physics); exact keeps Gymnasium's solver options."""
+  backend: Literal["jax", "warp"] = "jax"
+  """MJX implementation: jax (MJX's own, float32 or float64) or warp (MuJoCo Warp's kernels,
+  float32 only; needs the optional warp-lang: pip install -e ".[warp]")."""
   target_decision_dt: Optional[float] = None
   """Target mean decision time Δ = n·δ (s) of the constrained mode; None: the task's Table 3
   value. Give this or --decisions-per-episode, not both."""
@@ -165,6 +168,14 @@ def env_overrides(args: Args) -> dict[str, Any]:
   return {name: getattr(args, name) for name in TIME_OPTIONS if getattr(args, name) is not None}
 
 
+def warp_sizes(args: Args) -> dict[str, Any]:
+  """``max_worlds`` for the warp backend: its one contact list must hold every world stepped at
+  once (seeds x the larger of the training and evaluation batches)."""
+  if args.backend != "warp":
+    return {}
+  return {"max_worlds": args.num_seeds * max(args.train.num_envs, args.train.eval_envs)}
+
+
 def _run_dir(args: Args) -> pathlib.Path:
   if args.resume is not None:
     return pathlib.Path(args.resume)
@@ -190,7 +201,8 @@ def prepare(args: Args) -> Setup:
     raise ValueError(f"num_seeds must be >= 1, got {args.num_seeds}")
   if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
     raise ValueError(f"max_minutes must be a finite number > 0, got {args.max_minutes}")
-  env = envs.make(args.env, mode=args.mode, physics=args.physics, **env_overrides(args))
+  env = envs.make(args.env, mode=args.mode, physics=args.physics, backend=args.backend,
+                  **warp_sizes(args), **env_overrides(args))
   config = args.train.validate(jax.device_count())
   init, train_chunk, _ = make_train(config, env)
   evaluation = make_evaluation_steps(config, env)

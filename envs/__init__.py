@@ -18,7 +18,14 @@ if importlib.util.find_spec("warp") is None:
   # the JAX backend we use does not need it.
   with contextlib.redirect_stdout(io.StringIO()):
     import mujoco.mjx  # noqa: F401
+else:
+  # The optional warp-lang (backend "warp"): no banner, and no line per compiled kernel module
+  # (warnings, such as a contact-list overflow, still print).
+  import warp
 
+  warp.config.log_level = warp.LOG_WARNING
+
+from envs import backend as mjx_backend
 from envs.ant import Ant
 from envs.config import MODES, EnvConfig
 from envs.ctc import CTCEnv
@@ -42,6 +49,7 @@ def make_config(name: str, decisions_per_episode: float | None = None, **overrid
   ``decisions_per_episode`` = D, a decision budget per full episode, sets Δ = H / D (instead of
   ``target_decision_dt``)."""
   base = default_config(name)
+  mjx_backend.check(name, overrides.get("backend", base.backend))
   fields = {f.name for f in dataclasses.fields(EnvConfig)}
   unknown = sorted(set(overrides) - fields)
   if unknown:
@@ -64,7 +72,7 @@ def make(name: str, mode: str = "constrained", decisions_per_episode: float | No
   Bad settings raise ValueError here, before anything is compiled.
   """
   config = make_config(name, decisions_per_episode, mode=mode, **overrides)
-  return CTCEnv(TASKS[name](config.physics), config)
+  return CTCEnv(TASKS[name](config.physics, config.backend, config.max_worlds), config)
 
 
 __all__ = ["CTCEnv", "EnvConfig", "EnvState", "EpisodeStats", "MODES", "TASKS", "make",

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
+from envs import backend as mjx_backend
 from envs import mjx_contact, physics
 from envs.config import EnvConfig
 
@@ -42,14 +43,14 @@ class MujocoTask(abc.ABC):
   xml_file: ClassVar[str]
   default_config: ClassVar[EnvConfig]
 
-  def __init__(self, physics_profile: str = "exact"):
+  def __init__(self, physics_profile: str = "exact", backend: str = "jax", max_worlds: int = 1):
     # Before anything is traced: contact frames as C MuJoCo builds them (README, "Deviations").
     mjx_contact.use_c_mujoco_plane_capsule_frame()
     self.mj_model = mujoco.MjModel.from_xml_path(gymnasium_asset(self.xml_file))
     self.profile = physics.get(self.name, physics_profile)
     self.profile.apply(self.mj_model)
-    self.model = mjx.put_model(self.mj_model, impl="jax")
-    self.data0 = mjx.make_data(self.model, impl="jax")
+    self.backend = backend
+    self.model, self.data0 = mjx_backend.put(self.mj_model, backend, self.needs_cfrc_ext, max_worlds)
     # Gymnasium's init_qpos / init_qvel: the model's reference pose at rest.
     self.init_qpos = jnp.asarray(self.mj_model.qpos0)
     self.init_qvel = jnp.zeros(self.mj_model.nv)
@@ -61,8 +62,7 @@ class MujocoTask(abc.ABC):
   def in_contact(self, data: mjx.Data, geom_a: str, geom_b: str) -> jax.Array:
     """Whether the named geoms touch (a contact between them with negative distance) in ``data``."""
     a, b = (mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in (geom_a, geom_b))
-    # MJX keeps the contact list among its implementation-specific fields.
-    c = data._impl.contact if hasattr(data, "_impl") and hasattr(data._impl, "contact") else data.contact
+    c = mjx_backend.contacts(data, self.backend)
     pair = ((c.geom[:, 0] == a) & (c.geom[:, 1] == b)) | ((c.geom[:, 0] == b) & (c.geom[:, 1] == a))
     return jnp.any(pair & (c.dist < 0))
 

@@ -7,6 +7,7 @@ decision lasts, ``frame_skip * sim_dt``; ``episode_seconds`` is the physical dur
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 
 import jax
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 
 MODES = ("mdp", "ctc", "constrained")
 TIME_MAPS = ("log", "linear")
+BACKENDS = ("jax", "warp")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +38,13 @@ class EnvConfig:
   """Target average decision time Δ for the constrained mode (s of decision time, n·δ)."""
   physics: str = "exact"
   """Physics profile name (see ``envs.physics``)."""
+  backend: str = "jax"
+  """MJX implementation: ``jax`` (MJX in JAX, float32 or float64) or ``warp`` (MuJoCo Warp kernels
+  behind MJX's API, float32 only; needs the optional warp-lang, ``pip install -e ".[warp]"``)."""
+  max_worlds: int = 1024
+  """``warp`` only: the most elements stepped in one ``vmap``. MuJoCo Warp keeps one contact list
+  for all worlds, sized by this; a larger batch overflows it, and every element of that decision
+  is then reset as a blow-up (``EnvState.nonfinite``). ``jax`` sizes its contact lists per element."""
   time_map: str = "log"
   """Time action u ∈ [-1, 1] -> δ. ``log``: log-scale, centred so u = 0 gives Δ/n (the untrained
   policy takes decisions of Δ), u = ±1 gives δ_max / δ_min; warm-up draws δ uniformly around Δ/n.
@@ -94,6 +103,15 @@ class EnvConfig:
         raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
     if self.time_map not in TIME_MAPS:
       raise ValueError(f"unknown time_map {self.time_map!r}; expected one of {', '.join(TIME_MAPS)}")
+    if self.backend not in BACKENDS:
+      raise ValueError(f"unknown backend {self.backend!r}; expected one of {', '.join(BACKENDS)}")
+    if not (isinstance(self.max_worlds, int) and self.max_worlds >= 1):
+      raise ValueError(f"max_worlds must be a positive integer, got {self.max_worlds!r}")
+    if self.backend == "warp":
+      if importlib.util.find_spec("warp") is None:
+        raise ValueError("backend 'warp' needs the optional warp-lang package: pip install -e '.[warp]'")
+      if jax.config.jax_enable_x64:
+        raise ValueError("backend 'warp' runs in float32 only; unset JAX_ENABLE_X64 or use backend 'jax'")
     if self.sim_dt_min > self.sim_dt_max:
       raise ValueError(
           f"timestep bounds are reversed: sim_dt_min={self.sim_dt_min} > sim_dt_max={self.sim_dt_max}")

@@ -5,8 +5,9 @@ Per decision, for one batch element (``jax.vmap`` over elements gives each its o
   1. δ = sim_dt_from_action(time action) in the CTC modes (δ_ori in ``mdp``);
   2. ``frame_skip`` MJX steps with ``opt.timestep = δ`` (frame_skip stays static);
   3. reward r_ori·δ/δ_ori (paper App. A), velocities over the real duration frame_skip·δ;
-  4. terminal on the task's unhealthy rule or a non-finite state, truncation once physical time
-     reaches H; either one ends the episode and the element is reset inside the same call.
+  4. terminal on the task's unhealthy rule or a non-finite state (or, ``warp``, an overflowed
+     contact list), truncation once physical time reaches H; either one ends the episode and the
+     element is reset inside the same call.
 Steps 2 and the task's terms are ``MjxDynamics``; δ, the reward scale, 4 and the bookkeeping are
 the layers.
 """
@@ -17,6 +18,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
+from envs import backend as mjx_backend
 from envs.base import MujocoTask
 from envs.config import EnvConfig
 from envs.episode import Core, Layer, episode_layers
@@ -47,8 +49,12 @@ class MjxDynamics:
 
   def integrate(self, data: mjx.Data, ctrl: jax.Array, sim_dt: jax.Array) -> mjx.Data:
     """``frame_skip`` physics steps at timestep ``sim_dt`` (a traced, per-element value)."""
+    return self._integrate(data, ctrl, sim_dt)[0]
+
+  def _integrate(self, data, ctrl, sim_dt):
+    """(data after the frames, whether a frame overflowed a ``warp`` buffer)."""
     model = self.task.model.tree_replace({"opt.timestep": sim_dt})
-    data = data.replace(ctrl=ctrl.astype(self.dtype))
+    data = mjx_backend.clear_overflow(data.replace(ctrl=ctrl.astype(self.dtype)))
 
     def frame(d, _):
       return mjx.step(model, d), None
@@ -56,19 +62,19 @@ class MjxDynamics:
     data, _ = jax.lax.scan(frame, data, None, length=self.config.frame_skip)
     if self.task.needs_cfrc_ext:
       # Gymnasium calls mj_rnePostConstraint after the frames so cfrc_ext is current.
-      data = mjx.rne_postconstraint(model, data)
-    return data
+      data = mjx_backend.post_constraint(model, data, self.task.backend)
+    return data, mjx_backend.overflowed(data)
 
   def advance(self, core: Core, ctrl: jax.Array, sim_dt: jax.Array):
     task = self.task
-    data = self.integrate(core.data, ctrl, sim_dt)
+    data, overflow = self._integrate(core.data, ctrl, sim_dt)
     position = task.position(data)
     velocity = (position - core.info["position"]) / (self.config.frame_skip * sim_dt)
     healthy = task.healthy(data)
     r_ori, _ = task.reward(velocity, data, ctrl, healthy)
     obs = task.observe(data)
     finite = (jnp.isfinite(data.qpos).all() & jnp.isfinite(data.qvel).all()
-              & jnp.isfinite(obs).all() & jnp.isfinite(r_ori))
+              & jnp.isfinite(obs).all() & jnp.isfinite(r_ori) & ~overflow)
     return Core(data=data, obs=obs, info={**core.info, "position": position}), r_ori, healthy, finite
 
 

@@ -22,6 +22,7 @@ from typing import Any, NamedTuple, Protocol
 import jax
 import jax.numpy as jnp
 
+from envs import backend as mjx_backend
 from envs.config import EnvConfig
 from envs.state import EnvState, EpisodeStats
 
@@ -49,7 +50,7 @@ class Dynamics(Protocol):
 
 
 def _where(cond, a, b):
-  return jax.tree.map(lambda x, y: jnp.where(cond, x, y), a, b)
+  return mjx_backend.map_states(lambda x, y: jnp.where(cond, x, y), a, b)
 
 
 class DecisionCore:

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs import backend as mjx_backend
 from envs.reference import GYM_IDS, Trajectory, rollout
 
 
@@ -188,7 +189,7 @@ def random_policy_stats(c, episodes: int, seed: int = 0, batch: int = 64,
 
 def _merge_impl(mask, new, old):
   pick = lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y)
-  return jax.tree.map(pick, new, old)
+  return mjx_backend.map_states(pick, new, old)
 
 
 def _merge(mask, new, old):

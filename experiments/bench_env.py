@@ -50,15 +50,17 @@ class Case:
   init: object = None  # compiled: key -> state
   run: object = None  # compiled: (state, key) -> state
   seconds_per_call: float = float("nan")
+  backend: str = "jax"
 
   @property
   def label(self) -> str:
-    return f"{self.env_name}/{self.profile}/B={self.batch}/{self.variant}"
+    backend = "" if self.backend == "jax" else f"{self.backend}/"
+    return f"{self.env_name}/{backend}{self.profile}/B={self.batch}/{self.variant}"
 
 
 def _env_for(case: Case):
   mode = "mdp" if case.variant in ("fixed", "ceiling") else "ctc"
-  return envs.make(case.env_name, mode=mode, physics=case.profile)
+  return envs.make(case.env_name, mode=mode, physics=case.profile, backend=case.backend)
 
 
 def _random_actions(key, batch, size):
@@ -119,20 +121,30 @@ def time_case(case: Case, min_seconds: float) -> Case:
 def result_row(case: Case) -> dict:
   cfg = envs.default_config(case.env_name)
   decisions_per_s = case.batch * case.decisions / case.seconds_per_call
-  return dict(env=case.env_name, physics=case.profile, batch=case.batch, variant=case.variant,
+  return dict(env=case.env_name, physics=case.profile, backend=case.backend, batch=case.batch,
+              variant=case.variant,
               decisions_per_s=decisions_per_s, physics_steps_per_s=decisions_per_s * cfg.frame_skip,
               ms_per_decision=1e3 * case.seconds_per_call / case.decisions)
 
 
+def _physics_label(row: dict) -> str:
+  """The profile, prefixed by the backend unless it is MJX's own (rows from before the warp
+  backend have no ``backend`` field)."""
+  backend = row.get("backend", "jax")
+  return row["physics"] if backend == "jax" else f"{backend}/{row['physics']}"
+
+
 def summarise(rows: list[dict]) -> list[dict]:
-  """Per (env, profile, batch): per-element overhead over fixed, and fixed as a share of the ceiling."""
+  """Per (env, backend, profile, batch): per-element overhead over fixed, and fixed as a share of
+  the ceiling."""
   by_key = {}
   for r in rows:
-    by_key.setdefault((r["env"], r["physics"], r["batch"]), {})[r["variant"]] = r["decisions_per_s"]
+    key = (r["env"], r.get("backend", "jax"), r["physics"], r["batch"])
+    by_key.setdefault(key, {})[r["variant"]] = r["decisions_per_s"]
   out = []
-  for (env_name, profile, batch), v in by_key.items():
+  for (env_name, backend, profile, batch), v in by_key.items():
     if {"fixed", "per_element", "ceiling"} <= v.keys():
-      out.append(dict(env=env_name, physics=profile, batch=batch,
+      out.append(dict(env=env_name, physics=profile, backend=backend, batch=batch,
                       per_element_overhead=v["fixed"] / v["per_element"] - 1.0,
                       fixed_share_of_ceiling=v["fixed"] / v["ceiling"],
                       per_element_share_of_ceiling=v["per_element"] / v["ceiling"]))
@@ -141,20 +153,20 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 def print_tables(rows, summary, device):
   print(f"\n# env throughput on {device} (decisions/s; physics steps/s = decisions/s x frame_skip)")
-  print(f"{'env':9} {'physics':8} {'batch':>6} {'fixed':>12} {'per-element':>12} {'ceiling':>12} "
+  print(f"{'env':9} {'physics':10} {'batch':>6} {'fixed':>12} {'per-element':>12} {'ceiling':>12} "
         f"{'phys steps/s (fixed)':>21}")
   table = {}
   for r in rows:
-    table.setdefault((r["env"], r["physics"], r["batch"]), {})[r["variant"]] = r
+    table.setdefault((r["env"], _physics_label(r), r["batch"]), {})[r["variant"]] = r
   for (env_name, profile, batch), v in table.items():
     cell = lambda name: f"{v[name]['decisions_per_s']:12,.0f}" if name in v else f"{'-':>12}"
     steps = f"{v['fixed']['physics_steps_per_s']:21,.0f}" if "fixed" in v else f"{'-':>21}"
-    print(f"{env_name:9} {profile:8} {batch:6d} {cell('fixed')} {cell('per_element')} {cell('ceiling')} {steps}")
+    print(f"{env_name:9} {profile:10} {batch:6d} {cell('fixed')} {cell('per_element')} {cell('ceiling')} {steps}")
   if summary:
-    print(f"\n{'env':9} {'physics':8} {'batch':>6} {'per-element cost':>17} {'fixed/ceiling':>14} "
+    print(f"\n{'env':9} {'physics':10} {'batch':>6} {'per-element cost':>17} {'fixed/ceiling':>14} "
           f"{'per-elem/ceiling':>17}")
     for s in summary:
-      print(f"{s['env']:9} {s['physics']:8} {s['batch']:6d} {100 * s['per_element_overhead']:16.1f}% "
+      print(f"{s['env']:9} {_physics_label(s):10} {s['batch']:6d} {100 * s['per_element_overhead']:16.1f}% "
             f"{100 * s['fixed_share_of_ceiling']:13.1f}% {100 * s['per_element_share_of_ceiling']:16.1f}%")
 
 
@@ -163,6 +175,8 @@ class Args:
   envs: tuple[Literal["hopper", "walker2d", "ant"], ...] = ("hopper", "walker2d", "ant")
   physics: Optional[tuple[str, ...]] = None
   """Physics profiles; None: every profile the env has."""
+  backends: tuple[Literal["jax", "warp"], ...] = ("jax",)
+  """MJX implementations (warp needs the optional warp-lang)."""
   batch_sizes: tuple[int, ...] = (1, 4, 16, 64, 256)
   variants: tuple[Literal["fixed", "per_element", "ceiling"], ...] = VARIANTS
   decisions: int = 20
@@ -182,12 +196,18 @@ def main(argv=None):
   for env_name in args.envs:
     for profile in args.physics or []:
       physics.get(env_name, profile)  # unknown profile: clear error before compiling
+  for backend in args.backends:
+    try:
+      envs.make_config(args.envs[0], backend=backend)  # e.g. warp not installed
+    except ValueError as e:
+      raise SystemExit(f"bench_env.py: error: {e}") from None
 
   device = jax.devices()[0]
   device_name = f"{device.platform}:{getattr(device, 'device_kind', '?')}"
   if device.platform == "cpu":
     device_name += f" ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
-  cases = [Case(e, prof, b, v, args.decisions)
+  cases = [Case(e, prof, b, v, args.decisions, backend=backend)
+           for backend in args.backends
            for e in args.envs for prof in (args.physics or sorted(physics.PROFILES[e]))
            for b in args.batch_sizes for v in args.variants]
   print(f"{len(cases)} cases on {device_name}; compiling with {args.compile_workers} workers", flush=True)

@@ -1,0 +1,83 @@
+"""The MJX backend option: MJX's own JAX code (the default) or MuJoCo Warp's kernels (optional).
+
+The first tests run everywhere (CI has no warp-lang): bad settings fail with a plain message before
+anything compiles. The rest need warp-lang (``pip install -e ".[warp]"``) and are skipped without
+it: warp's one-decision parity against Gymnasium in float32 (the same measurement and tolerance as
+test_physics), per-element δ under ``vmap`` against the JAX backend, and the guard that turns an
+overflowed contact list into a counted blow-up reset.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import X64, compiled
+import envs
+from envs.fidelity import one_decision_errors, parity_tolerance
+
+HAS_WARP = importlib.util.find_spec("warp") is not None
+needs_warp = pytest.mark.skipif(not HAS_WARP or X64, reason="needs warp-lang (float32 only)")
+
+
+def test_unknown_backend_and_bad_sizes_raise():
+  with pytest.raises(ValueError, match="unknown backend 'tpu'; expected one of jax, warp"):
+    envs.make("hopper", backend="tpu")
+  with pytest.raises(ValueError, match="max_worlds must be a positive integer"):
+    envs.make("hopper", backend="jax", max_worlds=0)
+
+
+def test_warp_is_refused_for_ant_with_the_reason():
+  # Before the install check: installing warp-lang would not help.
+  with pytest.raises(ValueError, match="not offered for ant: MuJoCo Warp frames plane-capsule"):
+    envs.make("ant", backend="warp")
+
+
+@pytest.mark.skipif(HAS_WARP, reason="warp-lang is installed")
+def test_warp_without_warp_lang_says_how_to_install(capsys):
+  with pytest.raises(ValueError, match=r"pip install -e '\.\[warp\]'"):
+    envs.make("hopper", backend="warp")
+  import train
+  assert train.main(["--env", "walker2d", "--backend", "warp"]) == 2
+  assert "needs the optional warp-lang" in capsys.readouterr().err
+
+
+@needs_warp
+@pytest.mark.parametrize("env_name", ["hopper", "walker2d"])
+@pytest.mark.parametrize("profile", ["exact", "fast"])
+def test_warp_one_decision_parity(env_name, profile):
+  c = compiled(env_name, "mdp", physics=profile, backend="warp")
+  err = one_decision_errors(c, env_name)
+  obs_tol, rew_tol = parity_tolerance(env_name)
+  assert err["terminal_ok"], err
+  assert err["obs_err"] <= obs_tol and err["reward_err"] <= rew_tol, err
+
+
+@needs_warp
+def test_warp_per_element_timestep_matches_jax():
+  """Eight elements, each with its own δ, for a few decisions: warp's states follow jax's."""
+  warp, ref = compiled("walker2d", "ctc", backend="warp"), compiled("walker2d", "ctc")
+  keys = jax.random.split(jax.random.PRNGKey(3), 8)
+  a, b = warp.reset(keys), ref.reset(keys)
+  rng = np.random.default_rng(0)
+  for _ in range(3):
+    action = rng.uniform(-1, 1, (8, warp.env.action_size)).astype(np.float32)
+    action[:, -1] = np.linspace(-1, 1, 8)  # δ from δ_min to δ_max across the batch
+    a, b = warp.step(a, jnp.asarray(action)), ref.step(b, jnp.asarray(action))
+  assert len(set(np.asarray(a.sim_dt).round(8))) == 8
+  np.testing.assert_allclose(np.asarray(a.sim_dt), np.asarray(b.sim_dt), rtol=1e-6)
+  np.testing.assert_allclose(np.asarray(a.obs), np.asarray(b.obs), atol=1e-3)
+  assert not np.asarray(a.nonfinite).any()
+
+
+@needs_warp
+def test_warp_contact_overflow_is_a_counted_reset():
+  """A batch larger than max_worlds overflows the shared contact list: never a silent step."""
+  c = compiled("hopper", "mdp", backend="warp", max_worlds=1)
+  state = c.reset(jax.random.split(jax.random.PRNGKey(0), 16))
+  state = c.step(state, jnp.zeros((16, c.env.action_size)))
+  assert np.asarray(state.nonfinite).all() and int(np.asarray(state.blowups).sum()) == 16
