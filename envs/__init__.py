@@ -25,7 +25,6 @@ else:
 
   warp.config.log_level = warp.LOG_WARNING
 
-from envs import backend as mjx_backend
 from envs.ant import Ant
 from envs.config import MODES, EnvConfig
 from envs.ctc import CTCEnv
@@ -49,7 +48,6 @@ def make_config(name: str, decisions_per_episode: float | None = None, **overrid
   ``decisions_per_episode`` = D, a decision budget per full episode, sets Δ = H / D (instead of
   ``target_decision_dt``)."""
   base = default_config(name)
-  mjx_backend.check(name, overrides.get("backend", base.backend))
   fields = {f.name for f in dataclasses.fields(EnvConfig)}
   unknown = sorted(set(overrides) - fields)
   if unknown:

@@ -3,7 +3,7 @@ Warp's kernels behind the same ``mjx.step`` (``warp``, optional: ``pip install -
 
 Both take the same ``MjModel`` with the same solver options (the physics profile is applied before
 the model is put on the device), and both give each ``vmap`` element its own ``opt.timestep``.
-Two things differ, and this module holds both:
+What differs is held here:
 
 * ``cfrc_ext`` (Ant observes it). Gymnasium calls ``mj_rnePostConstraint`` after ``mj_step``; MJX's
   ``rne_postconstraint`` exists only for ``jax``. For ``warp`` the model's
@@ -15,6 +15,8 @@ Two things differ, and this module holds both:
   (the same holds for ``jax``) and are taken from the stepped state, because a ``DataWarp`` built
   leaf by leaf inside ``vmap`` leaks tracers in MJX 3.17 (its scratch contact and constraint
   arrays are shared by all worlds).
+* Plane–capsule contact frames: Warp's are stock MJX's. ``put`` installs C MuJoCo's
+  (``envs/warp_contact.py``), as ``MujocoTask`` does for JAX (``envs/mjx_contact.py``).
 * The contact list: ``jax`` keeps a per-world list; ``warp`` keeps one list for all worlds, so a
   per-element contact query (``MujocoTask.in_contact``) is offered for ``jax`` only.
 
@@ -28,14 +30,6 @@ from typing import Any, Callable
 import jax
 import mujoco
 from mujoco import mjx
-
-NOT_FAITHFUL = {
-    "ant": "MuJoCo Warp frames plane-capsule contacts as stock MJX does, not as C MuJoCo does "
-           "(envs/mjx_contact.py), and Ant's capsule legs leave Gymnasium's trajectory at the first "
-           "steep foot contact: one-decision errors of 0.86 in qpos/qvel and 2.0 in the clipped "
-           "contact forces, against 3e-6 with backend 'jax'",
-}
-"""Tasks the ``warp`` backend is not offered for, and why (``check``)."""
 
 # The mjx.Data fields mjx.step reads; every other field is an output it recomputes.
 STEP_INPUTS = ("time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart", "qfrc_applied",
@@ -51,17 +45,14 @@ def put(mj_model: mujoco.MjModel, backend: str, needs_cfrc_ext: bool, max_worlds
   model = mjx.put_model(mj_model, impl=backend)
   if backend != "warp":
     return model, mjx.make_data(mj_model, impl=backend)
+  from envs import warp_contact  # noqa: PLC0415  (imports warp-lang, which is optional)
+
+  warp_contact.use_c_mujoco_plane_capsule_frame()  # before the first Warp module is built
   if needs_cfrc_ext:
     model = model.tree_replace({"opt._impl.run_rne_postconstraint": True})
   ncon, nefc = static_sizes(mj_model)
   data = mjx.make_data(mj_model, impl="warp", naconmax=max(1, ncon) * max_worlds, njmax=max(1, nefc))
   return model, data
-
-
-def check(env_name: str, backend: str) -> None:
-  """Raises ValueError if ``backend`` does not run ``env_name`` faithfully to Gymnasium."""
-  if backend == "warp" and env_name in NOT_FAITHFUL:
-    raise ValueError(f"backend 'warp' is not offered for {env_name}: {NOT_FAITHFUL[env_name]}")
 
 
 def static_sizes(mj_model: mujoco.MjModel) -> tuple[int, int]:

@@ -3,7 +3,7 @@
 The first tests run everywhere (CI has no warp-lang): bad settings fail with a plain message before
 anything compiles. The rest need warp-lang (``pip install -e ".[warp]"``) and are skipped without
 it: warp's one-decision parity against Gymnasium in float32 (the same measurement and tolerance as
-test_physics), per-element δ under ``vmap`` against the JAX backend, and the guard that turns an
+test_physics; Ant's needs envs/warp_contact.py), per-element δ under ``vmap`` against the JAX backend, and the guard that turns an
 overflowed contact list into a counted blow-up reset.
 """
 
@@ -31,12 +31,6 @@ def test_unknown_backend_and_bad_sizes_raise():
     envs.make("hopper", backend="jax", max_worlds=0)
 
 
-def test_warp_is_refused_for_ant_with_the_reason():
-  # Before the install check: installing warp-lang would not help.
-  with pytest.raises(ValueError, match="not offered for ant: MuJoCo Warp frames plane-capsule"):
-    envs.make("ant", backend="warp")
-
-
 @pytest.mark.skipif(HAS_WARP, reason="warp-lang is installed")
 def test_warp_without_warp_lang_says_how_to_install(capsys):
   with pytest.raises(ValueError, match=r"pip install -e '\.\[warp\]'"):
@@ -47,10 +41,14 @@ def test_warp_without_warp_lang_says_how_to_install(capsys):
 
 
 @needs_warp
-@pytest.mark.parametrize("env_name", ["hopper", "walker2d"])
+@pytest.mark.parametrize("env_name", ["hopper", "walker2d", "ant"])
 @pytest.mark.parametrize("profile", ["exact", "fast"])
 def test_warp_one_decision_parity(env_name, profile):
+  """Ant holds only with C MuJoCo's plane-capsule frame (envs/warp_contact.py): without it, its
+  qpos/qvel leave Gymnasium by 0.86 and its clipped contact forces by 2.0."""
+  from envs import warp_contact
   c = compiled(env_name, "mdp", physics=profile, backend="warp")
+  assert warp_contact.is_installed()
   err = one_decision_errors(c, env_name)
   obs_tol, rew_tol = parity_tolerance(env_name)
   assert err["terminal_ok"], err
