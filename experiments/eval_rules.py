@@ -58,14 +58,17 @@ def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict
   return run, train, load_policy(results / f"policy_{env}_{mode}_{tag}.msgpack")
 
 
-def run_env(run: dict, env: str, mode: str, physics: str | None = None):
+def run_env(run: dict, env: str, mode: str, physics: str | None = None, **backend):
   """The env a ``train_modes.py`` run trained in, from its record's physics and time options (a
   record from before the time-map option has none: it trained with the linear map). ``physics``
-  swaps the physics profile alone (the same time options), to evaluate in another simulator."""
+  swaps the physics profile alone (the same time options), to evaluate in another simulator;
+  ``backend`` (``backend=``, ``max_worlds=``) picks the MJX implementation (default: MJX's JAX code,
+  whatever the run trained with)."""
   recorded = run["args"]
   overrides = {name: recorded[name] for name in TIME_OPTIONS if recorded.get(name) is not None}
   overrides.setdefault("time_map", "linear")
-  return envs.make(env, mode=mode, physics=physics or recorded.get("physics", "exact"), **overrides)
+  return envs.make(env, mode=mode, physics=physics or recorded.get("physics", "exact"), **overrides,
+                   **backend)
 
 
 def main(args: Args) -> dict:

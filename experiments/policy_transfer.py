@@ -52,7 +52,8 @@ class Args:
   episodes: int = 16
   """Episodes per seed and simulator."""
   simulators: tuple[str, ...] = ("exact", "fast", "gymnasium")
-  """MJX physics profiles, and ``gymnasium`` (C MuJoCo)."""
+  """MJX physics profiles, ``warp_<profile>`` (the profile on MJX's MuJoCo Warp backend, which
+  needs warp-lang), and ``gymnasium`` (C MuJoCo)."""
   margin: float = 0.10
   """Relative margin of the verdict (fraction of the training simulator's mean return)."""
   results: pathlib.Path = RESULTS
@@ -129,8 +130,23 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   return out
 
 
+def simulator_env(run: dict, args: Args, sim: str, worlds: int):
+  """The env to run ``sim`` in (Gymnasium's episodes take their settings from the exact one)."""
+  if sim == "gymnasium":
+    return run_env(run, args.env, args.mode, physics="exact")
+  if sim.startswith("warp_"):  # every episode is a world of one vmap
+    return run_env(run, args.env, args.mode, physics=sim[len("warp_"):], backend="warp",
+                   max_worlds=worlds)
+  return run_env(run, args.env, args.mode, physics=sim)
+
+
 def main(args: Args) -> dict:
   run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
+  for sim in args.simulators:  # a bad name (or warp without warp-lang) fails before anything runs
+    try:
+      simulator_env(run, args, sim, worlds=1)
+    except ValueError as e:
+      raise SystemExit(f"policy_transfer.py: error: simulator {sim!r}: {e}") from None
   config = TrainConfig(**train)
   trained_with = run["args"].get("physics", "exact")
   seeds = jax.tree.leaves(policy)[0].shape[0]
@@ -146,7 +162,7 @@ def main(args: Args) -> dict:
   out.setdefault("devices", {})
   for sim in args.simulators:
     start = time.perf_counter()
-    env = run_env(run, args.env, args.mode, physics="exact" if sim == "gymnasium" else sim)
+    env = simulator_env(run, args, sim, worlds=seeds * args.episodes)
     run_sim = gym_episodes if sim == "gymnasium" else mjx_episodes
     metrics = run_sim(env, config, policy, seeds, args.episodes)
     out["simulators"][sim] = {k: v.round(5).tolist() for k, v in metrics.items()}

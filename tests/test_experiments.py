@@ -231,3 +231,22 @@ def test_budget_check_pools_consecutive_chunks():
   assert four["chunks_checked"] == 1 and four["on_policy_chunks_below"] == 0
   with pytest.raises(ValueError, match="pool"):
     budget.check(table, 1.0, pool=0)
+
+
+def test_policy_transfer_refuses_an_unknown_simulator_before_running(tmp_path):
+  import policy_transfer
+  args = policy_transfer.Args(env="hopper", tag="gpu_h200_1m", simulators=("exact", "turbo"),
+                              out=str(tmp_path / "t.json"))
+  with pytest.raises(SystemExit, match="simulator 'turbo': unknown physics profile 'turbo'"):
+    policy_transfer.main(args)
+  assert not (tmp_path / "t.json").exists()
+  run = json.loads((ROOT / "experiments/results/run_hopper_gpu_h200_1m.json").read_text())
+  env = policy_transfer.simulator_env(run, args, "exact", worlds=1)
+  assert env.config.physics == "exact" and env.config.backend == "jax"
+  import importlib.util
+  if importlib.util.find_spec("warp") is None:
+    with pytest.raises(ValueError, match="needs the optional warp-lang"):
+      policy_transfer.simulator_env(run, args, "warp_fast", worlds=16)
+  else:
+    warp = policy_transfer.simulator_env(run, args, "warp_fast", worlds=16)
+    assert (warp.config.physics, warp.config.backend, warp.config.max_worlds) == ("fast", "warp", 16)
