@@ -199,6 +199,9 @@ def prepare(args: Args) -> Setup:
     raise ValueError(f"keep_checkpoints must be >= 1, got {args.keep_checkpoints}")
   if args.num_seeds < 1:
     raise ValueError(f"num_seeds must be >= 1, got {args.num_seeds}")
+  if args.backend == "warp" and args.num_seeds > 1:
+    raise ValueError("backend 'warp' trains one seed per run: MJX 3.17's Warp bridge fails on a vmap "
+                     "of seeds around the envs' own; run the seeds as separate runs, or use backend 'jax'")
   if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
     raise ValueError(f"max_minutes must be a finite number > 0, got {args.max_minutes}")
   env = envs.make(args.env, mode=args.mode, physics=args.physics, backend=args.backend,

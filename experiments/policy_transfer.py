@@ -92,9 +92,17 @@ def mjx_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   """Per-episode metrics (seeds, episodes) in MJX: one episode per evaluation key."""
   evaluate = make_evaluate_policy(dataclasses.replace(config, eval_envs=1), env)
   keys = jax.random.split(jax.random.PRNGKey(30_000), seeds * episodes).reshape(seeds, episodes, -1)
+  names = ("eval_return", "eval_decisions", "eval_decision_dt")
+  if env.config.backend == "warp":
+    # MJX 3.17's Warp bridge fails on a vmap around the evaluation's own (its while loop): the same
+    # episodes, one call each.
+    one = jax.jit(evaluate)
+    runs = [[jax.device_get(one(jax.tree.map(lambda x: x[s], policy), keys[s, e]))
+             for e in range(episodes)] for s in range(seeds)]
+    return {k: np.asarray([[float(m[k]) for m in row] for row in runs]) for k in names}
   per_seed = jax.vmap(jax.vmap(evaluate, in_axes=(None, 0)), in_axes=(0, 0))
   metrics = jax.device_get(jax.jit(per_seed)(policy, keys))
-  return {k: np.asarray(metrics[k]) for k in ("eval_return", "eval_decisions", "eval_decision_dt")}
+  return {k: np.asarray(metrics[k]) for k in names}
 
 
 def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int) -> dict:
@@ -134,7 +142,7 @@ def simulator_env(run: dict, args: Args, sim: str, worlds: int):
   """The env to run ``sim`` in (Gymnasium's episodes take their settings from the exact one)."""
   if sim == "gymnasium":
     return run_env(run, args.env, args.mode, physics="exact")
-  if sim.startswith("warp_"):  # every episode is a world of one vmap
+  if sim.startswith("warp_"):
     return run_env(run, args.env, args.mode, physics=sim[len("warp_"):], backend="warp",
                    max_worlds=worlds)
   return run_env(run, args.env, args.mode, physics=sim)
@@ -162,7 +170,7 @@ def main(args: Args) -> dict:
   out.setdefault("devices", {})
   for sim in args.simulators:
     start = time.perf_counter()
-    env = simulator_env(run, args, sim, worlds=seeds * args.episodes)
+    env = simulator_env(run, args, sim, worlds=1)  # warp runs one episode at a time
     run_sim = gym_episodes if sim == "gymnasium" else mjx_episodes
     metrics = run_sim(env, config, policy, seeds, args.episodes)
     out["simulators"][sim] = {k: v.round(5).tolist() for k, v in metrics.items()}

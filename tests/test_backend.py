@@ -31,6 +31,12 @@ def test_unknown_backend_and_bad_sizes_raise():
     envs.make("hopper", backend="jax", max_worlds=0)
 
 
+def test_warp_refuses_vmapped_seeds_before_compiling(capsys):
+  import train
+  assert train.main(["--env", "hopper", "--backend", "warp", "--num-seeds", "3"]) == 2
+  assert "backend 'warp' trains one seed per run" in capsys.readouterr().err
+
+
 @pytest.mark.skipif(HAS_WARP, reason="warp-lang is installed")
 def test_warp_without_warp_lang_says_how_to_install(capsys):
   with pytest.raises(ValueError, match=r"pip install -e '\.\[warp\]'"):
