@@ -50,6 +50,8 @@ class Case:
   init: object = None  # compiled: key -> state
   run: object = None  # compiled: (state, key) -> state
   seconds_per_call: float = float("nan")
+  first_call_seconds: float = float("nan")
+  """The first execution, warm-up included (for ``warp``, Warp builds its kernels then)."""
   backend: str = "jax"
 
   @property
@@ -105,7 +107,9 @@ def build(case: Case) -> Case:
 def time_case(case: Case, min_seconds: float) -> Case:
   key = jax.random.PRNGKey(0)
   state = case.init(jax.random.split(key, case.batch))
+  start = time.perf_counter()
   state = jax.block_until_ready(case.run(state, key))  # warm-up (first execution)
+  case.first_call_seconds = time.perf_counter() - start
   calls, elapsed = 0, 0.0
   while not (elapsed >= min_seconds and calls >= 2):
     state, seconds = timed(case.run, state, jax.random.fold_in(key, calls))
@@ -124,7 +128,8 @@ def result_row(case: Case) -> dict:
   return dict(env=case.env_name, physics=case.profile, backend=case.backend, batch=case.batch,
               variant=case.variant,
               decisions_per_s=decisions_per_s, physics_steps_per_s=decisions_per_s * cfg.frame_skip,
-              ms_per_decision=1e3 * case.seconds_per_call / case.decisions)
+              ms_per_decision=1e3 * case.seconds_per_call / case.decisions,
+              first_call_seconds=case.first_call_seconds)
 
 
 def _physics_label(row: dict) -> str:
