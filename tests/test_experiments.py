@@ -250,3 +250,32 @@ def test_policy_transfer_refuses_an_unknown_simulator_before_running(tmp_path):
   else:
     warp = policy_transfer.simulator_env(run, args, "warp_fast", worlds=16)
     assert (warp.config.physics, warp.config.backend, warp.config.max_worlds) == ("fast", "warp", 16)
+
+
+def test_chunk_noise_rollout_and_training_chunks(tmp_path):
+  """chunk_noise.py: the frozen-policy rollout gives every decision's n·δ inside the bounds, and
+  the training chunks are each seed's second half of its on-policy chunk means."""
+  import chunk_noise
+  from ctc_jax import TrainConfig
+  from ctc_jax import normalizer as obs_norm
+  from ctc_jax.networks import make_networks
+  from envs.probe import TrackingProbe
+  env = TrackingProbe()
+  config = TrainConfig(actor_hidden=(8,), critic_hidden=(8,))
+  actor, _ = make_networks(env.action_size, (8,), (8,)).init(jax.random.PRNGKey(0), env.observation_size,
+                                                             env.action_size)
+  policy = {"normalizer": obs_norm.init(env.observation_size), "actor_params": actor}
+  dts = np.asarray(jax.jit(chunk_noise.make_rollout(config, env, 3, 5))(policy, jax.random.PRNGKey(1)))
+  assert dts.shape == (5, 3)
+  assert (dts >= env.config.decision_dt_min - 1e-7).all() and (dts <= env.config.decision_dt_max + 1e-7).all()
+  assert len(np.unique(dts.round(6))) > 1  # stochastic policy: the time action varies
+  with open(tmp_path / "curves_hopper_t.csv", "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=["mode", "seed", "decision_dt"])
+    w.writeheader()
+    for seed in (0, 1):
+      for i in range(6):
+        w.writerow({"mode": "constrained", "seed": seed, "decision_dt": 0.001 * (i + 10 * seed)})
+    w.writerow({"mode": "mdp", "seed": 0, "decision_dt": 9.0})
+  chunks = chunk_noise.training_chunks(tmp_path, "hopper", "t", "constrained")
+  np.testing.assert_allclose(chunks[0], [0.003, 0.004, 0.005])
+  np.testing.assert_allclose(chunks[1], [0.013, 0.014, 0.015])
