@@ -85,3 +85,25 @@ def test_warp_contact_overflow_is_a_counted_reset():
   state = c.reset(jax.random.split(jax.random.PRNGKey(0), 16))
   state = c.step(state, jnp.zeros((16, c.env.action_size)))
   assert np.asarray(state.nonfinite).all() and int(np.asarray(state.blowups).sum()) == 16
+
+
+@needs_warp
+@pytest.mark.parametrize("env_name", ["hopper", "walker2d", "ant"])
+def test_warp_keeps_random_policy_statistics_within_the_exact_spread(env_name):
+  """test_physics's statistical check with warp in the place of fast: random-policy episode
+  statistics of warp exact against jax exact, judged by jax exact's own spread under a nudge."""
+  from envs.fidelity import random_policy_stats, spread_check
+  from test_physics import ACTION_NUDGE, STATS_EPISODES, STATS_MAX_DECISIONS
+  cap = STATS_MAX_DECISIONS.get(env_name)
+  run = lambda c, nudge=0.0: random_policy_stats(c, STATS_EPISODES, batch=STATS_EPISODES,
+                                                 max_decisions=cap, action_nudge=nudge)
+  exact_c = compiled(env_name, "mdp")
+  exact, nudged = run(exact_c), run(exact_c, ACTION_NUDGE)
+  warp = run(compiled(env_name, "mdp", backend="warp", max_worlds=STATS_EPISODES))
+  check = spread_check(warp, exact, nudged)
+  summary = " ".join(f"{k}: warp−exact {v['fast_minus_exact']:+.4g}, nudged−exact "
+                     f"{v['nudged_minus_exact']:+.4g}, bound {v['bound']:.3g};"
+                     for k, v in check.items() if k != "passes")
+  print(f"{env_name}: {summary}")
+  assert warp["blowups"] == 0, summary
+  assert check["passes"], summary
