@@ -15,7 +15,9 @@
 # keeps brax (1.5 MiB, for the learner and trainer benchmarks) and drops tensorstore (93 MB
 # unpacked, 16 MiB of the slim pack), which the device image has: since the Walker2d 1M results the
 # tracked tree is 38 MB, and tree + slim pack no longer fit one carry. Carry ".whl/lean".
-# (Not yet run on a device: no machine came in the session that built it.)
+# (Not yet run on a device: no machine has come since it was built.) The tracked tree is now 50 MiB:
+# with the lean pack a call carries 63.6 of its 64 MiB, so the results of the next GPU runs, once
+# committed, will need a leaner pack still (e.g. without flax, optax and orbax, which the image has).
 set -euo pipefail
 root=$(git rev-parse --show-toplevel); cd "$root"
 if [ "${1:-}" = "--slim" ] || [ "${1:-}" = "--lean" ]; then
