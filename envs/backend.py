@@ -81,9 +81,9 @@ def overflowed(data: mjx.Data) -> jax.Array:
   return (data._impl.overflow & int(mjw.OverflowType.ALL & ~caps)) != 0
 
 
-def post_constraint(model: mjx.Model, data: mjx.Data, backend: str) -> mjx.Data:
+def post_constraint(model: mjx.Model, data: mjx.Data) -> mjx.Data:
   """``data`` with ``cfrc_ext`` current after a step (Gymnasium's ``mj_rnePostConstraint``)."""
-  if backend == "warp":  # already computed by the step's forward passes (see ``put``)
+  if data.impl == mjx.Impl.WARP:  # already computed by the step's forward passes (see ``put``)
     return data
   return mjx.rne_postconstraint(model, data)
 
@@ -104,11 +104,11 @@ def map_states(pick: Callable[[jax.Array, jax.Array], jax.Array], a: Any, b: Any
   return jax.tree.map(node, a, b, is_leaf=_is_data)
 
 
-def contacts(data: mjx.Data, backend: str):
+def contacts(data: mjx.Data):
   """The per-world contact list of ``data`` (``jax`` only)."""
-  if backend != "jax":
+  if data.impl != mjx.Impl.JAX:
     raise NotImplementedError(
-        f"per-element contact queries read MJX's per-world contact list, which backend {backend!r} "
-        "does not keep; build the environment with backend='jax'")
+        f"per-element contact queries read MJX's per-world contact list, which backend "
+        f"{data.impl.value!r} does not keep; build the environment with backend='jax'")
   # MJX 3.17 keeps the contact list among its implementation-specific fields.
   return data._impl.contact if hasattr(data._impl, "contact") else data.contact

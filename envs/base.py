@@ -49,7 +49,6 @@ class MujocoTask(abc.ABC):
     self.mj_model = mujoco.MjModel.from_xml_path(gymnasium_asset(self.xml_file))
     self.profile = physics.get(self.name, physics_profile)
     self.profile.apply(self.mj_model)
-    self.backend = backend
     self.model, self.data0 = mjx_backend.put(self.mj_model, backend, self.needs_cfrc_ext, max_worlds)
     # Gymnasium's init_qpos / init_qvel: the model's reference pose at rest.
     self.init_qpos = jnp.asarray(self.mj_model.qpos0)
@@ -62,7 +61,7 @@ class MujocoTask(abc.ABC):
   def in_contact(self, data: mjx.Data, geom_a: str, geom_b: str) -> jax.Array:
     """Whether the named geoms touch (a contact between them with negative distance) in ``data``."""
     a, b = (mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in (geom_a, geom_b))
-    c = mjx_backend.contacts(data, self.backend)
+    c = mjx_backend.contacts(data)
     pair = ((c.geom[:, 0] == a) & (c.geom[:, 1] == b)) | ((c.geom[:, 0] == b) & (c.geom[:, 1] == a))
     return jnp.any(pair & (c.dist < 0))
 

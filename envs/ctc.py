@@ -62,7 +62,7 @@ class MjxDynamics:
     data, _ = jax.lax.scan(frame, data, None, length=self.config.frame_skip)
     if self.task.needs_cfrc_ext:
       # Gymnasium calls mj_rnePostConstraint after the frames so cfrc_ext is current.
-      data = mjx_backend.post_constraint(model, data, self.task.backend)
+      data = mjx_backend.post_constraint(model, data)
     return data, mjx_backend.overflowed(data)
 
   def advance(self, core: Core, ctrl: jax.Array, sim_dt: jax.Array):

@@ -138,21 +138,22 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   return out
 
 
-def simulator_env(run: dict, args: Args, sim: str, worlds: int):
+def simulator_env(run: dict, args: Args, sim: str):
   """The env to run ``sim`` in (Gymnasium's episodes take their settings from the exact one)."""
   if sim == "gymnasium":
     return run_env(run, args.env, args.mode, physics="exact")
-  if sim.startswith("warp_"):
+  if sim.startswith("warp_"):  # one world: mjx_episodes runs warp episodes one call each
     return run_env(run, args.env, args.mode, physics=sim[len("warp_"):], backend="warp",
-                   max_worlds=worlds)
+                   max_worlds=1)
   return run_env(run, args.env, args.mode, physics=sim)
 
 
 def main(args: Args) -> dict:
   run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
+  sim_envs = {}
   for sim in args.simulators:  # a bad name (or warp without warp-lang) fails before anything runs
     try:
-      simulator_env(run, args, sim, worlds=1)
+      sim_envs[sim] = simulator_env(run, args, sim)
     except ValueError as e:
       raise SystemExit(f"policy_transfer.py: error: simulator {sim!r}: {e}") from None
   config = TrainConfig(**train)
@@ -170,7 +171,7 @@ def main(args: Args) -> dict:
   out.setdefault("devices", {})
   for sim in args.simulators:
     start = time.perf_counter()
-    env = simulator_env(run, args, sim, worlds=1)  # warp runs one episode at a time
+    env = sim_envs[sim]
     run_sim = gym_episodes if sim == "gymnasium" else mjx_episodes
     metrics = run_sim(env, config, policy, seeds, args.episodes)
     out["simulators"][sim] = {k: v.round(5).tolist() for k, v in metrics.items()}

@@ -241,15 +241,15 @@ def test_policy_transfer_refuses_an_unknown_simulator_before_running(tmp_path):
     policy_transfer.main(args)
   assert not (tmp_path / "t.json").exists()
   run = json.loads((ROOT / "experiments/results/run_hopper_gpu_h200_1m.json").read_text())
-  env = policy_transfer.simulator_env(run, args, "exact", worlds=1)
+  env = policy_transfer.simulator_env(run, args, "exact")
   assert env.config.physics == "exact" and env.config.backend == "jax"
   import importlib.util
   if importlib.util.find_spec("warp") is None:
     with pytest.raises(ValueError, match="needs the optional warp-lang"):
-      policy_transfer.simulator_env(run, args, "warp_fast", worlds=16)
+      policy_transfer.simulator_env(run, args, "warp_fast")
   else:
-    warp = policy_transfer.simulator_env(run, args, "warp_fast", worlds=16)
-    assert (warp.config.physics, warp.config.backend, warp.config.max_worlds) == ("fast", "warp", 16)
+    warp = policy_transfer.simulator_env(run, args, "warp_fast")
+    assert (warp.config.physics, warp.config.backend, warp.config.max_worlds) == ("fast", "warp", 1)
 
 
 def test_chunk_noise_rollout_and_training_chunks(tmp_path):
