@@ -90,7 +90,8 @@ class Collector:
     if cfg.train_budget_per_chunk:
       chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, chunk_credit)
     if self.train_guard:
-      action, lengthened = training_guard(cfg, env_config, action, ts.env_state.episode, chunk_credit)
+      action, lengthened = training_guard(cfg, env_config, action, ts.env_state.episode, chunk_credit,
+                                          ~self.deterministic)
     action = self.placement.split(action)
     next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
     buffer = self.place_buffer(replay.insert(
@@ -99,7 +100,10 @@ class Collector:
     decision_dt = self._group_means(next_state.decision_dt)
     dual_dt = self._group_means(jnp.where(self.deterministic, next_state.decision_dt, intended_dt))
     if cfg.train_budget_per_chunk:
-      chunk_credit += next_state.decision_dt.astype(jnp.float32) - env_config.target_decision_dt
+      spent = next_state.decision_dt.astype(jnp.float32) - env_config.target_decision_dt
+      if cfg.train_budget_pooled:  # one credit for the sampling envs, kept in every env's slot
+        spent = jnp.sum(jnp.where(self.deterministic, 0.0, spent))
+      chunk_credit += spent
     ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
                     env_steps=ts.env_steps + cfg.num_envs,
                     sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),

@@ -119,6 +119,12 @@ class TrainConfig:
   chunk (``iterations_per_chunk`` iterations) at a mean ≥ Δ, so every chunk's collected mean
   decision time is ≥ Δ as well as every episode's (an episode no longer spends in one chunk the
   time it banked in an earlier one). False: per episode only."""
+  train_budget_pooled: bool = False
+  """With ``train_budget_per_chunk``: one credit for the chunk, pooled over the sampling envs'
+  decisions since it began, replaces the per-env chunk and episode credits. Only a step whose
+  decisions would take the chunk's pooled mean below Δ is guarded, and then its shortest
+  decisions are raised to one common floor, the lowest that keeps the mean at Δ
+  (ctc_jax/deployed.pooled_guard). False: per env."""
   normalize_observations: bool = True
   """Normalise observations with running mean/var (kept in the train state)."""
   reward_scale: float = 1.0
@@ -178,6 +184,8 @@ class TrainConfig:
                        f"{self.deterministic_envs}")
     if self.train_budget_per_chunk and not self.train_budget_guard:
       raise ValueError("train_budget_per_chunk scopes the training guard: it needs train_budget_guard")
+    if self.train_budget_pooled and not self.train_budget_per_chunk:
+      raise ValueError("train_budget_pooled pools the per-chunk guard: it needs train_budget_per_chunk")
     if self.dual_window < 1:
       raise ValueError(f"dual_window must be >= 1, got {self.dual_window}")
     if not self.init_alpha > 0:

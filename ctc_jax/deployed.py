@@ -56,10 +56,41 @@ def budget_guard(env_config, action: jax.Array, credit: jax.Array) -> tuple[jax.
   return env_config.with_time_action(action, u), lengthened
 
 
-def training_guard(config: TrainConfig, env_config, action: jax.Array, episode, chunk_credit: jax.Array):
+def pooled_guard(env_config, action: jax.Array, credit: jax.Array, sampling: np.ndarray,
+                 iterations: int = 30) -> tuple[jax.Array, jax.Array]:
+  """The pooled budget guard: ``credit`` (a scalar, Σ n·δ − k·Δ of the decisions the ``sampling``
+  envs took since the chunk began, ≥ 0) stays ≥ 0 after this step's decisions. Where the step's
+  own decisions would take it below 0, the shortest are raised to one common floor f, the lowest
+  (found by bisection on [0, Δ]; f = Δ always suffices) with credit + Σ (max(n·δ_i, f) − Δ) ≥ 0.
+  A step that keeps the credit ≥ 0 as it is passes unchanged. Returns (action, lengthened)."""
+  n, target = env_config.frame_skip, env_config.target_decision_dt
+  taken = n * env_config.sim_dt_from_action(env_config.time_action(action)).astype(jnp.float32)
+
+  def after(floor):
+    return credit + jnp.sum(jnp.where(sampling, jnp.maximum(taken, floor) - target, 0.0))
+
+  def halve(_, bounds):
+    lo, hi = bounds
+    mid = 0.5 * (lo + hi)
+    enough = after(mid) >= 0
+    return jnp.where(enough, lo, mid), jnp.where(enough, mid, hi)
+
+  _, floor = jax.lax.fori_loop(0, iterations, halve, (jnp.float32(0.0), jnp.float32(target)))
+  floor = jnp.where(after(0.0) >= 0, 0.0, floor)
+  lengthened = sampling & (taken < floor)
+  guarded = env_config.action_from_sim_dt(jnp.minimum(floor / n, env_config.sim_dt_max))
+  u = jnp.where(lengthened, guarded.astype(action.dtype), env_config.time_action(action))
+  return env_config.with_time_action(action, u), lengthened
+
+
+def training_guard(config: TrainConfig, env_config, action: jax.Array, episode, chunk_credit: jax.Array,
+                   sampling: np.ndarray):
   """The guard on training decisions (``train_budget_guard``): the episode's credit, and with
   ``train_budget_per_chunk`` also the env's credit since the chunk began (``chunk_credit``), so
-  both stay ≥ 0. Returns (action, lengthened)."""
+  both stay ≥ 0; with ``train_budget_pooled`` instead the chunk's credit pooled over the
+  ``sampling`` envs alone (``pooled_guard``). Returns (action, lengthened)."""
+  if config.train_budget_pooled:
+    return pooled_guard(env_config, action, chunk_credit[0], sampling)
   credit = time_credit(env_config, episode)
   if config.train_budget_per_chunk:
     credit = jnp.minimum(credit, chunk_credit)

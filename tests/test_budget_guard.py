@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ctc_jax import TrainConfig, make_evaluate, make_train
-from ctc_jax.deployed import budget_guard, time_credit
+from ctc_jax.deployed import budget_guard, pooled_guard, time_credit
 from ctc_jax.evaluate import make_evaluation_steps
 from envs.config import EnvConfig
 from envs.probe import PROBE_CONFIG, TrackingProbe
@@ -136,8 +136,9 @@ def test_per_chunk_guard_keeps_every_chunk_at_budget_where_the_episode_guard_spe
   base = dataclasses.replace(TINY, learning_starts=0, iterations_per_chunk=10, total_env_steps=4 * 10 * 2,
                              train_budget_guard=True)
   means = {}
-  for per_chunk in (False, True):
-    cfg = dataclasses.replace(base, train_budget_per_chunk=per_chunk)
+  for per_chunk in (False, True, "pooled"):
+    cfg = dataclasses.replace(base, train_budget_per_chunk=bool(per_chunk),
+                              train_budget_pooled=per_chunk == "pooled")
     init, train_chunk, _ = make_train(cfg, env)
     step = jax.jit(train_chunk)
     state, first = step(_time_bias(init(jax.random.PRNGKey(8)), env, 8.0))
@@ -147,5 +148,38 @@ def test_per_chunk_guard_keeps_every_chunk_at_budget_where_the_episode_guard_spe
   assert means[False][0] > 1.5 * target and means[True][0] > 1.5 * target  # long decisions pass unchanged
   assert means[False][1] < 0.5 * target  # the banked time is spent in the second chunk
   assert means[True][1] >= target * (1 - 1e-5) and means[True][1] < 1.1 * target  # at Δ, no more
+  # pooled over the envs, the chunk's mean is held at Δ just the same
+  assert means["pooled"][0] > 1.5 * target
+  assert means["pooled"][1] >= target * (1 - 1e-5) and means["pooled"][1] < 1.1 * target
   with pytest.raises(ValueError, match="needs train_budget_guard"):
     dataclasses.replace(base, train_budget_guard=False, train_budget_per_chunk=True).validate()
+  with pytest.raises(ValueError, match="needs train_budget_per_chunk"):
+    dataclasses.replace(base, train_budget_pooled=True).validate()
+
+
+@pytest.mark.parametrize("time_map", ["log", "linear"])
+def test_pooled_guard_raises_only_the_shortest_decisions_and_only_as_far_as_needed(time_map):
+  cfg = EnvConfig(mode="constrained", time_map=time_map, **PROBE_CONFIG).validate()
+  target, n = cfg.target_decision_dt, cfg.frame_skip
+  sampling = np.array([True] * 6 + [False] * 2)  # the last two: deterministic envs, never touched
+  rng = np.random.default_rng(0)
+  for trial in range(40):
+    u = jnp.asarray(rng.uniform(-1.0, 0.6, (8, 1)), jnp.float32)
+    action = jnp.concatenate([jnp.zeros((8, 1)), u], axis=1)
+    credit = jnp.float32(rng.choice([0.0, 0.5 * target, 3.0 * target]))
+    out, lengthened = pooled_guard(cfg, action, credit, sampling)
+    before = np.asarray(n * cfg.sim_dt_from_action(u[:, 0]))
+    after = np.asarray(n * cfg.sim_dt_from_action(out[:, 1]))
+    assert np.all(np.asarray(out[:, 0]) == 0.0)  # torques untouched
+    assert not np.any(np.asarray(lengthened)[~sampling]) and np.array_equal(after[~sampling], before[~sampling])
+    spent = float(credit) + float(np.sum(after[sampling] - target))
+    if float(credit) + np.sum(before[sampling] - target) >= 0:  # enough as it is: unchanged
+      assert not np.any(np.asarray(lengthened)) and np.allclose(after, before, rtol=1e-6)
+      continue
+    assert spent >= -1e-4 * target  # the pooled credit stays >= 0 ...
+    assert spent <= 1e-3 * target  # ... and no higher than it has to be
+    raised = np.asarray(lengthened)
+    # one common floor, raised from below: every lengthened decision ends at it, the rest were above it
+    floor = after[raised].max()
+    np.testing.assert_allclose(after[raised], floor, rtol=1e-4)
+    assert np.all(before[raised] < floor) and np.all(before[sampling & ~raised] >= floor * (1 - 1e-4))
