@@ -87,7 +87,8 @@ class Collector:
     intended_dt = env_config.decision_dt(action)
     lengthened = jnp.zeros(intended_dt.shape, bool)
     chunk_credit = ts.chunk_credit  # only per chunk is the program tied to where chunks end
-    if cfg.train_budget_per_chunk:
+    per_chunk = cfg.train_budget_guard in ("chunk", "chunk_pooled")
+    if per_chunk:
       chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, chunk_credit)
     if self.train_guard:
       action, lengthened = training_guard(cfg, env_config, action, ts.env_state.episode, chunk_credit,
@@ -99,9 +100,9 @@ class Collector:
     sampled = episode_metrics(next_state, ~self.deterministic)
     decision_dt = self._group_means(next_state.decision_dt)
     dual_dt = self._group_means(jnp.where(self.deterministic, next_state.decision_dt, intended_dt))
-    if cfg.train_budget_per_chunk:
+    if per_chunk:
       spent = next_state.decision_dt.astype(jnp.float32) - env_config.target_decision_dt
-      if cfg.train_budget_pooled:  # one credit for the sampling envs, kept in every env's slot
+      if cfg.train_budget_guard == "chunk_pooled":  # one credit for the sampling envs, kept in every env's slot
         spent = jnp.sum(jnp.where(self.deterministic, 0.0, spent))
       chunk_credit += spent
     ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,

@@ -10,6 +10,7 @@ DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
 DUAL_UPDATES = ("pid", "log_adam")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 REPLAY_GATHERS = ("per_step", "per_iteration")
+TRAIN_BUDGET_GUARDS = ("off", "episode", "chunk", "chunk_pooled")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,22 +110,16 @@ class TrainConfig:
   decision whenever its episode's mean decision time would otherwise fall below Δ, so each
   deployed episode keeps the budget (ctc_jax/deployed.budget_guard). False: the learned policy
   alone (the earlier behaviour)."""
-  train_budget_guard: bool = False
-  """Constrained mode: the budget guard also acts on the decisions collected in training (warm-up
-  and sampled), so each training episode's mean decision time stays ≥ Δ too; the replay holds the
-  decisions taken, and the dual sees the policy's own δ (before the guard), so λ still teaches
-  the policy the budget. False: training decisions are the policy's alone (the paper's method)."""
-  train_budget_per_chunk: bool = False
-  """With ``train_budget_guard``: the guard also keeps each env's decisions since the start of the
-  chunk (``iterations_per_chunk`` iterations) at a mean ≥ Δ, so every chunk's collected mean
-  decision time is ≥ Δ as well as every episode's (an episode no longer spends in one chunk the
-  time it banked in an earlier one). False: per episode only."""
-  train_budget_pooled: bool = False
-  """With ``train_budget_per_chunk``: one credit for the chunk, pooled over the sampling envs'
-  decisions since it began, replaces the per-env chunk and episode credits. Only a step whose
-  decisions would take the chunk's pooled mean below Δ is guarded, and then its shortest
-  decisions are raised to one common floor, the lowest that keeps the mean at Δ
-  (ctc_jax/deployed.pooled_guard). False: per env."""
+  train_budget_guard: str = "chunk_pooled"
+  """Constrained mode: a guard that lengthens decisions collected in training (warm-up and
+  sampled) so their mean decision time stays ≥ Δ over a scope. The replay holds the decisions
+  taken; the dual sees the policy's own δ (before the guard), so λ still teaches the policy the
+  budget. ``chunk_pooled``: one credit per chunk (``iterations_per_chunk`` iterations), pooled
+  over the sampling envs, so every chunk's collected mean is ≥ Δ; a step is guarded only when it
+  would take that mean below Δ, and then its shortest decisions are raised to one common floor,
+  the lowest that keeps it (ctc_jax/deployed.pooled_guard). ``chunk``: per env, both its
+  decisions since the chunk began and its episode's. ``episode``: each training episode's.
+  ``off``: the policy's decisions alone (the paper's method, the default before chunk_pooled)."""
   normalize_observations: bool = True
   """Normalise observations with running mean/var (kept in the train state)."""
   reward_scale: float = 1.0
@@ -176,16 +171,13 @@ class TrainConfig:
     if self.buffer_slots < 1:
       raise ValueError(f"buffer_size={self.buffer_size} is smaller than num_envs={self.num_envs}")
     for name, choices in (("dual_estimator", DUAL_ESTIMATORS), ("dual_update", DUAL_UPDATES),
-                          ("eval_time_action", EVAL_TIME_ACTIONS), ("replay_gather", REPLAY_GATHERS)):
+                          ("eval_time_action", EVAL_TIME_ACTIONS), ("replay_gather", REPLAY_GATHERS),
+                          ("train_budget_guard", TRAIN_BUDGET_GUARDS)):
       if getattr(self, name) not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
     if not 0 <= self.deterministic_envs < self.num_envs:
       raise ValueError(f"deterministic_envs must be in [0, num_envs={self.num_envs}), got "
                        f"{self.deterministic_envs}")
-    if self.train_budget_per_chunk and not self.train_budget_guard:
-      raise ValueError("train_budget_per_chunk scopes the training guard: it needs train_budget_guard")
-    if self.train_budget_pooled and not self.train_budget_per_chunk:
-      raise ValueError("train_budget_pooled pools the per-chunk guard: it needs train_budget_per_chunk")
     if self.dual_window < 1:
       raise ValueError(f"dual_window must be >= 1, got {self.dual_window}")
     if not self.init_alpha > 0:
@@ -203,3 +195,18 @@ class TrainConfig:
       if getattr(self, name) % num_devices:
         raise ValueError(f"{name}={getattr(self, name)} does not divide over {num_devices} devices")
     return self
+
+
+def train_config_fields(values: dict) -> dict:
+  """TrainConfig's keyword arguments from a saved ``train_config`` (JSON: lists for tuples; other
+  keys dropped). Records from before the training guard was one setting keep it as booleans
+  (``train_budget_guard``, ``train_budget_per_chunk``, ``train_budget_pooled``), and records from
+  before it existed have none: both are read as the guard they ran with."""
+  names = {f.name for f in dataclasses.fields(TrainConfig)}
+  fields = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in names}
+  guard = values.get("train_budget_guard", False)
+  if isinstance(guard, bool):
+    chunk = values.get("train_budget_per_chunk", False)
+    fields["train_budget_guard"] = ("chunk_pooled" if values.get("train_budget_pooled") else "chunk") \
+        if guard and chunk else ("episode" if guard else "off")
+  return fields

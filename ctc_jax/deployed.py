@@ -85,14 +85,14 @@ def pooled_guard(env_config, action: jax.Array, credit: jax.Array, sampling: np.
 
 def training_guard(config: TrainConfig, env_config, action: jax.Array, episode, chunk_credit: jax.Array,
                    sampling: np.ndarray):
-  """The guard on training decisions (``train_budget_guard``): the episode's credit, and with
-  ``train_budget_per_chunk`` also the env's credit since the chunk began (``chunk_credit``), so
-  both stay ≥ 0; with ``train_budget_pooled`` instead the chunk's credit pooled over the
-  ``sampling`` envs alone (``pooled_guard``). Returns (action, lengthened)."""
-  if config.train_budget_pooled:
+  """The guard on training decisions, by ``train_budget_guard``: ``episode`` keeps the episode's
+  credit ≥ 0; ``chunk`` also the env's credit since the chunk began (``chunk_credit``);
+  ``chunk_pooled`` the chunk's credit pooled over the ``sampling`` envs alone (``pooled_guard``).
+  Returns (action, lengthened)."""
+  if config.train_budget_guard == "chunk_pooled":
     return pooled_guard(env_config, action, chunk_credit[0], sampling)
   credit = time_credit(env_config, episode)
-  if config.train_budget_per_chunk:
+  if config.train_budget_guard == "chunk":
     credit = jnp.minimum(credit, chunk_credit)
   return budget_guard(env_config, action, credit)
 

@@ -51,7 +51,7 @@ class _Trainer:
     self.gradient_step = make_gradient_step(self.config, self.terms, self.networks, self.opt,
                                             self.target_entropy, self.placement)
     self.collector = Collector(self.config, env, self.networks, self.terms.normalize, self.placement,
-                               train_guard=config.train_budget_guard and self.constrained)
+                               train_guard=config.train_budget_guard != "off" and self.constrained)
 
   # -- init -------------------------------------------------------------------------------------
 

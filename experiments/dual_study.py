@@ -54,7 +54,8 @@ VARIANTS = {
 BASE = TrainConfig(num_envs=16, total_env_steps=16 * 25, iterations_per_chunk=25, batch_size=128,
                    updates_per_step=1, buffer_size=50_000, learning_starts=320, actor_hidden=(64, 64),
                    critic_hidden=(64, 64), target_entropy=0.0, actor_lr=1e-3, critic_lr=1e-3,
-                   alpha_lr=1e-3, init_lambda=1e-10, eval_envs=8, dual_margin=0.0)
+                   alpha_lr=1e-3, init_lambda=1e-10, eval_envs=8, dual_margin=0.0,
+                   train_budget_guard="off")  # the dual alone: no guard lengthens the decisions collected
 
 
 @dataclasses.dataclass(frozen=True)

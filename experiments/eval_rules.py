@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
-from ctc_jax.config import EVAL_TIME_ACTIONS  # noqa: E402
+from ctc_jax.config import EVAL_TIME_ACTIONS, train_config_fields  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from train import TIME_OPTIONS  # noqa: E402
@@ -53,8 +53,7 @@ def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict
   """A ``train_modes.py`` run: its record, its TrainConfig fields (keyword arguments) and its
   saved policy (seeds stacked)."""
   run = json.loads((results / f"run_{env}_{tag}.json").read_text())
-  fields = {f.name for f in dataclasses.fields(TrainConfig)}
-  train = {k: tuple(v) if isinstance(v, list) else v for k, v in run["train_config"].items() if k in fields}
+  train = train_config_fields(run["train_config"])
   return run, train, load_policy(results / f"policy_{env}_{mode}_{tag}.msgpack")
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from ctc_jax import TrainConfig, make_evaluate, make_train
+from ctc_jax.config import train_config_fields
 from ctc_jax.deployed import budget_guard, pooled_guard, time_credit
 from ctc_jax.evaluate import make_evaluation_steps
 from envs.config import EnvConfig
@@ -100,7 +101,7 @@ def test_deterministic_envs_act_under_the_guard():
 def test_training_guard_keeps_collected_decisions_at_budget_and_the_dual_sees_the_policy():
   env = TrackingProbe("constrained")
   target = env.config.target_decision_dt
-  cfg = dataclasses.replace(TINY, learning_starts=0, train_budget_guard=True)
+  cfg = dataclasses.replace(TINY, learning_starts=0, train_budget_guard="episode")
   init, train_chunk, _ = make_train(cfg, env)
   state, metrics = jax.jit(train_chunk)(_short_sighted(init(jax.random.PRNGKey(7)), env))
   # every training episode, finished or running, keeps a mean decision time >= Δ ...
@@ -134,27 +135,35 @@ def test_per_chunk_guard_keeps_every_chunk_at_budget_where_the_episode_guard_spe
   env = TrackingProbe("constrained")
   target = env.config.target_decision_dt
   base = dataclasses.replace(TINY, learning_starts=0, iterations_per_chunk=10, total_env_steps=4 * 10 * 2,
-                             train_budget_guard=True)
+                             train_budget_guard="episode")
   means = {}
-  for per_chunk in (False, True, "pooled"):
-    cfg = dataclasses.replace(base, train_budget_per_chunk=bool(per_chunk),
-                              train_budget_pooled=per_chunk == "pooled")
+  for guard in ("episode", "chunk", "chunk_pooled"):
+    cfg = dataclasses.replace(base, train_budget_guard=guard)
     init, train_chunk, _ = make_train(cfg, env)
     step = jax.jit(train_chunk)
     state, first = step(_time_bias(init(jax.random.PRNGKey(8)), env, 8.0))
     state, second = step(_time_bias(state, env, -8.0))
     assert int(np.asarray(jax.device_get(state.env_state.episode.decisions)).min()) > 10  # the episodes span both chunks
-    means[per_chunk] = (float(first["decision_dt"]), float(second["decision_dt"]))
-  assert means[False][0] > 1.5 * target and means[True][0] > 1.5 * target  # long decisions pass unchanged
-  assert means[False][1] < 0.5 * target  # the banked time is spent in the second chunk
-  assert means[True][1] >= target * (1 - 1e-5) and means[True][1] < 1.1 * target  # at Δ, no more
-  # pooled over the envs, the chunk's mean is held at Δ just the same
-  assert means["pooled"][0] > 1.5 * target
-  assert means["pooled"][1] >= target * (1 - 1e-5) and means["pooled"][1] < 1.1 * target
-  with pytest.raises(ValueError, match="needs train_budget_guard"):
-    dataclasses.replace(base, train_budget_guard=False, train_budget_per_chunk=True).validate()
-  with pytest.raises(ValueError, match="needs train_budget_per_chunk"):
-    dataclasses.replace(base, train_budget_pooled=True).validate()
+    means[guard] = (float(first["decision_dt"]), float(second["decision_dt"]))
+  assert all(first > 1.5 * target for first, _ in means.values())  # long decisions pass unchanged
+  assert means["episode"][1] < 0.5 * target  # the banked time is spent in the second chunk
+  for guard in ("chunk", "chunk_pooled"):  # per env or pooled over the envs: held at Δ, no more
+    assert means[guard][1] >= target * (1 - 1e-5) and means[guard][1] < 1.1 * target
+  with pytest.raises(ValueError, match="train_budget_guard must be one of"):
+    dataclasses.replace(base, train_budget_guard="per_chunk").validate()
+
+
+def test_saved_configs_with_the_older_guard_booleans_read_as_the_guard_they_ran_with():
+  assert TrainConfig().train_budget_guard == "chunk_pooled"
+  cases = [({}, "off"), ({"train_budget_guard": False}, "off"), ({"train_budget_guard": True}, "episode"),
+           ({"train_budget_guard": True, "train_budget_per_chunk": True}, "chunk"),
+           ({"train_budget_guard": True, "train_budget_per_chunk": True, "train_budget_pooled": True},
+            "chunk_pooled"),
+           ({"train_budget_guard": "chunk"}, "chunk")]
+  for saved, guard in cases:
+    fields = train_config_fields({"num_envs": 4, "actor_hidden": [8, 8], "gone_field": 1, **saved})
+    config = TrainConfig(**fields).validate()
+    assert config.train_budget_guard == guard and config.actor_hidden == (8, 8) and config.num_envs == 4
 
 
 @pytest.mark.parametrize("time_map", ["log", "linear"])

@@ -144,7 +144,8 @@ def test_invalid_sizes_raise_before_compiling():
 LEARN = TrainConfig(num_envs=16, total_env_steps=16 * 500 * 4, iterations_per_chunk=500,
                     batch_size=128, updates_per_step=1, buffer_size=50_000, learning_starts=1000,
                     actor_hidden=(64, 64), critic_hidden=(64, 64), target_entropy=0.0,
-                    actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, dual_lr=1e-2, eval_envs=8)
+                    actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, dual_lr=1e-2, eval_envs=8,
+                    train_budget_guard="off")  # the dual alone holds the budget here (the guard: test_budget_guard)
 
 
 @pytest.fixture(scope="module")
