@@ -56,27 +56,24 @@ def budget_guard(env_config, action: jax.Array, credit: jax.Array) -> tuple[jax.
   return env_config.with_time_action(action, u), lengthened
 
 
-def pooled_guard(env_config, action: jax.Array, credit: jax.Array, sampling: np.ndarray,
-                 iterations: int = 30) -> tuple[jax.Array, jax.Array]:
+def pooled_guard(env_config, action: jax.Array, credit: jax.Array,
+                 sampling: np.ndarray) -> tuple[jax.Array, jax.Array]:
   """The pooled budget guard: ``credit`` (a scalar, Σ n·δ − k·Δ of the decisions the ``sampling``
   envs took since the chunk began, ≥ 0) stays ≥ 0 after this step's decisions. Where the step's
   own decisions would take it below 0, the shortest are raised to one common floor f, the lowest
-  (found by bisection on [0, Δ]; f = Δ always suffices) with credit + Σ (max(n·δ_i, f) − Δ) ≥ 0.
+  with g(f) = credit + Σ_i (max(n·δ_i, f) − Δ) ≥ 0. g is the maximum of the lines
+  g_k(f) = credit − mΔ + k·f + (sum of all but the k shortest), k = 1..m (equal to it where the
+  k shortest lie below f), so its root is the smallest root of the lines: one sort, no search.
   A step that keeps the credit ≥ 0 as it is passes unchanged. Returns (action, lengthened)."""
   n, target = env_config.frame_skip, env_config.target_decision_dt
   taken = n * env_config.sim_dt_from_action(env_config.time_action(action)).astype(jnp.float32)
-
-  def after(floor):
-    return credit + jnp.sum(jnp.where(sampling, jnp.maximum(taken, floor) - target, 0.0))
-
-  def halve(_, bounds):
-    lo, hi = bounds
-    mid = 0.5 * (lo + hi)
-    enough = after(mid) >= 0
-    return jnp.where(enough, lo, mid), jnp.where(enough, mid, hi)
-
-  _, floor = jax.lax.fori_loop(0, iterations, halve, (jnp.float32(0.0), jnp.float32(target)))
-  floor = jnp.where(after(0.0) >= 0, 0.0, floor)
+  m = int(np.sum(sampling))
+  shortest = jnp.sort(taken[..., np.flatnonzero(sampling)], axis=-1)  # (..., m), ascending
+  total = jnp.sum(shortest, axis=-1, keepdims=True)
+  rest = total - jnp.cumsum(shortest, axis=-1)  # sum of all but the k shortest, k = 1..m
+  k = np.arange(1, m + 1, dtype=np.float32)
+  floor = jnp.min((m * target - credit[..., None] - rest) / k, axis=-1, keepdims=True)
+  floor = jnp.where(credit[..., None] + total - m * target >= 0, 0.0, floor)
   lengthened = sampling & (taken < floor)
   guarded = env_config.action_from_sim_dt(jnp.minimum(floor / n, env_config.sim_dt_max))
   u = jnp.where(lengthened, guarded.astype(action.dtype), env_config.time_action(action))
