@@ -26,7 +26,7 @@ import tyro
 import envs
 from ctc_jax import checkpoint
 from ctc_jax.checkpoint import CheckpointError
-from ctc_jax.config import TrainConfig, train_config_fields
+from ctc_jax.config import TrainConfig, json_fields, train_config_fields
 from ctc_jax.evaluate import make_evaluation_steps
 from ctc_jax.logger import CONFIG_FILE
 from ctc_jax.runner import Setup, run
@@ -132,9 +132,7 @@ def _preset_args(name: str) -> "Args":
 
 
 def _args_from_json(tree: dict[str, Any]) -> Args:
-  names = {f.name for f in dataclasses.fields(Args)}
-  args = {k: tuple(v) if isinstance(v, list) else v for k, v in tree.items() if k in names}
-  return Args(**{**args, "train": TrainConfig(**train_config_fields(tree["train"]))})
+  return Args(**{**json_fields(Args, tree), "train": TrainConfig(**train_config_fields(tree["train"]))})
 
 
 def parse_args(argv: list[str]) -> Args:

@@ -197,16 +197,25 @@ class TrainConfig:
     return self
 
 
+def json_fields(cls, values: dict) -> dict:
+  """Keyword arguments of dataclass ``cls`` from its saved JSON form: lists back to tuples, keys
+  that are not its fields dropped."""
+  names = {f.name for f in dataclasses.fields(cls)}
+  return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in names}
+
+
 def train_config_fields(values: dict) -> dict:
-  """TrainConfig's keyword arguments from a saved ``train_config`` (JSON: lists for tuples; other
-  keys dropped). Records from before the training guard was one setting keep it as booleans
-  (``train_budget_guard``, ``train_budget_per_chunk``, ``train_budget_pooled``), and records from
-  before it existed have none: both are read as the guard they ran with."""
-  names = {f.name for f in dataclasses.fields(TrainConfig)}
-  fields = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in names}
+  """TrainConfig's keyword arguments from a saved ``train_config`` (``json_fields``). Records from
+  before the training guard was one setting keep it as booleans (``train_budget_guard``,
+  ``train_budget_per_chunk``, ``train_budget_pooled``), and records from before it existed have
+  none: both are read as the guard they ran with."""
+  fields = json_fields(TrainConfig, values)
   guard = values.get("train_budget_guard", False)
   if isinstance(guard, bool):
-    chunk = values.get("train_budget_per_chunk", False)
-    fields["train_budget_guard"] = ("chunk_pooled" if values.get("train_budget_pooled") else "chunk") \
-        if guard and chunk else ("episode" if guard else "off")
+    if not guard:
+      fields["train_budget_guard"] = "off"
+    elif not values.get("train_budget_per_chunk", False):
+      fields["train_budget_guard"] = "episode"
+    else:
+      fields["train_budget_guard"] = "chunk_pooled" if values.get("train_budget_pooled") else "chunk"
   return fields

@@ -51,9 +51,15 @@ def budget_guard(env_config, action: jax.Array, credit: jax.Array) -> tuple[jax.
   needed_sim_dt = (env_config.target_decision_dt - credit) / env_config.frame_skip
   taken = env_config.sim_dt_from_action(env_config.time_action(action))
   lengthened = taken < needed_sim_dt
+  return _lengthen(env_config, action, needed_sim_dt, lengthened), lengthened
+
+
+def _lengthen(env_config, action: jax.Array, needed_sim_dt: jax.Array, lengthened: jax.Array) -> jax.Array:
+  """``action`` with the time action of the ``lengthened`` decisions set to ``needed_sim_dt``
+  (at most δ_max); the rest unchanged."""
   guarded = env_config.action_from_sim_dt(jnp.minimum(needed_sim_dt, env_config.sim_dt_max))
   u = jnp.where(lengthened, guarded.astype(action.dtype), env_config.time_action(action))
-  return env_config.with_time_action(action, u), lengthened
+  return env_config.with_time_action(action, u)
 
 
 def pooled_guard(env_config, action: jax.Array, credit: jax.Array,
@@ -75,9 +81,7 @@ def pooled_guard(env_config, action: jax.Array, credit: jax.Array,
   floor = jnp.min((m * target - credit[..., None] - rest) / k, axis=-1, keepdims=True)
   floor = jnp.where(credit[..., None] + total - m * target >= 0, 0.0, floor)
   lengthened = sampling & (taken < floor)
-  guarded = env_config.action_from_sim_dt(jnp.minimum(floor / n, env_config.sim_dt_max))
-  u = jnp.where(lengthened, guarded.astype(action.dtype), env_config.time_action(action))
-  return env_config.with_time_action(action, u), lengthened
+  return _lengthen(env_config, action, floor / n, lengthened), lengthened
 
 
 def training_guard(config: TrainConfig, env_config, action: jax.Array, episode, chunk_credit: jax.Array,
