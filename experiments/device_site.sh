@@ -24,7 +24,7 @@
 # each removed by its RECORD. Our code then runs on the image's versions of those (not yet run on a
 # device: the first call should print them, `python3 -m pip list`, and import train.py first).
 # Since the pooled-guard results the tracked tree is 54 MiB, so carry ".whl/leaner" (tree + lean no
-# longer fit).
+# longer fit). It also drops four mujoco extension modules no training or benchmark imports.
 set -euo pipefail
 root=$(git rev-parse --show-toplevel); cd "$root"
 IMAGE_HAS="absl-py attrs certifi charset-normalizer click cloudpickle etils flax fsspec humanize idna
@@ -46,6 +46,11 @@ for info in sorted(site.glob("*.dist-info")):
     if path.is_file() and site in path.resolve().parents:
       path.unlink()
   shutil.rmtree(info, ignore_errors=True)
+# mujoco's filament renderer, viewer, rollout and batch modules: `import mujoco`, mjx and gymnasium's
+# MuJoCo envs load none of them (checked by importing, training and stepping Hopper-v5 without them)
+for path in (site / "mujoco").glob("_[rsb]*.so"):
+  if path.name.split(".")[0] in ("_render_filament", "_simulate", "_rollout", "_batch"):
+    path.unlink()
 for d in sorted(site.rglob("*"), reverse=True):  # folders the removals emptied
   if d.is_dir() and not any(d.iterdir()):
     d.rmdir()
