@@ -35,6 +35,13 @@ class TrainConfig:
   fused_critics: bool = False
   """The twin critics as one MLP vmapped over the pair (one batched matmul per layer for both)
   instead of two MLPs: the same function class, another parameter layout and initial draw."""
+  learner_unroll: int = 1
+  """Gradient steps per iteration of the compiled loop over the G steps (``lax.scan``'s
+  ``unroll``): the same steps in the same order, fewer loop trips (each costs a device-to-host
+  round trip on a GPU) for a longer compile."""
+  flat_optimisers: bool = False
+  """Adam on each network's parameters raveled into one vector (``optax.flatten``): the same
+  update, one fused kernel per optimiser instead of one per parameter array."""
   buffer_size: int = 1_000_000
   """Replay capacity in transitions (split evenly into one ring per environment)."""
   learning_starts: int = 10_000
@@ -165,7 +172,7 @@ class TrainConfig:
   def validate(self, num_devices: int = 1) -> "TrainConfig":
     """Raises ValueError for settings that cannot work on ``num_devices``; returns self."""
     for name in ("num_envs", "batch_size", "updates_per_step", "buffer_size", "iterations_per_chunk",
-                 "eval_envs"):
+                 "eval_envs", "learner_unroll"):
       if not getattr(self, name) >= 1:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.buffer_slots < 1:

@@ -107,7 +107,7 @@ class _Trainer:
       def body(learner, inputs):
         key_step, batch = inputs
         return self.gradient_step(learner, ts.normalizer, batch, ts.buffer, measured_decision_dt, key_step)
-      learner, metrics = jax.lax.scan(body, learner, (keys, batches))
+      learner, metrics = jax.lax.scan(body, learner, (keys, batches), unroll=cfg.learner_unroll)
       return learner, jax.tree.map(jnp.mean, metrics)
 
     def skip(learner):

@@ -33,7 +33,8 @@ class Optimisers:
 
   @classmethod
   def of(cls, config: TrainConfig) -> "Optimisers":
-    return cls(actor=optax.adam(config.actor_lr), critic=optax.adam(config.critic_lr),
+    wrap = optax.flatten if config.flat_optimisers else (lambda opt: opt)
+    return cls(actor=wrap(optax.adam(config.actor_lr)), critic=wrap(optax.adam(config.critic_lr)),
                alpha=optax.adam(config.alpha_lr))
 
 

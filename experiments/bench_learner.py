@@ -55,9 +55,11 @@ class Args:
   """Replay columns of ours (one ring per env); Brax's replay is one queue."""
   hidden: tuple[int, ...] = (256, 256)
   min_seconds: float = 5.0
-  which: tuple[Literal["ours", "ours_gather", "ours_fused", "ours_both", "brax"], ...] = ("ours", "brax")
-  """``ours`` (today's defaults), ``ours_gather`` (``replay_gather=per_iteration``), ``ours_fused``
-  (``fused_critics``), ``ours_both``, ``brax``."""
+  which: tuple[str, ...] = ("ours", "brax")
+  """``brax`` or one of ``VARIANTS``: ``ours`` (today's defaults), ``ours_gather``
+  (``replay_gather=per_iteration``), ``ours_fused`` (``fused_critics``), ``ours_both`` (the two),
+  and on top of ``ours_both``: ``ours_flat`` (``flat_optimisers``), ``ours_unroll<k>``
+  (``learner_unroll=k``), ``ours_flat_unroll<k>``."""
   seed: int = 0
   out: Optional[str] = None
 
@@ -95,9 +97,12 @@ def time_interleaved(programs: dict, a: Args) -> dict:
   return out
 
 
+BOTH = {"replay_gather": "per_iteration", "fused_critics": True}
 VARIANTS = {"ours": {}, "ours_gather": {"replay_gather": "per_iteration"},
-            "ours_fused": {"fused_critics": True},
-            "ours_both": {"replay_gather": "per_iteration", "fused_critics": True}}
+            "ours_fused": {"fused_critics": True}, "ours_both": BOTH,
+            "ours_flat": {**BOTH, "flat_optimisers": True},
+            **{f"ours_unroll{k}": {**BOTH, "learner_unroll": k} for k in (2, 4, 8)},
+            **{f"ours_flat_unroll{k}": {**BOTH, "flat_optimisers": True, "learner_unroll": k} for k in (4, 8)}}
 
 
 def ours(a: Args, env, **overrides):
@@ -189,6 +194,9 @@ def brax(a: Args, env):
 
 def main(argv=None) -> dict:
   a = tyro.cli(Args, args=argv, description=__doc__)
+  unknown = [name for name in a.which if name != "brax" and name not in VARIANTS]
+  if unknown:
+    raise SystemExit(f"bench_learner.py: error: unknown --which {unknown}; choose from brax, {', '.join(VARIANTS)}")
   env = envs.make(a.env, mode="mdp")
   result = {"args": dataclasses.asdict(a), "device_kind": jax.devices()[0].device_kind,
             "platform": jax.default_backend(), "machine": platform.machine(), "jax": jax.__version__,

@@ -121,6 +121,31 @@ def test_the_learner_config_turns_lambda_on_or_off_whatever_the_env_mode():
     make_train(dataclasses.replace(TINY, constrained=True), TrackingProbe("mdp"))
 
 
+def test_unrolled_steps_and_flat_optimisers_compute_the_same_update():
+  from ctc_jax.train import make_update
+  env, cfg = TrackingProbe("constrained"), dataclasses.replace(TINY, updates_per_step=4, learning_starts=0)
+
+  def learner_after_update(**options):
+    init, update = make_update(dataclasses.replace(cfg, **options), env)
+    state = jax.jit(init)(jax.random.PRNGKey(0))
+    data = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(1), x.shape, x.dtype),
+                        state.buffer.data)
+    state = state.replace(buffer=state.buffer.replace(
+        data=data.replace(terminal=jnp.zeros_like(data.terminal)),
+        count=jnp.full_like(state.buffer.count, state.buffer.data.obs.shape[0])))
+    state, _ = jax.jit(update)(state, jax.random.PRNGKey(2))
+    return jax.tree.leaves((state.learner.actor_params, state.learner.critic_params,
+                            state.learner.log_alpha, state.learner.dual.lam))
+
+  base = learner_after_update()
+  moved = max(float(jnp.max(jnp.abs(a - b))) for a, b in
+              zip(base, jax.tree.leaves(make_train(cfg, env)[0](jax.random.PRNGKey(0)).learner.actor_params)))
+  assert moved > 1e-4  # the four steps changed the actor
+  for options in ({"learner_unroll": 4}, {"learner_unroll": 3}, {"flat_optimisers": True}):
+    other = learner_after_update(**options)
+    assert max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(base, other)) < 1e-5, options
+
+
 def test_evaluate_runs_one_full_episode_per_env():
   env = TrackingProbe("constrained")
   init, _, _ = make_train(TINY, env)
