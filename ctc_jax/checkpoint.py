@@ -46,7 +46,7 @@ ADDED_FIELDS = {
     # reproduces the code from before it existed: a stored config without the field is read as
     # having that value (so it resumes under the defaults, and is refused if the field is set).
     "train.replay_gather": "per_step", "train.fused_critics": False, "train.dual_kp_slack": None,
-    "train.learner_unroll": 1, "train.flat_optimisers": False,
+    "train.learner_unroll": 1, "train.flat_optimisers": False, "train.update_order": "sequential",
 }
 
 _STATE, _CONFIG = "state", "config"

@@ -10,6 +10,7 @@ DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
 DUAL_UPDATES = ("pid", "log_adam")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 REPLAY_GATHERS = ("per_step", "per_iteration")
+UPDATE_ORDERS = ("sequential", "simultaneous")
 TRAIN_BUDGET_GUARDS = ("off", "episode", "chunk", "chunk_pooled")
 
 
@@ -35,6 +36,11 @@ class TrainConfig:
   fused_critics: bool = False
   """The twin critics as one MLP vmapped over the pair (one batched matmul per layer for both)
   instead of two MLPs: the same function class, another parameter layout and initial draw."""
+  update_order: str = "sequential"
+  """``sequential``: critics, then the actor on the updated critics, then α (each its own
+  gradient); ``simultaneous`` (needs ``fused_critics``): all three from the step's starting
+  parameters, as Brax's SAC does, in one gradient of one joint loss whose actor, data and target
+  critic evaluations are one batched pass each."""
   learner_unroll: int = 1
   """Gradient steps per iteration of the compiled loop over the G steps (``lax.scan``'s
   ``unroll``): the same steps in the same order, fewer loop trips (each costs a device-to-host
@@ -179,9 +185,12 @@ class TrainConfig:
       raise ValueError(f"buffer_size={self.buffer_size} is smaller than num_envs={self.num_envs}")
     for name, choices in (("dual_estimator", DUAL_ESTIMATORS), ("dual_update", DUAL_UPDATES),
                           ("eval_time_action", EVAL_TIME_ACTIONS), ("replay_gather", REPLAY_GATHERS),
-                          ("train_budget_guard", TRAIN_BUDGET_GUARDS)):
+                          ("train_budget_guard", TRAIN_BUDGET_GUARDS), ("update_order", UPDATE_ORDERS)):
       if getattr(self, name) not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
+    if self.update_order == "simultaneous" and not self.fused_critics:
+      raise ValueError("update_order='simultaneous' needs fused_critics=True (its critic pass is one "
+                       "batched evaluation of the stacked critics)")
     if not 0 <= self.deterministic_envs < self.num_envs:
       raise ValueError(f"deterministic_envs must be in [0, num_envs={self.num_envs}), got "
                        f"{self.deterministic_envs}")

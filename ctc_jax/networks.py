@@ -57,9 +57,25 @@ class TwinCritic(nn.Module):
     return jnp.stack([MLP(self.hidden, 1)(x)[..., 0] for _ in range(self.num_critics)], axis=0)
 
 
+def ensemble_apply(critic_params, x: jax.Array) -> jax.Array:
+  """The fused critics' MLP on stacked parameters (every leaf (E, ...)) and inputs ``x`` (E, B, d):
+  Q of shape (E, B), member e on ``x[e]``; one batched matmul per layer for all E."""
+  layers = critic_params["params"]["VmapMLP_0"]
+  names = sorted(layers, key=lambda name: int(name.split("_")[1]))
+  for i, name in enumerate(names):
+    x = jnp.einsum("ebi,eio->ebo", x, layers[name]["kernel"]) + layers[name]["bias"][:, None, :]
+    if i < len(names) - 1:
+      x = nn.relu(x)
+  return x[..., 0]
+
+
 def sample_tanh_gaussian(key: jax.Array, mean: jax.Array, log_std: jax.Array):
   """Reparameterised sample of tanh(N(mean, std)) and its log-density (with the tanh Jacobian)."""
-  eps = jax.random.normal(key, mean.shape, mean.dtype)
+  return tanh_gaussian(jax.random.normal(key, mean.shape, mean.dtype), mean, log_std)
+
+
+def tanh_gaussian(eps: jax.Array, mean: jax.Array, log_std: jax.Array):
+  """``sample_tanh_gaussian`` from given standard-normal draws ``eps``."""
   pre_tanh = mean + jnp.exp(log_std) * eps
   gaussian_log_prob = -0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)
   # log(1 - tanh(x)^2) = 2·(log 2 - x - softplus(-2x)), stable for large |x|.

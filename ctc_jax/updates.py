@@ -20,7 +20,7 @@ from ctc_jax import losses
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
 from ctc_jax.deployed import deterministic_policy_action
-from ctc_jax.networks import Networks, sample_tanh_gaussian
+from ctc_jax.networks import Networks, ensemble_apply, sample_tanh_gaussian, tanh_gaussian
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner
 
@@ -121,12 +121,8 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
                                              jnp.mean(terms.penalty(deployed))))
 
-  def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, key):
-    key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)
-    if batch is None:
-      batch = replay.sample(buffer, key_sample, config.batch_size, placement.num_devices)
-    batch = placement.split(batch)
-    obs, next_obs = terms.normalize(normalizer, batch.obs), terms.normalize(normalizer, batch.next_obs)
+  def sequential(learner: Learner, batch, obs, next_obs, key_next, key_actor):
+    """Critics, then the actor on the updated critics, then α on the actor's log-probs."""
     c_loss, _, critic_params, critic_opt = gradient_update(
         critic_loss, opt.critic, learner.critic_params, learner.critic_opt_state, learner, batch,
         obs, next_obs, key_next)
@@ -137,6 +133,63 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     t_loss, _, log_alpha, alpha_opt = gradient_update(
         alpha_loss, opt.alpha, learner.log_alpha, learner.alpha_opt_state, log_prob)
     learner = learner.replace(log_alpha=log_alpha, alpha_opt_state=alpha_opt)
+    return learner, (c_loss, a_loss, t_loss, log_prob, penalty)
+
+  def joint_loss(params, learner, batch, obs, next_obs, key_next, key_actor):
+    """Eqs. 11-13 and α's loss at the step's starting parameters, as one sum whose gradient in
+    each of (critics, actor, log α) is that of its own loss (stop-gradients keep the rest out).
+    The actor runs once on [obs; next_obs]; the critics, their frozen copies (for the actor's
+    loss) and the targets run as one ensemble on their 3·n inputs."""
+    critic_params, actor_params, log_alpha = params
+    sg = jax.lax.stop_gradient
+    alpha, lam, b = jnp.exp(sg(log_alpha)), terms.lam(learner), obs.shape[0]
+    mean, log_std = networks.actor_apply(actor_params, jnp.concatenate([obs, next_obs]))
+    eps = jnp.concatenate([jax.random.normal(key_actor, mean[:b].shape, mean.dtype),
+                           jax.random.normal(key_next, mean[b:].shape, mean.dtype)])
+    action, log_prob = tanh_gaussian(eps, mean, log_std)
+    pi_action, pi_log_prob = action[:b], log_prob[:b]
+    next_action, next_log_prob = sg(action[b:]), sg(log_prob[b:])
+    stacked = jax.tree.map(lambda p, t: jnp.concatenate([p, sg(p), t]), critic_params,
+                           learner.target_critic_params)
+    n = jax.tree.leaves(critic_params)[0].shape[0]
+    inputs = [jnp.concatenate(pair, axis=-1) for pair in
+              ((obs, batch.action), (obs, pi_action), (next_obs, next_action))]
+    q = ensemble_apply(stacked, jnp.concatenate([jnp.broadcast_to(x, (n,) + x.shape) for x in inputs]))
+    discount = losses.decision_discount(config.gamma, batch.decision_dt, env_config.decision_dt_ori,
+                                        env_config.learns_dt)
+    target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, discount,
+                                  q[2 * n:].min(0), next_log_prob, terms.penalty(next_action), alpha,
+                                  lam, terms.entropy_weight(next_action))
+    c_loss = losses.critic_loss(q[:n], target)
+    penalty = terms.penalty(pi_action)
+    a_loss = losses.actor_loss(q[n:2 * n].min(0), pi_log_prob, penalty, alpha, lam,
+                               terms.entropy_weight(pi_action))
+    t_loss = losses.temperature_loss(log_alpha, pi_log_prob, target_entropy)
+    return c_loss + a_loss + t_loss, (c_loss, a_loss, t_loss, pi_log_prob, penalty)
+
+  def simultaneous(learner: Learner, batch, obs, next_obs, key_next, key_actor):
+    """All three updates from one gradient of ``joint_loss``."""
+    params = (learner.critic_params, learner.actor_params, learner.log_alpha)
+    (_, aux), grads = jax.value_and_grad(joint_loss, has_aux=True)(params, learner, batch, obs,
+                                                                   next_obs, key_next, key_actor)
+    new = {}
+    for name, optimiser, grad in (("critic", opt.critic, grads[0]), ("actor", opt.actor, grads[1]),
+                                  ("alpha", opt.alpha, grads[2])):
+      param_name = "log_alpha" if name == "alpha" else f"{name}_params"
+      updates, new[f"{name}_opt_state"] = optimiser.update(grad, getattr(learner, f"{name}_opt_state"))
+      new[param_name] = optax.apply_updates(getattr(learner, param_name), updates)
+    return learner.replace(**new), aux
+
+  update_networks = simultaneous if config.update_order == "simultaneous" else sequential
+
+  def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, key):
+    key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)
+    if batch is None:
+      batch = replay.sample(buffer, key_sample, config.batch_size, placement.num_devices)
+    batch = placement.split(batch)
+    obs, next_obs = terms.normalize(normalizer, batch.obs), terms.normalize(normalizer, batch.next_obs)
+    learner, (c_loss, a_loss, t_loss, log_prob, penalty) = update_networks(
+        learner, batch, obs, next_obs, key_next, key_actor)
     if config.dual_estimator == "policy":
       mean_penalty = jnp.mean(penalty)
     elif config.dual_estimator == "recent":

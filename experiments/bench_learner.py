@@ -59,7 +59,8 @@ class Args:
   """``brax`` or one of ``VARIANTS``: ``ours`` (today's defaults), ``ours_gather``
   (``replay_gather=per_iteration``), ``ours_fused`` (``fused_critics``), ``ours_both`` (the two),
   and on top of ``ours_both``: ``ours_flat`` (``flat_optimisers``), ``ours_unroll<k>``
-  (``learner_unroll=k``), ``ours_flat_unroll<k>``."""
+  (``learner_unroll=k``), ``ours_flat_unroll<k>``, ``ours_sim`` (``update_order=simultaneous``),
+  ``ours_sim_flat``, ``ours_sim_flat_unroll<k>``."""
   seed: int = 0
   out: Optional[str] = None
 
@@ -102,7 +103,11 @@ VARIANTS = {"ours": {}, "ours_gather": {"replay_gather": "per_iteration"},
             "ours_fused": {"fused_critics": True}, "ours_both": BOTH,
             "ours_flat": {**BOTH, "flat_optimisers": True},
             **{f"ours_unroll{k}": {**BOTH, "learner_unroll": k} for k in (2, 4, 8)},
-            **{f"ours_flat_unroll{k}": {**BOTH, "flat_optimisers": True, "learner_unroll": k} for k in (4, 8)}}
+            **{f"ours_flat_unroll{k}": {**BOTH, "flat_optimisers": True, "learner_unroll": k} for k in (4, 8)},
+            "ours_sim": {**BOTH, "update_order": "simultaneous"},
+            "ours_sim_flat": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True},
+            **{f"ours_sim_flat_unroll{k}": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True,
+                                            "learner_unroll": k} for k in (4, 8)}}
 
 
 def ours(a: Args, env, **overrides):

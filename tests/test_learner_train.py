@@ -121,29 +121,65 @@ def test_the_learner_config_turns_lambda_on_or_off_whatever_the_env_mode():
     make_train(dataclasses.replace(TINY, constrained=True), TrackingProbe("mdp"))
 
 
-def test_unrolled_steps_and_flat_optimisers_compute_the_same_update():
+def _learner_after_update(cfg, env, **options):
+  """The learned leaves (actor, critics, log α, λ) after one ``make_update`` call (G steps) on a
+  replay of random transitions, from seed 0."""
   from ctc_jax.train import make_update
-  env, cfg = TrackingProbe("constrained"), dataclasses.replace(TINY, updates_per_step=4, learning_starts=0)
+  init, update = make_update(dataclasses.replace(cfg, **options), env)
+  state = jax.jit(init)(jax.random.PRNGKey(0))
+  data = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(1), x.shape, x.dtype),
+                      state.buffer.data)
+  state = state.replace(buffer=state.buffer.replace(
+      data=data.replace(terminal=jnp.zeros_like(data.terminal)),
+      count=jnp.full_like(state.buffer.count, state.buffer.data.obs.shape[0])))
+  state, _ = jax.jit(update)(state, jax.random.PRNGKey(2))
+  learner = state.learner
+  return {"actor": jax.tree.leaves(learner.actor_params), "critic": jax.tree.leaves(learner.critic_params),
+          "alpha": [learner.log_alpha], "lam": [learner.dual.lam]}
 
-  def learner_after_update(**options):
-    init, update = make_update(dataclasses.replace(cfg, **options), env)
-    state = jax.jit(init)(jax.random.PRNGKey(0))
-    data = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(1), x.shape, x.dtype),
-                        state.buffer.data)
-    state = state.replace(buffer=state.buffer.replace(
-        data=data.replace(terminal=jnp.zeros_like(data.terminal)),
-        count=jnp.full_like(state.buffer.count, state.buffer.data.obs.shape[0])))
-    state, _ = jax.jit(update)(state, jax.random.PRNGKey(2))
-    return jax.tree.leaves((state.learner.actor_params, state.learner.critic_params,
-                            state.learner.log_alpha, state.learner.dual.lam))
 
-  base = learner_after_update()
-  moved = max(float(jnp.max(jnp.abs(a - b))) for a, b in
-              zip(base, jax.tree.leaves(make_train(cfg, env)[0](jax.random.PRNGKey(0)).learner.actor_params)))
-  assert moved > 1e-4  # the four steps changed the actor
+def _max_diff(a: dict, b: dict, parts=("actor", "critic", "alpha", "lam")) -> float:
+  return max(float(jnp.max(jnp.abs(x - y))) for part in parts for x, y in zip(a[part], b[part]))
+
+
+UPDATE_CFG = dataclasses.replace(TINY, updates_per_step=4, learning_starts=0)
+
+
+def test_unrolled_steps_and_flat_optimisers_compute_the_same_update():
+  env = TrackingProbe("constrained")
+  base = _learner_after_update(UPDATE_CFG, env)
+  initial = jax.tree.leaves(make_train(UPDATE_CFG, env)[0](jax.random.PRNGKey(0)).learner.actor_params)
+  assert _max_diff(base, {"actor": initial}, ("actor",)) > 1e-4  # the four steps changed the actor
   for options in ({"learner_unroll": 4}, {"learner_unroll": 3}, {"flat_optimisers": True}):
-    other = learner_after_update(**options)
-    assert max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(base, other)) < 1e-5, options
+    assert _max_diff(base, _learner_after_update(UPDATE_CFG, env, **options)) < 1e-5, options
+
+
+def test_fused_critic_ensemble_pass_is_the_critic_apply():
+  from ctc_jax.networks import ensemble_apply, make_networks
+  networks = make_networks(3, (16, 16), (16, 16), fused_critics=True)
+  _, critic_params = networks.init(jax.random.PRNGKey(0), 5, 3)
+  obs, action = jax.random.normal(jax.random.PRNGKey(1), (7, 5)), jax.random.normal(jax.random.PRNGKey(2), (7, 3))
+  x = jnp.broadcast_to(jnp.concatenate([obs, action], -1), (2, 7, 8))
+  np.testing.assert_allclose(ensemble_apply(critic_params, x), networks.critic_apply(critic_params, obs, action),
+                             rtol=1e-5, atol=1e-6)
+
+
+def test_simultaneous_order_differs_from_sequential_only_in_what_the_actor_sees():
+  """With the critics frozen (lr 0) the two orders train the same actor and α; with the actor
+  frozen, the same critics. So each joint-loss gradient is its own loss's gradient, no more."""
+  env = TrackingProbe("constrained")
+  cfg = dataclasses.replace(UPDATE_CFG, fused_critics=True)
+  run = lambda order, **lrs: _learner_after_update(cfg, env, update_order=order, **lrs)
+  frozen_critics = {"critic_lr": 0.0}
+  assert _max_diff(run("sequential", **frozen_critics), run("simultaneous", **frozen_critics)) < 1e-6
+  frozen_actor = {"actor_lr": 0.0}
+  assert _max_diff(run("sequential", **frozen_actor), run("simultaneous", **frozen_actor)) < 1e-6
+  # trained together (critics fast, so that their step shows) the actors differ: it sees the
+  # critics after their step, or before
+  fast_critics = {"critic_lr": 0.05}
+  assert _max_diff(run("sequential", **fast_critics), run("simultaneous", **fast_critics), ("actor",)) > 1e-5
+  with pytest.raises(ValueError, match="needs fused_critics=True"):
+    make_train(dataclasses.replace(UPDATE_CFG, update_order="simultaneous"), env)
 
 
 def test_evaluate_runs_one_full_episode_per_env():
