@@ -15,8 +15,12 @@ ENV=${ENV:-hopper}
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -oiE "h100|h200|a100|l40s|b200" | tr "[:upper:]" "[:lower:]")
 TAG=${TAG:-gpu_${CARD:-unknown}_${SUFFIX:-paper}}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
 MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}
+# The learner of the committed 1M runs (sequential updates, two critic MLPs, one gather per step),
+# pinned so the modes still to run match them whatever TrainConfig's defaults become.
+read -r -a LEARNER <<< "${LEARNER:---replay-gather per_step --no-fused-critics --update-order sequential --no-flat-optimisers}"
 COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics fast --total-env-steps 1000000
-        --iterations-per-chunk 78 --updates-per-step 32 --eval-every "$EVAL" --tag "$TAG" --log-dir /tmp/runs)
+        --iterations-per-chunk 78 --updates-per-step 32 --eval-every "$EVAL" --tag "$TAG" --log-dir /tmp/runs
+        "${LEARNER[@]}")
 mkdir -p /tmp/res "$OUT/logs"
 nvidia-smi -L > "$OUT/logs/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
