@@ -5,7 +5,8 @@ checkpoints, Ctrl-C, ``--max-minutes``) in ``<log-dir>/<env>-<tag>-<mode>``; eve
 same options, so the same budget of decisions. After each mode, its run directory is turned into
 the committed files under ``--out`` (default experiments/results/):
 
-  curves_<env>_<tag>.csv             one row per (mode, seed, chunk): COLUMNS
+  curves_<env>_<tag>.csv             one row per (mode, seed, chunk): COLUMNS; ``seed`` is the index
+                                     within the run (its PRNG seed: train_config.seed + index)
   policy_<env>_<mode>_<tag>.msgpack  normaliser + actor of every seed at the last evaluation (Figs. 3, 5)
   run_<env>_<tag>.json               settings, machine, compile and wall times, chunks done per mode
 
