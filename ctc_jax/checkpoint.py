@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from ctc_jax.config import TrainConfig
+from ctc_jax.config import ADDED_LEARNER_FIELDS, TrainConfig
 
 FORMAT = 3
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
@@ -41,13 +41,10 @@ RESUMABLE_FIELDS = frozenset({
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
 })
 
-ADDED_FIELDS = {
-    # Fields added after FORMAT 3 checkpoints were first written, each with the value that
-    # reproduces the code from before it existed: a stored config without the field is read as
-    # having that value (so it resumes under the defaults, and is refused if the field is set).
-    "train.replay_gather": "per_step", "train.fused_critics": False, "train.dual_kp_slack": None,
-    "train.learner_unroll": 1, "train.flat_optimisers": False, "train.update_order": "sequential",
-}
+ADDED_FIELDS = {f"train.{name}": value for name, value in ADDED_LEARNER_FIELDS.items()}
+"""Fields added after FORMAT 3 checkpoints were first written: a stored config without one is read
+as having the value from before it existed (so it resumes with that value, and a run that sets
+another is refused)."""
 
 _STATE, _CONFIG = "state", "config"
 

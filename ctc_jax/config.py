@@ -220,12 +220,21 @@ def json_fields(cls, values: dict) -> dict:
   return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in names}
 
 
+ADDED_LEARNER_FIELDS = {
+    # Learner options added after runs were first recorded, each with the value that reproduces
+    # the code from before it existed: a saved config without the field ran with that value.
+    "replay_gather": "per_step", "fused_critics": False, "dual_kp_slack": None, "learner_unroll": 1,
+    "flat_optimisers": False, "update_order": "sequential",
+}
+
+
 def train_config_fields(values: dict) -> dict:
   """TrainConfig's keyword arguments from a saved ``train_config`` (``json_fields``). Records from
   before the training guard was one setting keep it as booleans (``train_budget_guard``,
   ``train_budget_per_chunk``, ``train_budget_pooled``), and records from before it existed have
-  none: both are read as the guard they ran with."""
-  fields = json_fields(TrainConfig, values)
+  none: both are read as the guard they ran with. A missing learner option
+  (``ADDED_LEARNER_FIELDS``) is read as the value it ran with."""
+  fields = {**ADDED_LEARNER_FIELDS, **json_fields(TrainConfig, values)}
   guard = values.get("train_budget_guard", False)
   if isinstance(guard, bool):
     if not guard:

@@ -96,6 +96,18 @@ def test_a_config_from_before_a_field_existed_reads_it_as_the_old_behaviour():
     check_compatible(stored, resolved_config(dataclasses.replace(TINY, dual_kp_slack=0.0), env))
 
 
+def test_a_run_record_without_the_learner_options_reads_as_the_learner_it_ran_with():
+  from ctc_jax.config import train_config_fields
+  saved = dataclasses.asdict(TINY)
+  for name in ("replay_gather", "fused_critics", "update_order", "flat_optimisers", "learner_unroll"):
+    del saved[name]
+  config = TrainConfig(**train_config_fields(saved))
+  assert (config.replay_gather, config.fused_critics, config.update_order, config.flat_optimisers,
+          config.learner_unroll) == ("per_step", False, "sequential", False, 1)
+  stored = {**dataclasses.asdict(TINY), "update_order": "simultaneous", "fused_critics": True}
+  assert TrainConfig(**train_config_fields(stored)).update_order == "simultaneous"
+
+
 def test_state_of_another_layout_is_refused_naming_the_leaf(trained, tmp_path):
   env, _, state0, state1, _, _ = trained
   with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
