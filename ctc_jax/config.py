@@ -29,25 +29,28 @@ class TrainConfig:
   """Transitions per gradient step."""
   updates_per_step: int = 16
   """Gradient steps G per iteration (update-to-data ratio is G / num_envs)."""
-  replay_gather: str = "per_step"
-  """How an iteration's G batches are drawn: ``per_step`` (one replay gather per gradient step) or
-  ``per_iteration`` (all G in one gather before the steps, as Brax's SAC does: the same
-  distribution, another random stream)."""
-  fused_critics: bool = False
+  replay_gather: str = "per_iteration"
+  """How an iteration's G batches are drawn: ``per_iteration`` (all G in one gather before the
+  steps, as Brax's SAC does) or ``per_step`` (one gather per gradient step, the earlier default):
+  the same distribution, another random stream. The four learner options below it default to what
+  is fastest on a GPU (README, Throughput: 1.10× Brax's update on an H100, against 0.86× with the
+  earlier defaults, ``--replay-gather per_step --no-fused-critics --update-order sequential``)."""
+  fused_critics: bool = True
   """The twin critics as one MLP vmapped over the pair (one batched matmul per layer for both)
-  instead of two MLPs: the same function class, another parameter layout and initial draw."""
-  update_order: str = "sequential"
-  """``sequential``: critics, then the actor on the updated critics, then α (each its own
-  gradient); ``simultaneous`` (needs ``fused_critics``): all three from the step's starting
+  instead of two MLPs (False, the earlier default): the same function class, another parameter
+  layout and initial draw."""
+  update_order: str = "simultaneous"
+  """``simultaneous`` (needs ``fused_critics``): critics, actor and α all from the step's starting
   parameters, as Brax's SAC does, in one gradient of one joint loss whose actor, data and target
-  critic evaluations are one batched pass each."""
+  critic evaluations are one batched pass each; ``sequential`` (the earlier default): critics, then
+  the actor on the updated critics, then α, each its own gradient."""
   learner_unroll: int = 1
   """Gradient steps per iteration of the compiled loop over the G steps (``lax.scan``'s
   ``unroll``): the same steps in the same order, fewer loop trips (each costs a device-to-host
   round trip on a GPU) for a longer compile."""
-  flat_optimisers: bool = False
+  flat_optimisers: bool = True
   """Adam on each network's parameters raveled into one vector (``optax.flatten``): the same
-  update, one fused kernel per optimiser instead of one per parameter array."""
+  update as per parameter array (False, the earlier default), in one fused kernel per optimiser."""
   buffer_size: int = 1_000_000
   """Replay capacity in transitions (split evenly into one ring per environment)."""
   learning_starts: int = 10_000

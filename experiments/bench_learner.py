@@ -8,8 +8,9 @@ statically in ``mdp`` mode), 2×256 ReLU networks, Adam 3e-4, observation normal
 statistics.
 
 - ``ours``: ``ctc_jax.train.make_update`` (the G gradient steps of one iteration, as train_chunk runs
-  them: one replay sample of ``batch_size`` per step), jitted with the state donated; the
-  ``ours_*`` variants change only ``replay_gather`` and/or ``fused_critics`` (see ``VARIANTS``).
+  them), jitted with the state donated, under TrainConfig's defaults; the ``ours_*`` variants set
+  the learner options (``replay_gather``, ``fused_critics``, ``update_order``, ``flat_optimisers``,
+  ``learner_unroll``; see ``VARIANTS``).
 - ``brax``: Brax 0.14's SAC update assembled from its public pieces the way its ``train.py``
   assembles it (``make_sac_networks``, ``sac_losses.make_losses``, ``gradients.gradient_update_fn``,
   ``UniformSamplingQueue``): one sample of ``batch_size·G`` transitions, then a ``lax.scan`` of
@@ -56,11 +57,13 @@ class Args:
   hidden: tuple[int, ...] = (256, 256)
   min_seconds: float = 5.0
   which: tuple[str, ...] = ("ours", "brax")
-  """``brax`` or one of ``VARIANTS``: ``ours`` (today's defaults), ``ours_gather``
-  (``replay_gather=per_iteration``), ``ours_fused`` (``fused_critics``), ``ours_both`` (the two),
-  and on top of ``ours_both``: ``ours_flat`` (``flat_optimisers``), ``ours_unroll<k>``
-  (``learner_unroll=k``), ``ours_flat_unroll<k>``, ``ours_sim`` (``update_order=simultaneous``),
-  ``ours_sim_flat``, ``ours_sim_flat_unroll<k>``."""
+  """``brax`` or one of ``VARIANTS``: ``ours`` (TrainConfig's defaults), ``ours_sequential`` (the
+  defaults before 2026-12-17: what ``ours`` measured in the JSON committed before then, including
+  ``bench_learner_gpu_h100*.json``), and from it ``ours_gather`` (``replay_gather=per_iteration``),
+  ``ours_fused`` (``fused_critics``), ``ours_both`` (the two), and on top of ``ours_both``:
+  ``ours_flat`` (``flat_optimisers``), ``ours_unroll<k>`` (``learner_unroll=k``),
+  ``ours_flat_unroll<k>``, ``ours_sim`` (``update_order=simultaneous``), ``ours_sim_flat`` (today's
+  defaults), ``ours_sim_flat_unroll<k>``."""
   seed: int = 0
   out: Optional[str] = None
 
@@ -98,9 +101,12 @@ def time_interleaved(programs: dict, a: Args) -> dict:
   return out
 
 
-BOTH = {"replay_gather": "per_iteration", "fused_critics": True}
-VARIANTS = {"ours": {}, "ours_gather": {"replay_gather": "per_iteration"},
-            "ours_fused": {"fused_critics": True}, "ours_both": BOTH,
+SEQUENTIAL = {"replay_gather": "per_step", "fused_critics": False, "update_order": "sequential",
+              "flat_optimisers": False}  # the learner's defaults before 2026-12-17
+BOTH = {**SEQUENTIAL, "replay_gather": "per_iteration", "fused_critics": True}
+VARIANTS = {"ours": {}, "ours_sequential": SEQUENTIAL,
+            "ours_gather": {**SEQUENTIAL, "replay_gather": "per_iteration"},
+            "ours_fused": {**SEQUENTIAL, "fused_critics": True}, "ours_both": BOTH,
             "ours_flat": {**BOTH, "flat_optimisers": True},
             **{f"ours_unroll{k}": {**BOTH, "learner_unroll": k} for k in (2, 4, 8)},
             **{f"ours_flat_unroll{k}": {**BOTH, "flat_optimisers": True, "learner_unroll": k} for k in (4, 8)},

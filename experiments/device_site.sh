@@ -64,8 +64,9 @@ if [ "${1:-}" = "--slim" ] || [ "${1:-}" = "--lean" ]; then
   name=${1#--}
   work=$(mktemp -d); trap 'rm -rf "$work"' EXIT
   tar -C "$work" -xJf .whl/site.tar.xz
-  if [ "$name" = lean ]; then drop=(tensorstore tensorstore-*); else drop=(brax brax-*); fi
-  ( cd "$work" && rm -rf "${drop[@]}" jaxopt* ml_collections* gcsfs* flask* werkzeug* \
+  # brax's envs import jaxopt and its SAC trainer ml_collections (bench_train.py needs both)
+  if [ "$name" = lean ]; then drop=(tensorstore tensorstore-*); else drop=(brax brax-* jaxopt* ml_collections*); fi
+  ( cd "$work" && rm -rf "${drop[@]}" gcsfs* flask* werkzeug* \
       websockets* yarl* multidict* propcache* frozenlist* aiosignal* tzdata* google_api_core* google_auth* \
       google_cloud* google_resumable* grpc_google* google/cloud google/api_core google/auth google/oauth2 \
       google/resumable_media google/iam google/logging google/longrunning google/gapic \

@@ -86,12 +86,18 @@ def test_budget_chunking_and_eval_envs_may_change_on_resume():
 
 def test_a_config_from_before_a_field_existed_reads_it_as_the_old_behaviour():
   env = TrackingProbe("constrained")
-  stored = resolved_config(TINY, env)
-  for name in ("replay_gather", "fused_critics", "dual_kp_slack"):
+  before = dataclasses.replace(TINY, replay_gather="per_step", fused_critics=False,
+                               update_order="sequential", flat_optimisers=False)
+  stored = resolved_config(before, env)
+  added = ("replay_gather", "fused_critics", "dual_kp_slack", "update_order", "flat_optimisers",
+           "learner_unroll")
+  for name in added:
     del stored["train"][name]  # as written by the code before these options
-  check_compatible(stored, resolved_config(TINY, env))
+  check_compatible(stored, resolved_config(before, env))
   with pytest.raises(ValueError, match=r"train.fused_critics: False -> True"):
-    check_compatible(stored, resolved_config(dataclasses.replace(TINY, fused_critics=True), env))
+    check_compatible(stored, resolved_config(dataclasses.replace(before, fused_critics=True), env))
+  with pytest.raises(ValueError, match=r"train.update_order: 'sequential' -> 'simultaneous'"):
+    check_compatible(stored, resolved_config(TINY, env))  # today's defaults: another learner
   with pytest.raises(ValueError, match=r"train.dual_kp_slack: None -> 0.0"):
     check_compatible(stored, resolved_config(dataclasses.replace(TINY, dual_kp_slack=0.0), env))
 

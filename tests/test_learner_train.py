@@ -69,7 +69,7 @@ def test_a_chunk_split_over_calls_of_any_length_is_the_chunk_in_one_call():
   second, _ = told(first, jnp.int32(13), jnp.int32(7))
   for x, y, z in zip(jax.tree.leaves(read), jax.tree.leaves(second), jax.tree.leaves(whole)):
     np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(z, y[1], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(z, y[1], rtol=1e-4, atol=5e-5)
   merged, expected = merge_chunk_metrics(parts), jax.device_get(whole_metrics)
   assert set(merged) == set(expected) and expected["episodes"] > 0
   for name, value in expected.items():
@@ -150,7 +150,8 @@ def test_unrolled_steps_and_flat_optimisers_compute_the_same_update():
   base = _learner_after_update(UPDATE_CFG, env)
   initial = jax.tree.leaves(make_train(UPDATE_CFG, env)[0](jax.random.PRNGKey(0)).learner.actor_params)
   assert _max_diff(base, {"actor": initial}, ("actor",)) > 1e-4  # the four steps changed the actor
-  for options in ({"learner_unroll": 4}, {"learner_unroll": 3}, {"flat_optimisers": True}):
+  for options in ({"learner_unroll": 4}, {"learner_unroll": 3},
+                  {"flat_optimisers": not UPDATE_CFG.flat_optimisers}):
     assert _max_diff(base, _learner_after_update(UPDATE_CFG, env, **options)) < 1e-5, options
 
 
@@ -179,7 +180,7 @@ def test_simultaneous_order_differs_from_sequential_only_in_what_the_actor_sees(
   fast_critics = {"critic_lr": 0.05}
   assert _max_diff(run("sequential", **fast_critics), run("simultaneous", **fast_critics), ("actor",)) > 1e-5
   with pytest.raises(ValueError, match="needs fused_critics=True"):
-    make_train(dataclasses.replace(UPDATE_CFG, update_order="simultaneous"), env)
+    make_train(dataclasses.replace(UPDATE_CFG, update_order="simultaneous", fused_critics=False), env)
 
 
 def test_evaluate_runs_one_full_episode_per_env():
@@ -268,9 +269,10 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     init, train_chunk, _ = make_train(cfg, env)
     state, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(0)))
     ev = jax.jit(make_evaluate(cfg, env))(state, jax.random.PRNGKey(1))
-    # the learner's alternatives: all G batches in one gather, the twin critics fused
-    fast = dataclasses.replace(cfg, replay_gather="per_iteration", fused_critics=True)
-    init_f, chunk_f, _ = make_train(fast, env)
+    # the earlier learner: a gather per step, two critic MLPs, sequential updates, Adam per leaf
+    before = dataclasses.replace(cfg, replay_gather="per_step", fused_critics=False,
+                                 update_order="sequential", flat_optimisers=False)
+    init_f, chunk_f, _ = make_train(before, env)
     state_f, metrics_f = jax.jit(chunk_f)(init_f(jax.random.PRNGKey(0)))
     try:
         make_train(dataclasses.replace(cfg, num_envs=3, total_env_steps=60), env)
