@@ -34,7 +34,8 @@ class TrainConfig:
   steps, as Brax's SAC does) or ``per_step`` (one gather per gradient step, the earlier default):
   the same distribution, another random stream. The four learner options below it default to what
   is fastest on a GPU (README, Throughput: 1.10× Brax's update on an H100, against 0.86× with the
-  earlier defaults, ``--replay-gather per_step --no-fused-critics --update-order sequential``)."""
+  earlier defaults, ``--replay-gather per_step --no-fused-critics --update-order sequential
+  --no-flat-optimisers``)."""
   fused_critics: bool = True
   """The twin critics as one MLP vmapped over the pair (one batched matmul per layer for both)
   instead of two MLPs (False, the earlier default): the same function class, another parameter
@@ -46,8 +47,8 @@ class TrainConfig:
   the actor on the updated critics, then α, each its own gradient."""
   learner_unroll: int = 1
   """Gradient steps per iteration of the compiled loop over the G steps (``lax.scan``'s
-  ``unroll``): the same steps in the same order, fewer loop trips (each costs a device-to-host
-  round trip on a GPU) for a longer compile."""
+  ``unroll``): the same steps in the same order, fewer loop trips for a longer compile (on an
+  H100, 4 and 8 were slower than 1: README, Throughput)."""
   flat_optimisers: bool = True
   """Adam on each network's parameters raveled into one vector (``optax.flatten``): the same
   update as per parameter array (False, the earlier default), in one fused kernel per optimiser."""
