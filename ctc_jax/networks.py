@@ -57,18 +57,6 @@ class TwinCritic(nn.Module):
     return jnp.stack([MLP(self.hidden, 1)(x)[..., 0] for _ in range(self.num_critics)], axis=0)
 
 
-def ensemble_apply(critic_params, x: jax.Array) -> jax.Array:
-  """The fused critics' MLP on stacked parameters (every leaf (E, ...)) and inputs ``x`` (E, B, d):
-  Q of shape (E, B), member e on ``x[e]``; one batched matmul per layer for all E."""
-  layers = critic_params["params"]["VmapMLP_0"]
-  names = sorted(layers, key=lambda name: int(name.split("_")[1]))
-  for i, name in enumerate(names):
-    x = jnp.einsum("ebi,eio->ebo", x, layers[name]["kernel"]) + layers[name]["bias"][:, None, :]
-    if i < len(names) - 1:
-      x = nn.relu(x)
-  return x[..., 0]
-
-
 def sample_tanh_gaussian(key: jax.Array, mean: jax.Array, log_std: jax.Array):
   """Reparameterised sample of tanh(N(mean, std)) and its log-density (with the tanh Jacobian)."""
   return tanh_gaussian(jax.random.normal(key, mean.shape, mean.dtype), mean, log_std)
@@ -106,6 +94,13 @@ class Networks:
   @property
   def critic_apply(self) -> Callable:
     return self.critic.apply
+
+  def ensemble_apply(self, critic_params, x: jax.Array) -> jax.Array:
+    """The fused critics' MLP on parameters stacked on a leading axis E (the critics' own, or
+    several sets concatenated) and inputs ``x`` (E, B, d): Q of shape (E, B), member e on ``x[e]``."""
+    mlp = MLP(self.critic.hidden, 1)
+    members = critic_params["params"]["VmapMLP_0"]
+    return jax.vmap(lambda p, xe: mlp.apply({"params": p}, xe)[..., 0])(members, x)
 
 
 def make_networks(action_size: int, actor_hidden: Sequence[int], critic_hidden: Sequence[int],

@@ -20,7 +20,7 @@ from ctc_jax import losses
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
 from ctc_jax.deployed import deterministic_policy_action
-from ctc_jax.networks import Networks, ensemble_apply, sample_tanh_gaussian, tanh_gaussian
+from ctc_jax.networks import Networks, sample_tanh_gaussian, tanh_gaussian
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner
 
@@ -43,8 +43,13 @@ def gradient_update(loss_fn: Callable, optimiser: optax.GradientTransformation, 
   """(loss, aux, new params, new optimiser state) of one step on ``loss_fn(params, *args) ->
   (loss, aux)``."""
   (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+  return (loss, aux, *optimiser_step(optimiser, params, opt_state, grads))
+
+
+def optimiser_step(optimiser: optax.GradientTransformation, params, opt_state, grads):
+  """(new params, new optimiser state) after one step on ``grads``."""
   updates, opt_state = optimiser.update(grads, opt_state)
-  return loss, aux, optax.apply_updates(params, updates), opt_state
+  return optax.apply_updates(params, updates), opt_state
 
 
 class Terms:
@@ -151,10 +156,11 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     next_action, next_log_prob = sg(action[b:]), sg(log_prob[b:])
     stacked = jax.tree.map(lambda p, t: jnp.concatenate([p, sg(p), t]), critic_params,
                            learner.target_critic_params)
-    n = jax.tree.leaves(critic_params)[0].shape[0]
+    n = networks.critic.num_critics
     inputs = [jnp.concatenate(pair, axis=-1) for pair in
               ((obs, batch.action), (obs, pi_action), (next_obs, next_action))]
-    q = ensemble_apply(stacked, jnp.concatenate([jnp.broadcast_to(x, (n,) + x.shape) for x in inputs]))
+    q = networks.ensemble_apply(stacked, jnp.concatenate([jnp.broadcast_to(x, (n,) + x.shape)
+                                                          for x in inputs]))
     discount = losses.decision_discount(config.gamma, batch.decision_dt, env_config.decision_dt_ori,
                                         env_config.learns_dt)
     target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, discount,
@@ -172,13 +178,14 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     params = (learner.critic_params, learner.actor_params, learner.log_alpha)
     (_, aux), grads = jax.value_and_grad(joint_loss, has_aux=True)(params, learner, batch, obs,
                                                                    next_obs, key_next, key_actor)
-    new = {}
-    for name, optimiser, grad in (("critic", opt.critic, grads[0]), ("actor", opt.actor, grads[1]),
-                                  ("alpha", opt.alpha, grads[2])):
-      param_name = "log_alpha" if name == "alpha" else f"{name}_params"
-      updates, new[f"{name}_opt_state"] = optimiser.update(grad, getattr(learner, f"{name}_opt_state"))
-      new[param_name] = optax.apply_updates(getattr(learner, param_name), updates)
-    return learner.replace(**new), aux
+    critic_params, critic_opt = optimiser_step(opt.critic, learner.critic_params,
+                                               learner.critic_opt_state, grads[0])
+    actor_params, actor_opt = optimiser_step(opt.actor, learner.actor_params, learner.actor_opt_state,
+                                             grads[1])
+    log_alpha, alpha_opt = optimiser_step(opt.alpha, learner.log_alpha, learner.alpha_opt_state, grads[2])
+    return learner.replace(critic_params=critic_params, critic_opt_state=critic_opt,
+                           actor_params=actor_params, actor_opt_state=actor_opt,
+                           log_alpha=log_alpha, alpha_opt_state=alpha_opt), aux
 
   update_networks = simultaneous if config.update_order == "simultaneous" else sequential
 

@@ -48,8 +48,8 @@ for info in sorted(site.glob("*.dist-info")):
   shutil.rmtree(info, ignore_errors=True)
 # mujoco's filament renderer, viewer, rollout and batch modules: `import mujoco`, mjx and gymnasium's
 # MuJoCo envs load none of them (checked by importing, training and stepping Hopper-v5 without them)
-for path in (site / "mujoco").glob("_[rsb]*.so"):
-  if path.name.split(".")[0] in ("_render_filament", "_simulate", "_rollout", "_batch"):
+for name in ("_render_filament", "_simulate", "_rollout", "_batch"):
+  for path in (site / "mujoco").glob(f"{name}.*.so"):
     path.unlink()
 for d in sorted(site.rglob("*"), reverse=True):  # folders the removals emptied
   if d.is_dir() and not any(d.iterdir()):

@@ -156,12 +156,17 @@ def test_unrolled_steps_and_flat_optimisers_compute_the_same_update():
 
 
 def test_fused_critic_ensemble_pass_is_the_critic_apply():
-  from ctc_jax.networks import ensemble_apply, make_networks
+  from ctc_jax.networks import make_networks
   networks = make_networks(3, (16, 16), (16, 16), fused_critics=True)
   _, critic_params = networks.init(jax.random.PRNGKey(0), 5, 3)
   obs, action = jax.random.normal(jax.random.PRNGKey(1), (7, 5)), jax.random.normal(jax.random.PRNGKey(2), (7, 3))
   x = jnp.broadcast_to(jnp.concatenate([obs, action], -1), (2, 7, 8))
-  np.testing.assert_allclose(ensemble_apply(critic_params, x), networks.critic_apply(critic_params, obs, action),
+  np.testing.assert_allclose(networks.ensemble_apply(critic_params, x), networks.critic_apply(critic_params, obs, action),
+                             rtol=1e-5, atol=1e-6)
+  # member e on its own input x[e]
+  other = jax.random.normal(jax.random.PRNGKey(3), (7, 8))
+  q = networks.ensemble_apply(critic_params, jnp.stack([x[0], other]))
+  np.testing.assert_allclose(q[1], networks.critic_apply(critic_params, other[:, :5], other[:, 5:])[1],
                              rtol=1e-5, atol=1e-6)
 
 
