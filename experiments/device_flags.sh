@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# One GPU call (about 7 minutes): does XLA:GPU's command-buffer (CUDA graph) lowering of while loops
+# take the launch latency out of the learner and of `exact` physics? The same benchmarks run once per
+# XLA_FLAGS setting below, each in its own process (XLA reads the flags once, at backend start):
+#   default      XLA's defaults (the image's jax 0.11.2)
+#   cb_off       --xla_gpu_enable_command_buffer=  (no command buffers: is the default using them?)
+#   cb_while     --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL  (loops and conds recorded too)
+#   cb_unroll    cb_while and --xla_gpu_command_buffer_unroll_loops=true  (known trip counts unrolled
+#                into the graph)
+# First a device profile of the learner under XLA's defaults (experiments/profile_learner.py:
+# kernels per gradient step; the profiler runs command buffers op by op, so its wall time is not the
+# benchmark's), then the benchmarks: experiments/bench_learner.py (ours vs Brax, G = 64) and
+# experiments/bench_env.py (per-element δ: Ant `exact` at batch 256, the default command's env;
+# Hopper `fast` at 1 024). Results in $OUT/flags.tgz and $OUT/profile.tgz, rewritten after each step.
+# Run from the repository root after unpacking the site pack (see README, Throughput).
+set -u
+declare -A FLAGS=(
+  [default]=""
+  [cb_off]="--xla_gpu_enable_command_buffer="
+  [cb_while]="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+  [cb_unroll]="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_command_buffer_unroll_loops=true"
+)
+SETTINGS=${SETTINGS:-"default cb_while cb_unroll cb_off"}
+ENV_SETTINGS=${ENV_SETTINGS:-"default cb_while"}
+PROFILE=${PROFILE:-default}
+R=/tmp/flags; mkdir -p "$R"
+nvidia-smi -L > "$R/gpu.txt" 2>&1
+# $OUT takes 8 files: everything goes into two archives, rewritten after every step.
+pack() { tar -czf "$OUT/flags.tgz" -C /tmp flags; }
+for s in $PROFILE; do
+  XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${PROFILE_S:-90}" python experiments/profile_learner.py \
+    --updates-per-step 64 --calls 3 --out "/tmp/prof/$s" > "$R/profile_$s.log" 2>&1
+  echo "rc=$?" >> "$R/profile_$s.log"
+  find /tmp/prof -name "*.xplane.pb" -delete; find /tmp/prof -name "vm.trace.json.gz" -delete
+  tar -czf "$OUT/profile.tgz" -C /tmp prof; pack
+done
+for s in $SETTINGS; do
+  XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${LEARNER_S:-90}" python experiments/bench_learner.py \
+    --updates-per-step 64 --min-seconds 3 --which ours brax --out "$R/learner_$s.json" \
+    > "$R/learner_$s.log" 2>&1
+  echo "rc=$?" >> "$R/learner_$s.log"; pack
+done
+for s in $ENV_SETTINGS; do
+  for case in "ant exact 256" "hopper fast 1024"; do
+    read -r env physics batch <<< "$case"
+    XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${ENV_S:-100}" python experiments/bench_env.py \
+      --envs "$env" --physics "$physics" --batch-sizes "$batch" --variants per_element --min-seconds 2 \
+      --out "$R/env_${env}_$s.json" > "$R/env_${env}_$s.log" 2>&1
+    echo "rc=$?" >> "$R/env_${env}_$s.log"; pack
+  done
+done
