@@ -11,7 +11,7 @@ once complete, so an interrupted save never touches an earlier checkpoint):
 
 ``restore`` refuses a checkpoint whose stored config differs from the current one in anything
 but ``RESUMABLE_FIELDS``, naming every differing field old -> new (a field added since the
-checkpoint was written counts as its ``ADDED_FIELDS`` value, the behaviour before it existed).
+checkpoint was written counts as its ``added_fields`` value, the behaviour before it existed).
 Because all randomness lives in the state, a restored state runs the next chunk bit-for-bit like
 the uninterrupted run.
 """
@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from ctc_jax.config import ADDED_LEARNER_FIELDS, TrainConfig
+from ctc_jax.config import TrainConfig, added_learner_fields
 
 FORMAT = 3
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
@@ -41,10 +41,11 @@ RESUMABLE_FIELDS = frozenset({
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
 })
 
-ADDED_FIELDS = {f"train.{name}": value for name, value in ADDED_LEARNER_FIELDS.items()}
-"""Fields added after FORMAT 3 checkpoints were first written: a stored config without one is read
-as having the value from before it existed (so it resumes with that value, and a run that sets
-another is refused)."""
+def added_fields(stored: dict[str, Any]) -> dict[str, Any]:
+  """Fields added after FORMAT 3 checkpoints were first written: a stored config without one is read
+  as having the value from before it existed (so it resumes with that value, and a run that sets
+  another is refused)."""
+  return {f"train.{name}": value for name, value in added_learner_fields(stored.get("train", {})).items()}
 
 _STATE, _CONFIG = "state", "config"
 
@@ -80,7 +81,7 @@ _MISSING = "<missing>"
 def incompatibilities(stored: dict[str, Any], current: dict[str, Any]) -> list[str]:
   """``field: old -> new`` for every field that differs, except ``RESUMABLE_FIELDS``."""
   old, new = _flatten(_json_roundtrip(stored)), _flatten(_json_roundtrip(current))
-  old.update({name: value for name, value in ADDED_FIELDS.items() if name in new and name not in old})
+  old.update({name: value for name, value in added_fields(stored).items() if name in new and name not in old})
   return [f"{name}: {old.get(name, _MISSING)!r} -> {new.get(name, _MISSING)!r}"
           for name in sorted(set(old) | set(new))
           if name not in RESUMABLE_FIELDS and old.get(name, _MISSING) != new.get(name, _MISSING)]

@@ -11,6 +11,7 @@ DUAL_UPDATES = ("pid", "log_adam")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 REPLAY_GATHERS = ("per_step", "per_iteration")
 UPDATE_ORDERS = ("sequential", "simultaneous")
+UPDATE_PASSES = ("auto", "batched", "separate")
 TRAIN_BUDGET_GUARDS = ("off", "episode", "chunk", "chunk_pooled")
 
 
@@ -32,19 +33,25 @@ class TrainConfig:
   replay_gather: str = "per_iteration"
   """How an iteration's G batches are drawn: ``per_iteration`` (all G in one gather before the
   steps, as Brax's SAC does) or ``per_step`` (one gather per gradient step, the earlier default):
-  the same distribution, another random stream. The four learner options below it default to what
+  the same distribution, another random stream. The learner options below it default to what
   is fastest on a GPU (README, Throughput: 1.10× Brax's update on an H100, against 0.86× with the
   earlier defaults, ``--replay-gather per_step --no-fused-critics --update-order sequential
-  --no-flat-optimisers``)."""
+  --no-flat-optimisers``), and ``update_passes`` to the faster form on each platform."""
   fused_critics: bool = True
   """The twin critics as one MLP vmapped over the pair (one batched matmul per layer for both)
   instead of two MLPs (False, the earlier default): the same function class, another parameter
   layout and initial draw."""
   update_order: str = "simultaneous"
-  """``simultaneous`` (needs ``fused_critics``): critics, actor and α all from the step's starting
-  parameters, as Brax's SAC does, in one gradient of one joint loss whose actor, data and target
-  critic evaluations are one batched pass each; ``sequential`` (the earlier default): critics, then
-  the actor on the updated critics, then α, each its own gradient."""
+  """``simultaneous``: critics, actor and α all from the step's starting parameters, as Brax's SAC
+  does; ``sequential`` (the earlier default): critics, then the actor on the updated critics, then
+  α. Each its own gradient, except as ``update_passes`` says."""
+  update_passes: str = "auto"
+  """How a ``simultaneous`` step runs its networks: ``batched`` (one gradient of one joint loss; the
+  actor runs once on [obs; next_obs], the critics, frozen copies of them and the targets as one
+  ensemble: fewest kernels, but it also computes gradients it drops; needs ``fused_critics``),
+  ``separate`` (one pass and gradient per loss, no work dropped), or ``auto``: ``batched`` on a GPU
+  or TPU, where launches bound the step, ``separate`` on a CPU, where compute does (README,
+  Throughput). The same update either way, up to float rounding. ``sequential`` runs separate."""
   learner_unroll: int = 1
   """Gradient steps per iteration of the compiled loop over the G steps (``lax.scan``'s
   ``unroll``): the same steps in the same order, fewer loop trips for a longer compile (on an
@@ -179,6 +186,13 @@ class TrainConfig:
       return float(self.target_entropy)
     return -5.0 if learns_dt else -float(action_size)
 
+  def resolved_update_passes(self, platform: str) -> str:
+    """``update_passes`` on ``platform`` (``jax.default_backend()``): ``batched`` or ``separate``."""
+    if self.update_passes != "auto":
+      return self.update_passes
+    batched = self.update_order == "simultaneous" and self.fused_critics and platform != "cpu"
+    return "batched" if batched else "separate"
+
   def validate(self, num_devices: int = 1) -> "TrainConfig":
     """Raises ValueError for settings that cannot work on ``num_devices``; returns self."""
     for name in ("num_envs", "batch_size", "updates_per_step", "buffer_size", "iterations_per_chunk",
@@ -189,12 +203,14 @@ class TrainConfig:
       raise ValueError(f"buffer_size={self.buffer_size} is smaller than num_envs={self.num_envs}")
     for name, choices in (("dual_estimator", DUAL_ESTIMATORS), ("dual_update", DUAL_UPDATES),
                           ("eval_time_action", EVAL_TIME_ACTIONS), ("replay_gather", REPLAY_GATHERS),
-                          ("train_budget_guard", TRAIN_BUDGET_GUARDS), ("update_order", UPDATE_ORDERS)):
+                          ("train_budget_guard", TRAIN_BUDGET_GUARDS), ("update_order", UPDATE_ORDERS),
+                          ("update_passes", UPDATE_PASSES)):
       if getattr(self, name) not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
-    if self.update_order == "simultaneous" and not self.fused_critics:
-      raise ValueError("update_order='simultaneous' needs fused_critics=True (its critic pass is one "
-                       "batched evaluation of the stacked critics)")
+    if self.update_passes == "batched" and not (self.update_order == "simultaneous" and self.fused_critics):
+      raise ValueError("update_passes='batched' needs update_order='simultaneous' and fused_critics=True "
+                       f"(its critic pass is one evaluation of the stacked critics), got "
+                       f"update_order={self.update_order!r}, fused_critics={self.fused_critics}")
     if not 0 <= self.deterministic_envs < self.num_envs:
       raise ValueError(f"deterministic_envs must be in [0, num_envs={self.num_envs}), got "
                        f"{self.deterministic_envs}")
@@ -232,13 +248,20 @@ ADDED_LEARNER_FIELDS = {
 }
 
 
+def added_learner_fields(stored: dict) -> dict:
+  """``ADDED_LEARNER_FIELDS`` for a saved ``train_config``, and ``update_passes``, which came after
+  ``update_order``: a simultaneous run saved without it ran ``batched``."""
+  order = stored.get("update_order", ADDED_LEARNER_FIELDS["update_order"])
+  return {**ADDED_LEARNER_FIELDS, "update_passes": "batched" if order == "simultaneous" else "auto"}
+
+
 def train_config_fields(values: dict) -> dict:
   """TrainConfig's keyword arguments from a saved ``train_config`` (``json_fields``). Records from
   before the training guard was one setting keep it as booleans (``train_budget_guard``,
   ``train_budget_per_chunk``, ``train_budget_pooled``), and records from before it existed have
   none: both are read as the guard they ran with. A missing learner option
-  (``ADDED_LEARNER_FIELDS``) is read as the value it ran with."""
-  fields = {**ADDED_LEARNER_FIELDS, **json_fields(TrainConfig, values)}
+  (``added_learner_fields``) is read as the value it ran with."""
+  fields = {**added_learner_fields(values), **json_fields(TrainConfig, values)}
   guard = values.get("train_budget_guard", False)
   if isinstance(guard, bool):
     if not guard:

@@ -65,6 +65,7 @@ def resolved(setup: Setup) -> dict[str, Any]:
           "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
           "observation_size": env.observation_size, "devices": jax.device_count(),
           "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
+          "update_passes": config.resolved_update_passes(jax.default_backend()),
           "jax": jax.__version__,
       },
   }

@@ -126,25 +126,27 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
                                              jnp.mean(terms.penalty(deployed))))
 
-  def sequential(learner: Learner, batch, obs, next_obs, key_next, key_actor):
-    """Critics, then the actor on the updated critics, then α on the actor's log-probs."""
+  def separate(learner: Learner, batch, obs, next_obs, key_next, key_actor):
+    """Critics, then the actor (``sequential``: on the updated critics; ``simultaneous``: on the
+    step's starting ones), then α on the actor's log-probs: one pass and gradient per loss."""
     c_loss, _, critic_params, critic_opt = gradient_update(
         critic_loss, opt.critic, learner.critic_params, learner.critic_opt_state, learner, batch,
         obs, next_obs, key_next)
-    learner = learner.replace(critic_params=critic_params, critic_opt_state=critic_opt)
+    updated = learner.replace(critic_params=critic_params, critic_opt_state=critic_opt)
+    seen = updated if config.update_order == "sequential" else learner
     a_loss, (log_prob, penalty), actor_params, actor_opt = gradient_update(
-        actor_loss, opt.actor, learner.actor_params, learner.actor_opt_state, learner, obs, key_actor)
-    learner = learner.replace(actor_params=actor_params, actor_opt_state=actor_opt)
+        actor_loss, opt.actor, learner.actor_params, learner.actor_opt_state, seen, obs, key_actor)
     t_loss, _, log_alpha, alpha_opt = gradient_update(
         alpha_loss, opt.alpha, learner.log_alpha, learner.alpha_opt_state, log_prob)
-    learner = learner.replace(log_alpha=log_alpha, alpha_opt_state=alpha_opt)
-    return learner, (c_loss, a_loss, t_loss, log_prob, penalty)
+    return updated.replace(actor_params=actor_params, actor_opt_state=actor_opt, log_alpha=log_alpha,
+                           alpha_opt_state=alpha_opt), (c_loss, a_loss, t_loss, log_prob, penalty)
 
   def joint_loss(params, learner, batch, obs, next_obs, key_next, key_actor):
     """Eqs. 11-13 and α's loss at the step's starting parameters, as one sum whose gradient in
     each of (critics, actor, log α) is that of its own loss (stop-gradients keep the rest out).
     The actor runs once on [obs; next_obs]; the critics, their frozen copies (for the actor's
-    loss) and the targets run as one ensemble on their 3·n inputs."""
+    loss) and the targets run as one ensemble on their 3·n inputs, whose backward pass also forms
+    the dropped gradients of the copies, the targets and the next-state rows."""
     critic_params, actor_params, log_alpha = params
     sg = jax.lax.stop_gradient
     alpha, lam, b = jnp.exp(sg(log_alpha)), terms.lam(learner), obs.shape[0]
@@ -173,8 +175,8 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     t_loss = losses.temperature_loss(log_alpha, pi_log_prob, target_entropy)
     return c_loss + a_loss + t_loss, (c_loss, a_loss, t_loss, pi_log_prob, penalty)
 
-  def simultaneous(learner: Learner, batch, obs, next_obs, key_next, key_actor):
-    """All three updates from one gradient of ``joint_loss``."""
+  def batched(learner: Learner, batch, obs, next_obs, key_next, key_actor):
+    """``simultaneous``'s three updates from one gradient of ``joint_loss``."""
     params = (learner.critic_params, learner.actor_params, learner.log_alpha)
     (_, aux), grads = jax.value_and_grad(joint_loss, has_aux=True)(params, learner, batch, obs,
                                                                    next_obs, key_next, key_actor)
@@ -187,7 +189,8 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
                            actor_params=actor_params, actor_opt_state=actor_opt,
                            log_alpha=log_alpha, alpha_opt_state=alpha_opt), aux
 
-  update_networks = simultaneous if config.update_order == "simultaneous" else sequential
+  passes = config.resolved_update_passes(placement.devices[0].platform)
+  update_networks = batched if passes == "batched" else separate
 
   def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, key):
     key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)

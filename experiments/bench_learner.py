@@ -62,8 +62,10 @@ class Args:
   ``bench_learner_gpu_h100*.json``), and from it ``ours_gather`` (``replay_gather=per_iteration``),
   ``ours_fused`` (``fused_critics``), ``ours_both`` (the two), and on top of ``ours_both``:
   ``ours_flat`` (``flat_optimisers``), ``ours_unroll<k>`` (``learner_unroll=k``),
-  ``ours_flat_unroll<k>``, ``ours_sim`` (``update_order=simultaneous``), ``ours_sim_flat`` (today's
-  defaults), ``ours_sim_flat_unroll<k>``."""
+  ``ours_flat_unroll<k>``, ``ours_sim`` (``update_order=simultaneous``, ``update_passes=batched``),
+  ``ours_sim_flat`` (today's defaults on a GPU), ``ours_sim_flat_unroll<k>``, and the simultaneous
+  order in separate passes: ``ours_sim_separate``, ``ours_sim_flat_separate`` (today's defaults on a
+  CPU)."""
   seed: int = 0
   out: Optional[str] = None
 
@@ -110,10 +112,14 @@ VARIANTS = {"ours": {}, "ours_sequential": SEQUENTIAL,
             "ours_flat": {**BOTH, "flat_optimisers": True},
             **{f"ours_unroll{k}": {**BOTH, "learner_unroll": k} for k in (2, 4, 8)},
             **{f"ours_flat_unroll{k}": {**BOTH, "flat_optimisers": True, "learner_unroll": k} for k in (4, 8)},
-            "ours_sim": {**BOTH, "update_order": "simultaneous"},
-            "ours_sim_flat": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True},
+            "ours_sim": {**BOTH, "update_order": "simultaneous", "update_passes": "batched"},
+            "ours_sim_flat": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True,
+                              "update_passes": "batched"},
             **{f"ours_sim_flat_unroll{k}": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True,
-                                            "learner_unroll": k} for k in (4, 8)}}
+                                            "update_passes": "batched", "learner_unroll": k} for k in (4, 8)},
+            "ours_sim_separate": {**BOTH, "update_order": "simultaneous", "update_passes": "separate"},
+            "ours_sim_flat_separate": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True,
+                                       "update_passes": "separate"}}
 
 
 def ours(a: Args, env, **overrides):

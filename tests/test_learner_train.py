@@ -175,7 +175,9 @@ def test_simultaneous_order_differs_from_sequential_only_in_what_the_actor_sees(
   frozen, the same critics. So each joint-loss gradient is its own loss's gradient, no more."""
   env = TrackingProbe("constrained")
   cfg = dataclasses.replace(UPDATE_CFG, fused_critics=True)
-  run = lambda order, **lrs: _learner_after_update(cfg, env, update_order=order, **lrs)
+  passes = lambda order: "batched" if order == "simultaneous" else "auto"  # the joint loss
+  run = lambda order, **lrs: _learner_after_update(cfg, env, update_order=order, update_passes=passes(order),
+                                                   **lrs)
   frozen_critics = {"critic_lr": 0.0}
   assert _max_diff(run("sequential", **frozen_critics), run("simultaneous", **frozen_critics)) < 1e-6
   frozen_actor = {"actor_lr": 0.0}
@@ -184,8 +186,23 @@ def test_simultaneous_order_differs_from_sequential_only_in_what_the_actor_sees(
   # critics after their step, or before
   fast_critics = {"critic_lr": 0.05}
   assert _max_diff(run("sequential", **fast_critics), run("simultaneous", **fast_critics), ("actor",)) > 1e-5
-  with pytest.raises(ValueError, match="needs fused_critics=True"):
-    make_train(dataclasses.replace(UPDATE_CFG, update_order="simultaneous", fused_critics=False), env)
+  with pytest.raises(ValueError, match="needs update_order='simultaneous' and fused_critics=True"):
+    make_train(dataclasses.replace(cfg, update_passes="batched", fused_critics=False), env)
+  with pytest.raises(ValueError, match="needs update_order='simultaneous' and fused_critics=True"):
+    make_train(dataclasses.replace(cfg, update_passes="batched", update_order="sequential"), env)
+
+
+def test_simultaneous_update_is_the_same_in_batched_and_separate_passes():
+  env = TrackingProbe("constrained")
+  cfg = dataclasses.replace(UPDATE_CFG, update_order="simultaneous", fused_critics=True, critic_lr=0.05)
+  batched = _learner_after_update(cfg, env, update_passes="batched")
+  assert _max_diff(batched, _learner_after_update(cfg, env, update_passes="separate")) < 1e-5
+  assert _max_diff(batched, _learner_after_update(cfg, env, update_order="sequential"), ("actor",)) > 1e-5
+  # auto: batched where launches bound the step, separate on a CPU; separate needs no fused critics
+  assert (cfg.resolved_update_passes("gpu"), cfg.resolved_update_passes("cpu")) == ("batched", "separate")
+  unfused = dataclasses.replace(cfg, fused_critics=False)
+  assert unfused.validate().resolved_update_passes("gpu") == "separate"
+  assert dataclasses.replace(cfg, update_order="sequential").resolved_update_passes("gpu") == "separate"
 
 
 def test_evaluate_runs_one_full_episode_per_env():
