@@ -253,11 +253,12 @@ def test_sac_improves_return_on_probe(learned):
   metrics, before, after = learned["ctc"]
   # Random policy loses the target (~ -15); tracking pays up to H/Δ_ref = 40.
   assert float(after["eval_return"]) > float(before["eval_return"]) + 20.0
-  # The constrained run trades reward for the budget; its training reward still rises. (Its
+  # The constrained run trades reward for the budget; its training reward still rises, chunk after
+  # chunk (seeds 0-2, batched or separate update passes: by 0.26-0.39 over the 4 chunks). (Its
   # deterministic eval return after 2000 iterations varies from -8 to +16 with the dual's gains:
   # one seed of the probe does not rank them.)
-  constrained, _, _ = learned["constrained"]
-  assert constrained["reward"][-1] > constrained["reward"][0] + 0.3
+  reward = learned["constrained"][0]["reward"]
+  assert np.all(np.diff(reward) > 0) and reward[-1] > reward[0] + 0.2, reward
 
 
 @pytest.mark.parametrize("run", ["constrained", "policy"])
