@@ -209,17 +209,21 @@ def brax(a: Args, env):
   return jax.jit(call, donate_argnums=0), (params, buffer, jax.random.PRNGKey(a.seed + 2), zeros), g
 
 
+def build_programs(a: Args, env, which, script: str = "bench_learner.py") -> dict:
+  """{name: (jitted call, carry, gradient steps per call)} for ``which``; unknown names refused."""
+  unknown = [name for name in which if name != "brax" and name not in VARIANTS]
+  if unknown:
+    raise SystemExit(f"{script}: error: unknown --which {unknown}; choose from brax, {', '.join(VARIANTS)}")
+  return {name: brax(a, env) if name == "brax" else ours(a, env, **VARIANTS[name]) for name in which}
+
+
 def main(argv=None) -> dict:
   a = tyro.cli(Args, args=argv, description=__doc__)
-  unknown = [name for name in a.which if name != "brax" and name not in VARIANTS]
-  if unknown:
-    raise SystemExit(f"bench_learner.py: error: unknown --which {unknown}; choose from brax, {', '.join(VARIANTS)}")
   env = envs.make(a.env, mode="mdp")
   result = {"args": dataclasses.asdict(a), "device_kind": jax.devices()[0].device_kind,
             "platform": jax.default_backend(), "machine": platform.machine(), "jax": jax.__version__,
             "observation_size": env.observation_size, "action_size": env.action_size}
-  build = lambda name: brax(a, env) if name == "brax" else ours(a, env, **VARIANTS[name])
-  result.update(time_interleaved({name: build(name) for name in a.which}, a))
+  result.update(time_interleaved(build_programs(a, env, a.which), a))
   for name in a.which:
     print(f"{name}: {result[name]['grad_steps_per_s']:.1f} grad steps/s "
           f"(fastest call {result[name]['grad_steps_per_s_best']:.1f}; first call {result[name]['first_call_s']:.1f} s)",

@@ -1,10 +1,11 @@
 """A device profile of the learner alone: kernels per gradient step and the device's busy share.
 
 Builds the programs of ``bench_learner.py`` (``--which``: ours, its variants, brax), compiles and
-warms each, then runs ``--calls`` calls of each under its own ``jax.profiler.trace`` (Perfetto trace in
-``--out``/<program>). From each trace: the device events (kernels and copies on the GPU's streams), their number per gradient step, the
-summed device time per step against the wall time per step (busy share: near 1 means compute-bound,
-well below 1 means the device waits on launches), and the kernels that take the most time.
+warms each, then runs ``--calls`` calls of each under its own ``jax.profiler.trace`` (Perfetto
+trace in ``--out``/<program>). From each trace: the device events (kernels and copies on the GPU's
+streams), their number per gradient step, the summed device time per step against the wall time
+per step (busy share: near 1 means compute-bound, well below 1 means the device waits on
+launches), and the kernels that take the most time.
 
     python experiments/profile_learner.py --updates-per-step 64 --out /tmp/prof     # on a GPU
     python experiments/profile_learner.py --summarise /tmp/prof                      # re-read a trace
@@ -75,14 +76,7 @@ def main(argv=None):
     return
   bl_args = bench_learner.Args(updates_per_step=a.updates_per_step, buffer_size=a.buffer_size)
   env = envs.make(bl_args.env, mode="mdp")
-  programs = {}
-  for name in a.which:
-    if name == "brax":
-      programs[name] = bench_learner.brax(bl_args, env)
-    elif name in bench_learner.VARIANTS:
-      programs[name] = bench_learner.ours(bl_args, env, **bench_learner.VARIANTS[name])
-    else:
-      raise SystemExit(f"unknown --which {name!r}; known: brax, {', '.join(bench_learner.VARIANTS)}")
+  programs = bench_learner.build_programs(bl_args, env, a.which, script="profile_learner.py")
   carries = {name: bench_learner._warm(call, carry)[0] for name, (call, carry, _) in programs.items()}
   result = {"device": str(jax.devices()[0].device_kind), "calls": a.calls}
   for name, (call, _, g) in programs.items():
