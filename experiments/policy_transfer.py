@@ -8,7 +8,11 @@ simulator's is given with Welch's 95 % interval over episodes.
 
 Verdict per (seed, simulator): **holds** if the 95 % interval of the difference lies within
 ±``margin`` × |training simulator's mean| (default 10 %); **fails** if the whole interval lies
-outside it; otherwise **not established**.
+outside it; otherwise **not established**. Pooled over seeds (the policies a training command
+gives, rather than one of them): the mean over seeds of the per-seed differences, its Welch
+interval, and two verdicts against ±``margin`` × the training simulator's mean over seeds:
+``within`` (two-sided, as per seed) and ``no_worse`` (one-sided non-inferiority at 95 %: the
+difference's lower bound lies above −margin; fails if its upper bound lies below).
 
     python experiments/policy_transfer.py --env hopper --tag gpu_ept0 --episodes 16
 Writes results/policy_transfer_<env>_<tag>.json.
@@ -76,6 +80,44 @@ def welch_interval(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
   dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
   half = float(stats.t.ppf(0.975, dof) * se)
   return diff, half, dof
+
+
+def pooled_interval(sim: np.ndarray, base: np.ndarray, level: float = 0.975
+                    ) -> tuple[float, float, float]:
+  """Mean over seeds of (sim − base) per-seed mean differences, the half-width of its interval at
+  one-sided ``level`` (Welch–Satterthwaite degrees of freedom over the 2·seeds samples), and the
+  degrees of freedom. ``sim`` and ``base`` are (seeds, episodes)."""
+  seeds = sim.shape[0]
+  diff = float(np.mean(sim.mean(1) - base.mean(1)))
+  parts = [np.var(x, axis=1, ddof=1) / x.shape[1] / seeds ** 2 for x in (sim, base)]
+  parts = np.concatenate(parts)
+  counts = np.concatenate([np.full(seeds, sim.shape[1]), np.full(seeds, base.shape[1])])
+  se = math.sqrt(float(parts.sum()))
+  if se == 0 or np.any(counts < 2):
+    return diff, (0.0 if se == 0 else math.nan), math.inf
+  dof = float(parts.sum() ** 2 / np.sum(parts ** 2 / (counts - 1)))
+  return diff, float(stats.t.ppf(level, dof) * se), dof
+
+
+def no_worse(diff: float, half: float, bound: float) -> str:
+  """One-sided: holds if diff − half > −bound, fails if diff + half < −bound."""
+  if not math.isfinite(half):
+    return "not established"
+  if diff - half > -bound:
+    return "holds"
+  if diff + half < -bound:
+    return "fails"
+  return "not established"
+
+
+def pooled_comparison(sim: np.ndarray, base: np.ndarray, margin: float) -> dict:
+  """The pooled row of one simulator against the training one (module docstring)."""
+  bound = margin * abs(float(base.mean()))
+  diff, half, dof = pooled_interval(sim, base)
+  _, half_one, _ = pooled_interval(sim, base, level=0.95)
+  return {"mean": float(sim.mean()), "trained_sim_mean": float(base.mean()), "difference": diff,
+          "ci95_half_width": half, "one_sided95_half_width": half_one, "dof": dof, "bound": bound,
+          "within": verdict(diff, half, bound), "no_worse": no_worse(diff, half_one, bound)}
 
 
 def verdict(diff: float, half: float, bound: float) -> str:
@@ -197,6 +239,11 @@ def main(args: Args) -> dict:
         print(f"  seed {s}: {sim} − {trained_with} = {diff:+.1f} ± {half:.1f} (bound ±{bound:.1f}): "
               f"{rows[-1]['verdict']}", flush=True)
       out["comparisons"][sim] = rows
+      pooled = pooled_comparison(np.asarray(m["eval_return"], float), base, args.margin)
+      out.setdefault("pooled", {})[sim] = pooled
+      print(f"  pooled over {seeds} seeds: {sim} − {trained_with} = {pooled['difference']:+.1f} ± "
+            f"{pooled['ci95_half_width']:.1f} (bound ±{pooled['bound']:.1f}): within "
+            f"{pooled['within']}, no worse {pooled['no_worse']}", flush=True)
   write_json(path, out)
   return out
 

@@ -252,6 +252,34 @@ def test_policy_transfer_refuses_an_unknown_simulator_before_running(tmp_path):
     assert (warp.config.physics, warp.config.backend, warp.config.max_worlds) == ("fast", "warp", 1)
 
 
+def test_policy_transfer_pooled_interval_and_verdicts():
+  """Pooled over seeds: one seed reduces to Welch's interval; with several, the mean of the per-seed
+  differences and the variance of that mean; the one-sided verdict reads only the lower side."""
+  import policy_transfer as pt
+  rng = np.random.default_rng(0)
+  a, b = rng.normal(size=(1, 10)), 2 * rng.normal(size=(1, 7))
+  assert np.allclose(pt.pooled_interval(a, b)[:3], pt.welch_interval(a[0], b[0]))
+  sim = np.array([[10.0, 12.0, 14.0], [100.0, 104.0, 108.0]])
+  base = np.array([[9.0, 11.0, 13.0], [96.0, 100.0, 104.0]])
+  diff, half, dof = pt.pooled_interval(sim, base)
+  se = math.sqrt((4 / 3 + 16 / 3) * 2 / 4)  # per-seed variances 4 and 16, 3 episodes, 2 seeds
+  parts = np.array([4, 16, 4, 16]) / 3 / 4
+  assert diff == pytest.approx(2.5)
+  assert dof == pytest.approx(parts.sum() ** 2 / np.sum(parts ** 2 / 2))
+  assert half == pytest.approx(stats_t(0.975, dof) * se)
+  row = pt.pooled_comparison(sim, base, margin=0.10)
+  assert row["bound"] == pytest.approx(0.1 * base.mean())
+  assert row["within"] == "not established" and row["no_worse"] == "holds"  # 2.5 ± 4.5 vs ±5.55
+  assert pt.no_worse(-10.0, 2.0, 5.0) == "fails" and pt.no_worse(-4.0, 0.5, 5.0) == "holds"
+  assert pt.no_worse(-4.0, 2.0, 5.0) == "not established"
+  assert pt.no_worse(0.0, math.nan, 5.0) == "not established"
+
+
+def stats_t(level: float, dof: float) -> float:
+  from scipy import stats
+  return float(stats.t.ppf(level, dof))
+
+
 def test_chunk_noise_rollout_and_training_chunks(tmp_path):
   """chunk_noise.py: the frozen-policy rollout gives every decision's n·δ inside the bounds, and
   the training chunks are each seed's second half of its on-policy chunk means."""
