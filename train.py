@@ -24,6 +24,7 @@ import jax
 import tyro
 
 import envs
+from envs import physics as physics_profiles
 from ctc_jax import checkpoint
 from ctc_jax.checkpoint import CheckpointError
 from ctc_jax.config import TrainConfig, json_fields, train_config_fields
@@ -43,8 +44,10 @@ class Args:
   mode: Literal["mdp", "ctc", "constrained"] = "constrained"
   """mdp: fixed δ_ori (the standard MDP); ctc: learned δ, unconstrained; constrained: learned δ
   with a Lagrange multiplier λ holding the mean decision time at >= Δ."""
-  physics: str = "exact"
-  """Physics profile (envs.physics); exact keeps Gymnasium's solver options."""
+  physics: str = "auto"
+  """Physics profile (envs.physics): exact keeps Gymnasium's solver options; fast caps the solver;
+  auto runs exact on a CPU, and on a GPU the env's profile in envs.physics.AUTO_ON_ACCELERATOR
+  (fast where its policies passed the transfer check). config.json records the profile run."""
   backend: Literal["jax", "warp"] = "jax"
   """MJX implementation: jax (MJX's own, float32 or float64) or warp (MuJoCo Warp's kernels,
   float32 only; needs the optional warp-lang: pip install -e ".[warp]")."""
@@ -201,6 +204,8 @@ def prepare(args: Args) -> Setup:
                      "of seeds around the envs' own; run the seeds as separate runs, or use backend 'jax'")
   if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
     raise ValueError(f"max_minutes must be a finite number > 0, got {args.max_minutes}")
+  args = dataclasses.replace(args, physics=physics_profiles.resolve(args.env, args.physics,
+                                                                     jax.default_backend()))
   env = envs.make(args.env, mode=args.mode, physics=args.physics, backend=args.backend,
                   **warp_sizes(args), **env_overrides(args))
   config = args.train.validate(jax.device_count())

@@ -256,8 +256,8 @@ def run(setup: Setup) -> int:
       if setup.resuming:
         print(f"resuming from env step {start_step} (checkpoint {runner.resume_step})", flush=True)
       print(f"compiling (chunks of up to {cfg.iterations_per_chunk} iterations x {cfg.num_envs} envs"
-            f"{', evaluation of ' + str(cfg.eval_envs) + ' episodes' if setup.eval_every_chunks else ''})",
-            flush=True)
+            f"{', evaluation of ' + str(cfg.eval_envs) + ' episodes' if setup.eval_every_chunks else ''}"
+            f"; {setup.env.config.physics} physics on {jax.default_backend()})", flush=True)
       compile_seconds = runner.compile(state)
       runner.logger.log("event", start_step, {"event": "compiled", "compile_seconds": compile_seconds})
       print(f"compiled in {compile_seconds:.0f} s", flush=True)

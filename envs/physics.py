@@ -90,6 +90,24 @@ PROFILES: dict[str, dict[str, PhysicsProfile]] = {
 }
 
 
+# What ``auto`` (train.py's default) runs on an accelerator, per env: ``fast`` where policies trained
+# with it score within 10 % of their ``fast`` return in Gymnasium's own env and in MJX ``exact``
+# (experiments/policy_transfer.py, pooled over the three paper-scale seeds, Welch's 95 % interval;
+# experiments/RESULTS.md, "Physics fidelity"), else ``exact``. On a CPU ``auto`` is always ``exact``:
+# there the speed-up is smaller and runs compare with Gymnasium's own CPU env.
+AUTO_ON_ACCELERATOR: dict[str, str] = {"hopper": "fast", "walker2d": "fast", "ant": "exact"}
+
+
+def resolve(env_name: str, profile: str, platform: str) -> str:
+  """The profile to run: ``profile`` itself, or for ``auto`` the choice above on ``platform``
+  (``jax.default_backend()``: cpu, gpu, tpu)."""
+  if profile != "auto":
+    return profile
+  if platform == "cpu":
+    return EXACT.name
+  return AUTO_ON_ACCELERATOR.get(env_name, EXACT.name)
+
+
 def get(env_name: str, profile: str) -> PhysicsProfile:
   known = PROFILES.get(env_name, {"exact": EXACT})
   if profile not in known:

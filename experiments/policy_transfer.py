@@ -190,6 +190,33 @@ def simulator_env(run: dict, args: Args, sim: str):
   return run_env(run, args.env, args.mode, physics=sim)
 
 
+def compare(out: dict, margin: float) -> None:
+  """Adds ``comparisons`` (per seed) and ``pooled`` of every simulator in ``out`` against the
+  training one (if that one ran), and prints them."""
+  trained_with = out["trained_with"]
+  if trained_with not in out["simulators"]:
+    return
+  base = np.asarray(out["simulators"][trained_with]["eval_return"], float)
+  out["comparisons"], out["pooled"] = {}, {}
+  for sim, m in out["simulators"].items():
+    if sim == trained_with:
+      continue
+    rows = []
+    for s in range(base.shape[0]):
+      diff, half, _ = welch_interval(np.asarray(m["eval_return"][s]), base[s])
+      bound = margin * abs(float(base[s].mean()))
+      rows.append({"seed": s, "mean": float(np.mean(m["eval_return"][s])),
+                   "trained_sim_mean": float(base[s].mean()), "difference": diff,
+                   "ci95_half_width": half, "bound": bound, "verdict": verdict(diff, half, bound)})
+      print(f"  seed {s}: {sim} − {trained_with} = {diff:+.1f} ± {half:.1f} (bound ±{bound:.1f}): "
+            f"{rows[-1]['verdict']}", flush=True)
+    out["comparisons"][sim] = rows
+    pooled = out["pooled"][sim] = pooled_comparison(np.asarray(m["eval_return"], float), base, margin)
+    print(f"  pooled over {base.shape[0]} seeds: {sim} − {trained_with} = {pooled['difference']:+.1f} ± "
+          f"{pooled['ci95_half_width']:.1f} (bound ±{pooled['bound']:.1f}): within "
+          f"{pooled['within']}, no worse {pooled['no_worse']}", flush=True)
+
+
 def main(args: Args) -> dict:
   run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
   sim_envs = {}
@@ -223,27 +250,7 @@ def main(args: Args) -> dict:
           f"(episode s.d. {metrics['eval_return'].std(1, ddof=1).round(1)}), decision time "
           f"{metrics['eval_decision_dt'].mean(1).round(5)} s ({time.perf_counter() - start:.0f} s)", flush=True)
     write_json(path, out)
-  if trained_with in out["simulators"]:
-    base = np.asarray(out["simulators"][trained_with]["eval_return"])
-    out["comparisons"] = {}
-    for sim, m in out["simulators"].items():
-      if sim == trained_with:
-        continue
-      rows = []
-      for s in range(seeds):
-        diff, half, _ = welch_interval(np.asarray(m["eval_return"][s]), base[s])
-        bound = args.margin * abs(float(base[s].mean()))
-        rows.append({"seed": s, "mean": float(np.mean(m["eval_return"][s])),
-                     "trained_sim_mean": float(base[s].mean()), "difference": diff,
-                     "ci95_half_width": half, "bound": bound, "verdict": verdict(diff, half, bound)})
-        print(f"  seed {s}: {sim} − {trained_with} = {diff:+.1f} ± {half:.1f} (bound ±{bound:.1f}): "
-              f"{rows[-1]['verdict']}", flush=True)
-      out["comparisons"][sim] = rows
-      pooled = pooled_comparison(np.asarray(m["eval_return"], float), base, args.margin)
-      out.setdefault("pooled", {})[sim] = pooled
-      print(f"  pooled over {seeds} seeds: {sim} − {trained_with} = {pooled['difference']:+.1f} ± "
-            f"{pooled['ci95_half_width']:.1f} (bound ±{pooled['bound']:.1f}): within "
-            f"{pooled['within']}, no worse {pooled['no_worse']}", flush=True)
+  compare(out, args.margin)
   write_json(path, out)
   return out
 

@@ -152,6 +152,19 @@ def test_decisions_per_episode_sets_the_target_decision_time(cli):
   assert cli.prepare(args).env.config.target_decision_dt == pytest.approx(4.0 / 500)
 
 
+def test_physics_auto_runs_exact_on_a_cpu_and_the_table_on_an_accelerator(cli):
+  from envs import physics
+  setup = cli.prepare(cli.parse_args(["--env", "hopper"]))
+  assert (setup.args.physics, setup.env.config.physics) == ("exact", "exact")  # config.json: exact
+  assert cli.prepare(cli.parse_args(["--env", "hopper", "--physics", "fast"])).env.config.physics == "fast"
+  assert set(physics.AUTO_ON_ACCELERATOR) == set(physics.PROFILES)
+  for env, profile in physics.AUTO_ON_ACCELERATOR.items():
+    assert physics.resolve(env, "auto", "gpu") == physics.resolve(env, "auto", "tpu") == profile
+    assert physics.resolve(env, "auto", "cpu") == "exact"
+    assert physics.get(env, profile).name == profile
+  assert physics.resolve("ant", "fast", "cpu") == "fast" and physics.resolve("ant", "exact", "gpu") == "exact"
+
+
 def test_preset_cpu_sets_the_small_scale_and_explicit_options_override_it(cli):
   args = cli.parse_args(["--env", "hopper", "--preset", "cpu"])
   assert (args.train.num_envs, args.train.total_env_steps, args.train.actor_hidden, args.eval_every) == (

@@ -273,6 +273,10 @@ def test_policy_transfer_pooled_interval_and_verdicts():
   assert pt.no_worse(-10.0, 2.0, 5.0) == "fails" and pt.no_worse(-4.0, 0.5, 5.0) == "holds"
   assert pt.no_worse(-4.0, 2.0, 5.0) == "not established"
   assert pt.no_worse(0.0, math.nan, 5.0) == "not established"
+  out = {"trained_with": "fast", "simulators": {"fast": {"eval_return": base.tolist()},
+                                                "exact": {"eval_return": sim.tolist()}}}
+  pt.compare(out, margin=0.10)
+  assert out["pooled"]["exact"] == row and [r["seed"] for r in out["comparisons"]["exact"]] == [0, 1]
 
 
 def stats_t(level: float, dof: float) -> float:
