@@ -7,12 +7,15 @@
 #   cb_while     --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL  (loops and conds recorded too)
 #   cb_unroll    cb_while and --xla_gpu_command_buffer_unroll_loops=true  (known trip counts unrolled
 #                into the graph)
-# First a device profile of the learner under XLA's defaults (experiments/profile_learner.py:
-# kernels per gradient step; the profiler runs command buffers op by op, so its wall time is not the
-# benchmark's), then the benchmarks: experiments/bench_learner.py (ours vs Brax, G = 64) and
+# First device profiles under XLA's defaults, of the learner (experiments/profile_learner.py: kernels
+# per gradient step) and of Ant's `exact` step at 256 envs (experiments/profile_env.py: kernels per
+# decision); the profiler runs command buffers op by op, so its wall time is not the benchmark's.
+# Then the benchmarks: experiments/bench_learner.py (ours vs Brax, G = 64) and
 # experiments/bench_env.py (per-element δ: Ant `exact` at batch 256, the default command's env;
 # Hopper `fast` at 1 024). Results in $OUT/flags.tgz and $OUT/profile.tgz, rewritten after each step.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
+# PROFILE, ENV_PROFILE, SETTINGS (learner benchmark) and ENV_SETTINGS name the settings each step
+# runs (" ": skip the step).
 set -u
 declare -A FLAGS=(
   [default]=""
@@ -23,6 +26,7 @@ declare -A FLAGS=(
 SETTINGS=${SETTINGS:-"default cb_while cb_unroll cb_off"}
 ENV_SETTINGS=${ENV_SETTINGS:-"default cb_while"}
 PROFILE=${PROFILE:-default}
+ENV_PROFILE=${ENV_PROFILE:-default}
 R=/tmp/flags; mkdir -p "$R"
 nvidia-smi -L > "$R/gpu.txt" 2>&1
 # $OUT takes 8 files: everything goes into two archives, rewritten after every step.
@@ -32,6 +36,15 @@ for s in $PROFILE; do
     --updates-per-step 64 --calls 3 --out "/tmp/prof/$s" > "$R/profile_$s.log" 2>&1
   echo "rc=$?" >> "$R/profile_$s.log"
   find /tmp/prof -name "*.xplane.pb" -delete; find /tmp/prof -name "vm.trace.json.gz" -delete
+  tar -czf "$OUT/profile.tgz" -C /tmp prof; pack
+done
+# The default command's env, profiled the same way (experiments/profile_env.py): kernels per decision.
+for s in $ENV_PROFILE; do
+  XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${PROFILE_S:-150}" python experiments/profile_env.py \
+    --env ant --physics exact --batch 256 --out "/tmp/prof/env_$s" > "$R/profile_env_$s.log" 2>&1
+  echo "rc=$?" >> "$R/profile_env_$s.log"
+  find /tmp/prof -name "*.xplane.pb" -delete; find /tmp/prof -name "vm.trace.json.gz" -delete
+  find /tmp/prof -name "perfetto_trace.json.gz" -size +12M -delete
   tar -czf "$OUT/profile.tgz" -C /tmp prof; pack
 done
 for s in $SETTINGS; do
