@@ -27,6 +27,7 @@ SETTINGS=${SETTINGS:-"default cb_while cb_unroll cb_off"}
 ENV_SETTINGS=${ENV_SETTINGS:-"default cb_while"}
 PROFILE=${PROFILE:-default}
 ENV_PROFILE=${ENV_PROFILE:-default}
+ENV_CASES=${ENV_CASES:-"ant:exact:256 hopper:fast:1024"}  # env:physics:batch
 R=/tmp/flags; mkdir -p "$R"
 nvidia-smi -L > "$R/gpu.txt" 2>&1
 # $OUT takes 8 files: everything goes into two archives, rewritten after every step.
@@ -54,8 +55,8 @@ for s in $SETTINGS; do
   echo "rc=$?" >> "$R/learner_$s.log"; pack
 done
 for s in $ENV_SETTINGS; do
-  for case in "ant exact 256" "hopper fast 1024"; do
-    read -r env physics batch <<< "$case"
+  for case in $ENV_CASES; do
+    IFS=: read -r env physics batch <<< "$case"
     XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${ENV_S:-100}" python experiments/bench_env.py \
       --envs "$env" --physics "$physics" --batch-sizes "$batch" --variants per_element --min-seconds 2 \
       --out "$R/env_${env}_$s.json" > "$R/env_${env}_$s.log" 2>&1
