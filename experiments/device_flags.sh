@@ -32,21 +32,22 @@ R=/tmp/flags; mkdir -p "$R"
 nvidia-smi -L > "$R/gpu.txt" 2>&1
 # $OUT takes 8 files: everything goes into two archives, rewritten after every step.
 pack() { tar -czf "$OUT/flags.tgz" -C /tmp flags; }
+# Traces keep only the Perfetto file (the rest is large and unread), and none above 12 MB.
+pack_profiles() {
+  find /tmp/prof -name "*.xplane.pb" -delete; find /tmp/prof -name "vm.trace.json.gz" -delete
+  find /tmp/prof -name "perfetto_trace.json.gz" -size +12M -delete
+  tar -czf "$OUT/profile.tgz" -C /tmp prof; pack
+}
 for s in $PROFILE; do
   XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${PROFILE_S:-90}" python experiments/profile_learner.py \
     --updates-per-step 64 --calls 3 --out "/tmp/prof/$s" > "$R/profile_$s.log" 2>&1
-  echo "rc=$?" >> "$R/profile_$s.log"
-  find /tmp/prof -name "*.xplane.pb" -delete; find /tmp/prof -name "vm.trace.json.gz" -delete
-  tar -czf "$OUT/profile.tgz" -C /tmp prof; pack
+  echo "rc=$?" >> "$R/profile_$s.log"; pack_profiles
 done
 # The default command's env, profiled the same way (experiments/profile_env.py): kernels per decision.
 for s in $ENV_PROFILE; do
   XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${PROFILE_S:-150}" python experiments/profile_env.py \
     --env ant --physics exact --batch 256 --out "/tmp/prof/env_$s" > "$R/profile_env_$s.log" 2>&1
-  echo "rc=$?" >> "$R/profile_env_$s.log"
-  find /tmp/prof -name "*.xplane.pb" -delete; find /tmp/prof -name "vm.trace.json.gz" -delete
-  find /tmp/prof -name "perfetto_trace.json.gz" -size +12M -delete
-  tar -czf "$OUT/profile.tgz" -C /tmp prof; pack
+  echo "rc=$?" >> "$R/profile_env_$s.log"; pack_profiles
 done
 for s in $SETTINGS; do
   XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${LEARNER_S:-90}" python experiments/bench_learner.py \

@@ -56,11 +56,10 @@ def main(argv=None):
       state = case.run(state, jax.random.fold_in(key, i))
     jax.block_until_ready(state)
     wall_s = time.perf_counter() - start
-  row = summarise(a.out, name, a.calls * a.decisions, wall_s, a.top)
   row = {"device": str(jax.devices()[0].device_kind), "case": case.label, "batch": a.batch,
          "decisions_per_s": a.batch * a.calls * a.decisions / wall_s,
-         **{k.replace("per_step", "per_decision").replace("gradient_steps", "decisions"): v
-            for k, v in row.items()}}
+         **summarise(a.out, name, a.calls * a.decisions, wall_s, a.top, count="decisions",
+                     per="decision")}
   json.dump(row, open(os.path.join(a.out, f"summary_{name}.json"), "w"), indent=1)
   print(json.dumps(row, indent=1))
 

@@ -46,8 +46,10 @@ class Args:
   top: int = 12
 
 
-def summarise(out: str, program: str, steps: int, wall_s: float, top: int = 12) -> dict:
-  """One program's trace: device events, events per gradient step, device and wall µs per step."""
+def summarise(out: str, program: str, steps: int, wall_s: float, top: int = 12,
+              count: str = "gradient_steps", per: str = "step") -> dict:
+  """One program's trace: device events, events per ``per`` (a gradient step; ``steps`` of them,
+  stored as ``count``), device and wall µs per ``per``."""
   path = sorted(glob.glob(os.path.join(out, program, "plugins", "profile", "*", "perfetto_trace.json.gz")))[-1]
   events = json.load(gzip.open(path))["traceEvents"]
   names = {e["pid"]: e["args"]["name"] for e in events if e.get("ph") == "M" and e.get("name") == "process_name"}
@@ -58,10 +60,10 @@ def summarise(out: str, program: str, steps: int, wall_s: float, top: int = 12) 
     by_name[e["name"]] += e["dur"]
   busy_us = sum(e["dur"] for e in inside)
   return {"trace": os.path.relpath(path, out), "device_processes": sorted(names[p] for p in device),
-          "gradient_steps": steps, "device_events": len(inside), "events_per_step": len(inside) / steps,
-          "device_us_per_step": busy_us / steps, "wall_us_per_step": 1e6 * wall_s / steps,
+          count: steps, "device_events": len(inside), f"events_per_{per}": len(inside) / steps,
+          f"device_us_per_{per}": busy_us / steps, f"wall_us_per_{per}": 1e6 * wall_s / steps,
           "busy_share": busy_us / (1e6 * wall_s),
-          "top_kernels_us_per_step": [(k, round(v / steps, 2)) for k, v in by_name.most_common(top)]}
+          f"top_kernels_us_per_{per}": [(k, round(v / steps, 2)) for k, v in by_name.most_common(top)]}
 
 
 def main(argv=None):
