@@ -63,6 +63,9 @@ class Args:
   results: pathlib.Path = RESULTS
   out: str | None = None
   """JSON path; default results/policy_transfer_<env>_<tag>.json."""
+  episode_seed: int = 0
+  """Which episodes: 0 gives the committed runs' episodes; another value gives episodes disjoint from
+  them (a fresh, confirmatory sample), in MJX and in Gymnasium alike."""
   merge: bool = False
   """Keep the simulators already in the JSON at --out that are not run now (e.g. MJX on a GPU,
   then Gymnasium on a CPU), and compare them all."""
@@ -130,10 +133,29 @@ def verdict(diff: float, half: float, bound: float) -> str:
   return "not established"
 
 
-def mjx_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int) -> dict:
+GYM_EPISODES_PER_SEED = 1000  # Gymnasium seeds of one policy seed and episode seed: a block this long
+
+
+def mjx_keys(episode_seed: int, seeds: int, episodes: int) -> jax.Array:
+  """One evaluation key per (seed, episode); episode seed 0 is the committed runs' keys."""
+  key = jax.random.PRNGKey(30_000)
+  if episode_seed:
+    key = jax.random.fold_in(key, episode_seed)
+  return jax.random.split(key, seeds * episodes).reshape(seeds, episodes, -1)
+
+
+def gym_seed(episode_seed: int, seed: int, episode: int) -> int:
+  """Gymnasium's reset seed of one episode; episode seed 0 is the committed runs' seeds."""
+  if not 0 <= episode < GYM_EPISODES_PER_SEED:
+    raise ValueError(f"at most {GYM_EPISODES_PER_SEED} Gymnasium episodes per seed, got episode {episode}")
+  return 40_000 + 100_000 * episode_seed + GYM_EPISODES_PER_SEED * seed + episode
+
+
+def mjx_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int,
+                 episode_seed: int = 0) -> dict:
   """Per-episode metrics (seeds, episodes) in MJX: one episode per evaluation key."""
   evaluate = make_evaluate_policy(dataclasses.replace(config, eval_envs=1), env)
-  keys = jax.random.split(jax.random.PRNGKey(30_000), seeds * episodes).reshape(seeds, episodes, -1)
+  keys = mjx_keys(episode_seed, seeds, episodes)
   names = ("eval_return", "eval_decisions", "eval_decision_dt")
   if env.config.backend == "warp":
     # MJX 3.17's Warp bridge fails on a vmap around the evaluation's own (its while loop): the same
@@ -147,7 +169,8 @@ def mjx_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   return {k: np.asarray(metrics[k]) for k in names}
 
 
-def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int) -> dict:
+def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int,
+                 episode_seed: int = 0) -> dict:
   """The same in Gymnasium's env, the policy run on the host one decision at a time with the
   deployed action of the MJX evaluation (time rule, and the budget guard where it is on)."""
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
@@ -174,7 +197,7 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
         episode[0] = episode[0].advance(env_config.frame_skip * sim_dt, 0.0)
         return np.asarray(torques), np.asarray(sim_dt)
 
-      ep = reference.ctc_episode(env.name, env_config, step, seed=40_000 + 1000 * s + e)
+      ep = reference.ctc_episode(env.name, env_config, step, seed=gym_seed(episode_seed, s, e))
       out["eval_return"][s, e], out["eval_decisions"][s, e] = ep["return"], ep["decisions"]
       out["eval_decision_dt"][s, e] = ep["decision_dt"]
   return out
@@ -225,16 +248,23 @@ def main(args: Args) -> dict:
       sim_envs[sim] = simulator_env(run, args, sim)
     except ValueError as e:
       raise SystemExit(f"policy_transfer.py: error: simulator {sim!r}: {e}") from None
+  if "gymnasium" in args.simulators and args.episodes > GYM_EPISODES_PER_SEED:
+    raise SystemExit(f"policy_transfer.py: error: at most {GYM_EPISODES_PER_SEED} episodes per seed "
+                     f"with gymnasium, got {args.episodes}")
   config = TrainConfig(**train)
   trained_with = run["args"].get("physics", "exact")
   seeds = jax.tree.leaves(policy)[0].shape[0]
   out = {"env": args.env, "tag": args.tag, "mode": args.mode, "trained_with": trained_with,
-         "trained_on": run.get("device"), "episodes": args.episodes, "margin": args.margin,
+         "trained_on": run.get("device"), "episodes": args.episodes,
+         "episode_seed": args.episode_seed, "margin": args.margin,
          "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
          "eval_time_action": config.eval_time_action, "simulators": {}}
   path = pathlib.Path(args.out or args.results / f"policy_transfer_{args.env}_{args.tag}.json")
   if args.merge and path.exists():
     old = json.loads(path.read_text())
+    if old.get("episode_seed", 0) != args.episode_seed or old["episodes"] != args.episodes:
+      raise SystemExit(f"policy_transfer.py: error: {path} holds other episodes (episodes "
+                       f"{old['episodes']}, episode seed {old.get('episode_seed', 0)}); not merged")
     out["simulators"] = {k: v for k, v in old["simulators"].items() if k not in args.simulators}
     out["devices"] = {k: old.get("devices", {}).get(k, old["device"]) for k in out["simulators"]}
   out.setdefault("devices", {})
@@ -242,7 +272,7 @@ def main(args: Args) -> dict:
     start = time.perf_counter()
     env = sim_envs[sim]
     run_sim = gym_episodes if sim == "gymnasium" else mjx_episodes
-    metrics = run_sim(env, config, policy, seeds, args.episodes)
+    metrics = run_sim(env, config, policy, seeds, args.episodes, args.episode_seed)
     out["simulators"][sim] = {k: v.round(5).tolist() for k, v in metrics.items()}
     out["simulators"][sim]["wall_seconds"] = time.perf_counter() - start
     out["devices"][sim] = out["device"]

@@ -311,3 +311,18 @@ def test_chunk_noise_rollout_and_training_chunks(tmp_path):
   chunks = chunk_noise.training_chunks(tmp_path, "hopper", "t", "constrained")
   np.testing.assert_allclose(chunks[0], [0.003, 0.004, 0.005])
   np.testing.assert_allclose(chunks[1], [0.013, 0.014, 0.015])
+
+
+def test_policy_transfer_episode_seed_keeps_the_committed_episodes_and_draws_disjoint_ones():
+  """Episode seed 0 gives the committed runs' episodes; another gives new ones in both simulators."""
+  import policy_transfer as pt
+  committed = jax.random.split(jax.random.PRNGKey(30_000), 6).reshape(2, 3, -1)
+  assert np.array_equal(pt.mjx_keys(0, 2, 3), committed)
+  fresh = pt.mjx_keys(1, 2, 3).reshape(6, -1)
+  assert not {tuple(k) for k in np.asarray(fresh)} & {tuple(k) for k in np.asarray(committed.reshape(6, -1))}
+  assert pt.gym_seed(0, 2, 5) == 40_000 + 2 * 1000 + 5
+  old = {pt.gym_seed(0, s, e) for s in range(3) for e in range(1000)}
+  new = {pt.gym_seed(1, s, e) for s in range(3) for e in range(1000)}
+  assert len(new) == 3000 and not old & new
+  with pytest.raises(ValueError, match="at most 1000 Gymnasium episodes"):
+    pt.gym_seed(0, 0, 1000)
