@@ -51,6 +51,10 @@ class Args:
   backend: Literal["jax", "warp"] = "jax"
   """MJX implementation: jax (MJX's own, float32 or float64) or warp (MuJoCo Warp's kernels,
   float32 only; needs the optional warp-lang: pip install -e ".[warp]")."""
+  linesearch: Literal["auto", "scan", "while"] = "auto"
+  """How MJX's solver loops over its line search (jax backend): scan (MJX's own, every step
+  computed), while (the same steps, ending once the batch has converged; the same result) or
+  auto (while on a CPU, scan on a GPU or TPU). config.json records the loop run."""
   target_decision_dt: Optional[float] = None
   """Target mean decision time Δ = n·δ (s) of the constrained mode; None: the task's Table 3
   value. Give this or --decisions-per-episode, not both."""
@@ -207,6 +211,7 @@ def prepare(args: Args) -> Setup:
   args = dataclasses.replace(args, physics=physics_profiles.resolve(args.env, args.physics,
                                                                      jax.default_backend()))
   env = envs.make(args.env, mode=args.mode, physics=args.physics, backend=args.backend,
+                  linesearch=args.linesearch,
                   **warp_sizes(args), **env_overrides(args))
   config = args.train.validate(jax.device_count())
   init, train_chunk, _ = make_train(config, env)

@@ -37,8 +37,10 @@ FORMAT = 3
 RESUMABLE_FIELDS = frozenset({
     # The budget and the chunking only decide how far and in which slices the host runs the
     # same sequence of iterations (keys live in the state), and evaluation never touches the
-    # train state: none of them shapes the state or changes what an iteration computes.
+    # train state: none of them shapes the state or changes what an iteration computes. The line
+    # search's loop only decides when MJX stops a converged search (the same result either way).
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
+    "env_config.linesearch",
 })
 
 def added_fields(stored: dict[str, Any]) -> dict[str, Any]:

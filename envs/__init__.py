@@ -25,6 +25,9 @@ else:
 
   warp.config.log_level = warp.LOG_WARNING
 
+import jax
+
+from envs import mjx_linesearch
 from envs.ant import Ant
 from envs.config import MODES, EnvConfig
 from envs.ctc import CTCEnv
@@ -46,7 +49,7 @@ def make_config(name: str, decisions_per_episode: float | None = None, **overrid
   """Table 3's settings with ``overrides`` applied, validated (raises ValueError).
 
   ``decisions_per_episode`` = D, a decision budget per full episode, sets Δ = H / D (instead of
-  ``target_decision_dt``)."""
+  ``target_decision_dt``); ``linesearch="auto"`` is resolved for ``jax.default_backend()``."""
   base = default_config(name)
   fields = {f.name for f in dataclasses.fields(EnvConfig)}
   unknown = sorted(set(overrides) - fields)
@@ -59,7 +62,9 @@ def make_config(name: str, decisions_per_episode: float | None = None, **overrid
       raise ValueError(f"decisions_per_episode must be > 0, got {decisions_per_episode}")
     seconds = overrides.get("episode_seconds") or base.episode_seconds
     overrides["target_decision_dt"] = seconds / decisions_per_episode
-  return dataclasses.replace(base, **overrides).validate()
+  config = dataclasses.replace(base, **overrides).validate()
+  return dataclasses.replace(config, linesearch=mjx_linesearch.resolve(config.linesearch,
+                                                                       jax.default_backend()))
 
 
 def make(name: str, mode: str = "constrained", decisions_per_episode: float | None = None,

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 MODES = ("mdp", "ctc", "constrained")
 TIME_MAPS = ("log", "linear")
 BACKENDS = ("jax", "warp")
+LINESEARCH_LOOPS = ("auto", "scan", "while")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +42,11 @@ class EnvConfig:
   backend: str = "jax"
   """MJX implementation: ``jax`` (MJX in JAX, float32 or float64) or ``warp`` (MuJoCo Warp kernels
   behind MJX's API, float32 only; needs the optional warp-lang, ``pip install -e ".[warp]"``)."""
+  linesearch: str = "auto"
+  """``jax`` only: how MJX's solver loops over its line search (``envs.mjx_linesearch``). ``scan``:
+  MJX's own, every ``ls_iterations`` step computed; ``while``: the same steps, ending once the
+  batch has converged (the same result). ``auto``: ``while`` on a CPU, ``scan`` elsewhere;
+  ``envs.make`` resolves it."""
   max_worlds: int = 1024
   """``warp`` only: the most elements stepped in one ``vmap``. MuJoCo Warp keeps one contact list
   for all worlds, sized by this; a larger batch overflows it, and every element of that decision
@@ -105,6 +111,8 @@ class EnvConfig:
       raise ValueError(f"unknown time_map {self.time_map!r}; expected one of {', '.join(TIME_MAPS)}")
     if self.backend not in BACKENDS:
       raise ValueError(f"unknown backend {self.backend!r}; expected one of {', '.join(BACKENDS)}")
+    if self.linesearch not in LINESEARCH_LOOPS:
+      raise ValueError(f"unknown linesearch {self.linesearch!r}; expected one of {', '.join(LINESEARCH_LOOPS)}")
     if not (isinstance(self.max_worlds, int) and self.max_worlds >= 1):
       raise ValueError(f"max_worlds must be a positive integer, got {self.max_worlds!r}")
     if self.backend == "warp":

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from envs import backend as mjx_backend
+from envs import mjx_linesearch
 from envs.base import MujocoTask
 from envs.config import EnvConfig
 from envs.episode import Core, Layer, episode_layers
@@ -59,7 +60,8 @@ class MjxDynamics:
     def frame(d, _):
       return mjx.step(model, d), None
 
-    data, _ = jax.lax.scan(frame, data, None, length=self.config.frame_skip)
+    with mjx_linesearch.use(self.config.linesearch):  # read while the scan traces mjx.step
+      data, _ = jax.lax.scan(frame, data, None, length=self.config.frame_skip)
     if self.task.needs_cfrc_ext:
       # Gymnasium calls mj_rnePostConstraint after the frames so cfrc_ext is current.
       data = mjx_backend.post_constraint(model, data)

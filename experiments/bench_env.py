@@ -34,7 +34,7 @@ from mujoco import mjx
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
-from envs import physics  # noqa: E402
+from envs import mjx_linesearch, physics  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
 
 VARIANTS = ("fixed", "per_element", "ceiling")
@@ -53,16 +53,19 @@ class Case:
   first_call_seconds: float = float("nan")
   """The first execution, warm-up included (for ``warp``, Warp builds its kernels then)."""
   backend: str = "jax"
+  linesearch: str = "auto"
 
   @property
   def label(self) -> str:
     backend = "" if self.backend == "jax" else f"{self.backend}/"
-    return f"{self.env_name}/{backend}{self.profile}/B={self.batch}/{self.variant}"
+    loop = "" if self.linesearch == "auto" else f"/ls={self.linesearch}"
+    return f"{self.env_name}/{backend}{self.profile}{loop}/B={self.batch}/{self.variant}"
 
 
 def _env_for(case: Case):
   mode = "mdp" if case.variant in ("fixed", "ceiling") else "ctc"
-  return envs.make(case.env_name, mode=mode, physics=case.profile, backend=case.backend)
+  return envs.make(case.env_name, mode=mode, physics=case.profile, backend=case.backend,
+                   linesearch=case.linesearch)
 
 
 def _random_actions(key, batch, size):
@@ -83,7 +86,8 @@ def build(case: Case) -> Case:
 
     def physics_only(data, ctrl):
       data = data.replace(ctrl=ctrl.astype(data.qpos.dtype))
-      return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None, length=frame_skip)[0]
+      with mjx_linesearch.use(env.config.linesearch):
+        return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None, length=frame_skip)[0]
 
     def run(data, key):
       def decision(data, key_t):
@@ -127,6 +131,7 @@ def result_row(case: Case) -> dict:
   decisions_per_s = case.batch * case.decisions / case.seconds_per_call
   return dict(env=case.env_name, physics=case.profile, backend=case.backend, batch=case.batch,
               variant=case.variant,
+              linesearch=mjx_linesearch.resolve(case.linesearch, jax.default_backend()),
               decisions_per_s=decisions_per_s, physics_steps_per_s=decisions_per_s * cfg.frame_skip,
               ms_per_decision=1e3 * case.seconds_per_call / case.decisions,
               first_call_seconds=case.first_call_seconds)
@@ -134,9 +139,10 @@ def result_row(case: Case) -> dict:
 
 def _physics_label(row: dict) -> str:
   """The profile, prefixed by the backend unless it is MJX's own (rows from before the warp
-  backend have no ``backend`` field)."""
+  backend have no ``backend`` field), and followed by the line-search loop where the row has one."""
   backend = row.get("backend", "jax")
-  return row["physics"] if backend == "jax" else f"{backend}/{row['physics']}"
+  label = row["physics"] if backend == "jax" else f"{backend}/{row['physics']}"
+  return f"{label}/ls={row['linesearch']}" if row.get("linesearch") else label
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -144,12 +150,12 @@ def summarise(rows: list[dict]) -> list[dict]:
   the ceiling."""
   by_key = {}
   for r in rows:
-    key = (r["env"], r.get("backend", "jax"), r["physics"], r["batch"])
+    key = (r["env"], r.get("backend", "jax"), r["physics"], r.get("linesearch"), r["batch"])
     by_key.setdefault(key, {})[r["variant"]] = r["decisions_per_s"]
   out = []
-  for (env_name, backend, profile, batch), v in by_key.items():
+  for (env_name, backend, profile, loop, batch), v in by_key.items():
     if {"fixed", "per_element", "ceiling"} <= v.keys():
-      out.append(dict(env=env_name, physics=profile, backend=backend, batch=batch,
+      out.append(dict(env=env_name, physics=profile, backend=backend, linesearch=loop, batch=batch,
                       per_element_overhead=v["fixed"] / v["per_element"] - 1.0,
                       fixed_share_of_ceiling=v["fixed"] / v["ceiling"],
                       per_element_share_of_ceiling=v["per_element"] / v["ceiling"]))
@@ -158,7 +164,7 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 def print_tables(rows, summary, device):
   print(f"\n# env throughput on {device} (decisions/s; physics steps/s = decisions/s x frame_skip)")
-  print(f"{'env':9} {'physics':10} {'batch':>6} {'fixed':>12} {'per-element':>12} {'ceiling':>12} "
+  print(f"{'env':9} {'physics':16} {'batch':>6} {'fixed':>12} {'per-element':>12} {'ceiling':>12} "
         f"{'phys steps/s (fixed)':>21}")
   table = {}
   for r in rows:
@@ -166,12 +172,12 @@ def print_tables(rows, summary, device):
   for (env_name, profile, batch), v in table.items():
     cell = lambda name: f"{v[name]['decisions_per_s']:12,.0f}" if name in v else f"{'-':>12}"
     steps = f"{v['fixed']['physics_steps_per_s']:21,.0f}" if "fixed" in v else f"{'-':>21}"
-    print(f"{env_name:9} {profile:10} {batch:6d} {cell('fixed')} {cell('per_element')} {cell('ceiling')} {steps}")
+    print(f"{env_name:9} {profile:16} {batch:6d} {cell('fixed')} {cell('per_element')} {cell('ceiling')} {steps}")
   if summary:
-    print(f"\n{'env':9} {'physics':10} {'batch':>6} {'per-element cost':>17} {'fixed/ceiling':>14} "
+    print(f"\n{'env':9} {'physics':16} {'batch':>6} {'per-element cost':>17} {'fixed/ceiling':>14} "
           f"{'per-elem/ceiling':>17}")
     for s in summary:
-      print(f"{s['env']:9} {_physics_label(s):10} {s['batch']:6d} {100 * s['per_element_overhead']:16.1f}% "
+      print(f"{s['env']:9} {_physics_label(s):16} {s['batch']:6d} {100 * s['per_element_overhead']:16.1f}% "
             f"{100 * s['fixed_share_of_ceiling']:13.1f}% {100 * s['per_element_share_of_ceiling']:16.1f}%")
 
 
@@ -182,6 +188,8 @@ class Args:
   """Physics profiles; None: every profile the env has."""
   backends: tuple[Literal["jax", "warp"], ...] = ("jax",)
   """MJX implementations (warp needs the optional warp-lang)."""
+  linesearch: tuple[Literal["auto", "scan", "while"], ...] = ("auto",)
+  """MJX's line-search loops to run (envs.mjx_linesearch); each is a case of its own."""
   batch_sizes: tuple[int, ...] = (1, 4, 16, 64, 256)
   variants: tuple[Literal["fixed", "per_element", "ceiling"], ...] = VARIANTS
   decisions: int = 20
@@ -211,8 +219,8 @@ def main(argv=None):
   device_name = f"{device.platform}:{getattr(device, 'device_kind', '?')}"
   if device.platform == "cpu":
     device_name += f" ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
-  cases = [Case(e, prof, b, v, args.decisions, backend=backend)
-           for backend in args.backends
+  cases = [Case(e, prof, b, v, args.decisions, backend=backend, linesearch=loop)
+           for backend in args.backends for loop in args.linesearch
            for e in args.envs for prof in (args.physics or sorted(physics.PROFILES[e]))
            for b in args.batch_sizes for v in args.variants]
   print(f"{len(cases)} cases on {device_name}; compiling with {args.compile_workers} workers", flush=True)

@@ -12,7 +12,9 @@
 # decision); the profiler runs command buffers op by op, so its wall time is not the benchmark's.
 # Then the benchmarks: experiments/bench_learner.py (ours vs Brax, G = 64) and
 # experiments/bench_env.py (per-element δ: Ant `exact` at batch 256, the default command's env;
-# Hopper `fast` at 1 024). Results in $OUT/flags.tgz and $OUT/profile.tgz, rewritten after each step.
+# Hopper `fast` at 1 024), each with MJX's line-search loops in LINESEARCH (envs/mjx_linesearch.py:
+# scan, MJX's own; while, ending once converged). Results in $OUT/flags.tgz and $OUT/profile.tgz,
+# rewritten after each step.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
 # PROFILE, ENV_PROFILE, SETTINGS (learner benchmark) and ENV_SETTINGS name the settings each step
 # runs (" ": skip the step).
@@ -28,6 +30,7 @@ ENV_SETTINGS=${ENV_SETTINGS:-"default cb_while"}
 PROFILE=${PROFILE:-default}
 ENV_PROFILE=${ENV_PROFILE:-default}
 ENV_CASES=${ENV_CASES:-"ant:exact:256 hopper:fast:1024"}  # env:physics:batch
+LINESEARCH=${LINESEARCH:-"scan while"}
 R=/tmp/flags; mkdir -p "$R"
 nvidia-smi -L > "$R/gpu.txt" 2>&1
 # $OUT takes 8 files: everything goes into two archives, rewritten after every step.
@@ -60,6 +63,7 @@ for s in $ENV_SETTINGS; do
     IFS=: read -r env physics batch <<< "$case"
     XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${ENV_S:-100}" python experiments/bench_env.py \
       --envs "$env" --physics "$physics" --batch-sizes "$batch" --variants per_element --min-seconds 2 \
+      --linesearch $LINESEARCH \
       --out "$R/env_${env}_$s.json" > "$R/env_${env}_$s.log" 2>&1
     echo "rc=$?" >> "$R/env_${env}_$s.log"; pack
   done

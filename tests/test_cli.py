@@ -165,6 +165,23 @@ def test_physics_auto_runs_exact_on_a_cpu_and_the_table_on_an_accelerator(cli):
   assert physics.resolve("ant", "fast", "cpu") == "fast" and physics.resolve("ant", "exact", "gpu") == "exact"
 
 
+def test_linesearch_auto_is_resolved_before_config_json_and_a_resume_may_change_it(cli):
+  """The line-search loop is recorded as the one run, and (the same result either way) a checkpoint
+  written with one resumes under the other."""
+  from ctc_jax import checkpoint
+  auto = cli.prepare(cli.parse_args(["--env", "hopper"]))
+  assert auto.env.config.linesearch == "while"  # auto on a CPU
+  scan = cli.prepare(cli.parse_args(["--env", "hopper", "--linesearch", "scan"]))
+  assert scan.env.config.linesearch == "scan"
+  stored = checkpoint.resolved_config(auto.config, auto.env)
+  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(scan.config, scan.env)) == []
+  del stored["env_config"]["linesearch"]  # a checkpoint from before the option
+  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(scan.config, scan.env)) == []
+  with pytest.raises(SystemExit) as refused:  # tyro names the choices
+    cli.parse_args(["--env", "hopper", "--linesearch", "zoom"])
+  assert refused.value.code == 2
+
+
 def test_preset_cpu_sets_the_small_scale_and_explicit_options_override_it(cli):
   args = cli.parse_args(["--env", "hopper", "--preset", "cpu"])
   assert (args.train.num_envs, args.train.total_env_steps, args.train.actor_hidden, args.eval_every) == (

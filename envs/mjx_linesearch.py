@@ -1,0 +1,97 @@
+"""MJX's line search as a loop that stops once it has converged, for MJX 3.17 (``impl="jax"``).
+
+Why this exists
+---------------
+Every iteration of MJX's Newton (and CG) constraint solver runs a zoom line search
+(``solver._linesearch``). MJX writes that search with ``solver._while_loop_scan``: a ``lax.scan``
+of ``ls_iterations`` steps whose step is a ``lax.cond`` that does nothing once the search's own
+condition says it has converged. It is a scan so that reverse-mode autodiff goes through it.
+Under ``vmap`` the cond becomes a select, so every step computes its body anyway: with Gymnasium's
+options (the ``exact`` profile: 50 line-search iterations, and 100 solver iterations that float32
+never ends early) each physics step runs 5 000 line-search bodies, converged or not.
+
+``while`` runs the same condition and body under ``lax.while_loop`` (with the scan's bound on the
+count): the same iterates and the same result, but the loop ends once every element of the batch
+has converged. The trainer never differentiates through the physics, so the scan's autodiff is not
+needed. On the 2-core CPU the states after 24 decisions are bitwise equal for all three envs, and a
+decision takes 1.35× (Hopper) to 2× (Walker2d, Ant) less time (experiments/RESULTS.md, "The line
+search's loop"). The ``fast`` profiles run 2 line-search iterations, where this changes little.
+
+Which loop a trace gets is chosen per trace (``use``), so envs built with either can live in one
+process: ``install`` puts a dispatcher in place of ``_while_loop_scan`` that reads the choice when
+MJX's solver is *traced*, and does what stock MJX does unless the caller asked for ``while``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import importlib.metadata
+from typing import Iterator
+
+import jax
+from mujoco.mjx._src import solver
+
+# pylint: disable=protected-access  (this module exists to patch MJX internals)
+
+SUPPORTED_MJX = "3.17."
+LOOPS = ("scan", "while")
+AUTO_ON = {"cpu": "while"}
+"""What ``auto`` runs per platform (``jax.default_backend()``); any other: MJX's own ``scan``, until
+a GPU measurement says which is faster there."""
+
+_STOCK = solver._while_loop_scan
+_LOOP = contextvars.ContextVar("mjx_linesearch_loop", default="scan")
+
+
+def resolve(loop: str, platform: str) -> str:
+  """``loop`` itself, or for ``auto`` the choice in ``AUTO_ON`` on ``platform``."""
+  if loop == "auto":
+    return AUTO_ON.get(platform, "scan")
+  if loop not in LOOPS:
+    raise ValueError(f"unknown linesearch loop {loop!r}; expected auto or one of {', '.join(LOOPS)}")
+  return loop
+
+
+def _while_loop(cond_fun, body_fun, init_val, max_iter):
+  """``_while_loop_scan``'s semantics (at most ``max_iter`` bodies, none once ``cond_fun`` is false)
+  as a loop that ends when the condition does."""
+
+  def cond(carry):
+    val, count = carry
+    return (count < max_iter) & cond_fun(val)
+
+  def body(carry):
+    val, count = carry
+    return body_fun(val), count + 1
+
+  return jax.lax.while_loop(cond, body, (init_val, 0))[0]
+
+
+def _dispatch(cond_fun, body_fun, init_val, max_iter):
+  impl = _while_loop if _LOOP.get() == "while" else _STOCK
+  return impl(cond_fun, body_fun, init_val, max_iter)
+
+
+def install() -> None:
+  """Put the dispatcher in place of MJX's ``_while_loop_scan`` (idempotent). Until ``use`` asks for
+  ``while``, traces get MJX's own scan. Raises RuntimeError if mujoco-mjx is not 3.17.x."""
+  version = importlib.metadata.version("mujoco-mjx")
+  if not version.startswith(SUPPORTED_MJX):
+    raise RuntimeError(
+        f"envs.mjx_linesearch patches MJX internals (solver._while_loop_scan) as they are in "
+        f"mujoco-mjx {SUPPORTED_MJX}x; found mujoco-mjx {version}. Check that MJX's line search "
+        f"still calls it with (cond, body, init, max_iter) before updating the patch.")
+  solver._while_loop_scan = _dispatch
+
+
+@contextlib.contextmanager
+def use(loop: str) -> Iterator[None]:
+  """MJX solvers traced inside this block run their line search with ``loop`` (``auto`` resolved
+  on ``jax.default_backend()``)."""
+  install()
+  token = _LOOP.set(resolve(loop, jax.default_backend()))
+  try:
+    yield
+  finally:
+    _LOOP.reset(token)
