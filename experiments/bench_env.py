@@ -30,11 +30,11 @@ from typing import Literal, Optional
 import jax
 import jax.numpy as jnp
 import tyro
-from mujoco import mjx
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs import mjx_linesearch, physics  # noqa: E402
+from mujoco import mjx  # noqa: E402  (after envs, which keeps MJX's "Failed to import warp" lines quiet)
 from ctc_jax.pacing import timed  # noqa: E402
 
 VARIANTS = ("fixed", "per_element", "ceiling")
