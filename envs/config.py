@@ -13,10 +13,12 @@ import math
 import jax
 import jax.numpy as jnp
 
+from envs import mjx_linesearch
+
 MODES = ("mdp", "ctc", "constrained")
 TIME_MAPS = ("log", "linear")
 BACKENDS = ("jax", "warp")
-LINESEARCH_LOOPS = ("auto", "scan", "while")
+LINESEARCH_LOOPS = ("auto", *mjx_linesearch.LOOPS)
 
 
 @dataclasses.dataclass(frozen=True)

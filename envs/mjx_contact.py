@@ -42,16 +42,15 @@ do jit wrappers of the same Python function, because JAX caches traces per funct
 
 from __future__ import annotations
 
-import importlib.metadata
-
 import mujoco
 from jax import numpy as jp
 from mujoco.mjx._src import collision_driver, collision_primitive
 from mujoco.mjx._src.types import GeomType
 
+from envs.mjx_version import SUPPORTED_MJX, require_supported
+
 # pylint: disable=protected-access  (this module exists to patch MJX internals)
 
-SUPPORTED_MJX = "3.17."
 _KEY = (GeomType.PLANE, GeomType.CAPSULE)
 _STOCK = collision_driver._COLLISION_FUNC[_KEY]
 
@@ -78,21 +77,16 @@ def plane_capsule(plane: collision_primitive.GeomInfo, cap: collision_primitive.
   return dist, pos, jp.stack([frame, frame])
 
 
-def _check_version() -> None:
-  version = importlib.metadata.version("mujoco-mjx")
-  if not version.startswith(SUPPORTED_MJX):
-    raise RuntimeError(
-        f"envs.mjx_contact patches MJX internals (collision_driver._COLLISION_FUNC) as they are in "
-        f"mujoco-mjx {SUPPORTED_MJX}x; found mujoco-mjx {version}. Check whether this MJX still "
-        f"differs from C MuJoCo's plane-capsule contact frame before updating the patch.")
-
-
 def use_c_mujoco_plane_capsule_frame(enable: bool = True) -> None:
   """Put the C-matching plane–capsule collider into MJX's table; ``enable=False`` restores stock.
 
   Idempotent. Raises RuntimeError if mujoco-mjx is not 3.17.x. Affects only traces made afterwards.
   """
-  _check_version()
+  require_supported(
+      f"envs.mjx_contact patches MJX internals (collision_driver._COLLISION_FUNC) as they are in "
+      f"mujoco-mjx {SUPPORTED_MJX}x",
+      "Check whether this MJX still differs from C MuJoCo's plane-capsule contact frame before "
+      "updating the patch.")
   collision_driver._COLLISION_FUNC[_KEY] = plane_capsule if enable else _STOCK
 
 

@@ -26,15 +26,15 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import importlib.metadata
 from typing import Iterator
 
 import jax
 from mujoco.mjx._src import solver
 
+from envs.mjx_version import SUPPORTED_MJX, require_supported
+
 # pylint: disable=protected-access  (this module exists to patch MJX internals)
 
-SUPPORTED_MJX = "3.17."
 LOOPS = ("scan", "while")
 AUTO_ON = {"cpu": "while"}
 """What ``auto`` runs per platform (``jax.default_backend()``); any other: MJX's own ``scan``, until
@@ -76,12 +76,13 @@ def _dispatch(cond_fun, body_fun, init_val, max_iter):
 def install() -> None:
   """Put the dispatcher in place of MJX's ``_while_loop_scan`` (idempotent). Until ``use`` asks for
   ``while``, traces get MJX's own scan. Raises RuntimeError if mujoco-mjx is not 3.17.x."""
-  version = importlib.metadata.version("mujoco-mjx")
-  if not version.startswith(SUPPORTED_MJX):
-    raise RuntimeError(
-        f"envs.mjx_linesearch patches MJX internals (solver._while_loop_scan) as they are in "
-        f"mujoco-mjx {SUPPORTED_MJX}x; found mujoco-mjx {version}. Check that MJX's line search "
-        f"still calls it with (cond, body, init, max_iter) before updating the patch.")
+  if solver._while_loop_scan is _dispatch:
+    return
+  require_supported(
+      f"envs.mjx_linesearch patches MJX internals (solver._while_loop_scan) as they are in "
+      f"mujoco-mjx {SUPPORTED_MJX}x",
+      "Check that MJX's line search still calls it with (cond, body, init, max_iter) before "
+      "updating the patch.")
   solver._while_loop_scan = _dispatch
 
 

@@ -18,14 +18,13 @@ before the first Warp step of the process (``envs.backend.put`` does).
 
 from __future__ import annotations
 
-import importlib.metadata
-
 import warp as wp
 from mujoco.mjx.third_party.mujoco_warp._src import collision_primitive
 from mujoco.mjx.third_party.mujoco_warp._src import collision_primitive_core as core
 from mujoco.mjx.third_party.mujoco_warp._src.types import mat23f
 
-SUPPORTED_MJX = "3.17."
+from envs.mjx_version import SUPPORTED_MJX, require_supported
+
 _STOCK = collision_primitive.plane_capsule
 MJ_MINVAL = 1e-15  # mju_normalize3's threshold (mjMINVAL)
 
@@ -54,11 +53,8 @@ def use_c_mujoco_plane_capsule_frame(enable: bool = True) -> None:
   """Put the C-matching collider where Warp's wrapper calls it; ``enable=False`` restores stock.
 
   Idempotent. Raises RuntimeError if mujoco-mjx is not 3.17.x. Affects modules built afterwards."""
-  version = importlib.metadata.version("mujoco-mjx")
-  if not version.startswith(SUPPORTED_MJX):
-    raise RuntimeError(
-        f"envs.warp_contact patches the MuJoCo Warp that mujoco-mjx {SUPPORTED_MJX}x vendors; found "
-        f"mujoco-mjx {version}. Check whether its plane_capsule still differs from C MuJoCo's frame.")
+  require_supported(f"envs.warp_contact patches the MuJoCo Warp that mujoco-mjx {SUPPORTED_MJX}x vendors",
+                    "Check whether its plane_capsule still differs from C MuJoCo's frame.")
   collision_primitive.plane_capsule = plane_capsule if enable else _STOCK
 
 
