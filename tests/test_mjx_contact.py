@@ -21,7 +21,7 @@ from mujoco import mjx  # noqa: E402
 from mujoco.mjx._src import collision_driver, collision_primitive  # noqa: E402
 from mujoco.mjx._src.types import GeomType  # noqa: E402
 
-from envs import mjx_contact  # noqa: E402
+from envs import mjx_contact, mjx_version  # noqa: E402
 
 KEY = (GeomType.PLANE, GeomType.CAPSULE)
 
@@ -158,7 +158,7 @@ def test_install_is_idempotent_and_can_restore_stock_mjx(restore_table):
 
 
 def test_install_refuses_other_mjx_versions(monkeypatch, restore_table):
-  monkeypatch.setattr(mjx_contact.importlib.metadata, "version", lambda _: "3.18.0")
+  monkeypatch.setattr(mjx_version.importlib.metadata, "version", lambda _: "3.18.0")
   with pytest.raises(RuntimeError, match="mujoco-mjx 3.18.0"):
     mjx_contact.use_c_mujoco_plane_capsule_frame()
 
