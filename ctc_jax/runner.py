@@ -244,6 +244,14 @@ class Runner:
     self.ckpt.close()  # waits for saves in flight: they complete (atomically) or never appear
 
 
+def _physics_label(env_config) -> str:
+  """e.g. ``exact physics, while line search`` (the MJX loop is named only for the JAX backend)."""
+  label = f"{env_config.physics} physics"
+  if env_config.backend == "jax":
+    label += f", {env_config.linesearch} line search"
+  return label
+
+
 def run(setup: Setup) -> int:
   """Trains to the budget (or a Ctrl-C); returns the exit code."""
   runner = Runner(setup)
@@ -257,7 +265,7 @@ def run(setup: Setup) -> int:
         print(f"resuming from env step {start_step} (checkpoint {runner.resume_step})", flush=True)
       print(f"compiling (chunks of up to {cfg.iterations_per_chunk} iterations x {cfg.num_envs} envs"
             f"{', evaluation of ' + str(cfg.eval_envs) + ' episodes' if setup.eval_every_chunks else ''}"
-            f"; {setup.env.config.physics} physics on {jax.default_backend()})", flush=True)
+            f"; {_physics_label(setup.env.config)} on {jax.default_backend()})", flush=True)
       compile_seconds = runner.compile(state)
       runner.logger.log("event", start_step, {"event": "compiled", "compile_seconds": compile_seconds})
       print(f"compiled in {compile_seconds:.0f} s", flush=True)

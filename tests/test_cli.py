@@ -81,6 +81,7 @@ def test_cli_run_writes_config_metrics_checkpoint_and_curves(runs, env):
   result, run_dir = runs[env]
   assert result.returncode == 0, result.stderr[-3000:]
   assert f"run dir: {run_dir}" in result.stdout.splitlines()
+  assert "; exact physics, while line search on cpu)" in result.stdout  # what auto resolved to
   config = json.loads((run_dir / "config.json").read_text())
   assert config["env"] == env and config["env_config"]["mode"] == "constrained"
   assert config["train"]["num_envs"] == 4 and config["args"]["env"] == env
