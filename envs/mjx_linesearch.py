@@ -7,15 +7,19 @@ Every iteration of MJX's Newton (and CG) constraint solver runs a zoom line sear
 of ``ls_iterations`` steps whose step is a ``lax.cond`` that does nothing once the search's own
 condition says it has converged. It is a scan so that reverse-mode autodiff goes through it.
 Under ``vmap`` the cond becomes a select, so every step computes its body anyway: with Gymnasium's
-options (the ``exact`` profile: 50 line-search iterations, and 100 solver iterations that float32
-never ends early) each solve runs 5 000 line-search bodies, converged or not.
+options (the ``exact`` profile: 50 line-search iterations) each Newton iteration the batch runs
+computes 50 line-search bodies, converged or not. (The Newton loop itself ends early: in float32
+after at most 8 iterations of its cap of 100, experiments/solver_iterations.py.)
 
 ``while`` runs the same condition and body under ``lax.while_loop`` (with the scan's bound on the
 count): the same iterates and the same result, but the loop ends once every element of the batch
 has converged. The trainer never differentiates through the physics, so the scan's autodiff is not
 needed. On the 2-core CPU the states after 24 decisions are bitwise equal for all three envs, and an
 ``exact`` decision takes 1.4× (Hopper, Walker2d) to 1.9× (Ant) less time (experiments/RESULTS.md,
-"The line search's loop"). The ``fast`` profiles run 2 line-search iterations, where this changes little.
+"The line search's loop"). The batch waits for its slowest search, so the saving shrinks with the
+batch: at 256 envs ``while`` runs 1.6× (Ant) to 2.2× (Walker2d) fewer line-search bodies than the
+scan (experiments/solver_iterations.py). The ``fast`` profiles run 2 line-search iterations, where
+this changes little.
 
 Which loop a trace gets is chosen per trace (``use``), so envs built with either can live in one
 process: ``install`` puts a dispatcher in place of ``_while_loop_scan`` that reads the choice when

@@ -326,3 +326,30 @@ def test_policy_transfer_episode_seed_keeps_the_committed_episodes_and_draws_dis
   assert len(new) == 3000 and not old & new
   with pytest.raises(ValueError, match="at most 1000 Gymnasium episodes"):
     pt.gym_seed(0, 0, 1000)
+
+
+def test_solver_iterations_groups_callbacks_per_batched_solve():
+  """Host records (batch 2): two Newton iterations' line searches, then the Newton counts, per
+  solve. Bodies: scan computes ls_iterations per Newton iteration the batch runs, while the
+  batch's largest count in each."""
+  import solver_iterations as si
+  events = si.Events()
+  for count, improved, running in [(3, True, True), (5, True, True), (50, False, False), (1, True, True)]:
+    events.linesearch(count, improved, running)  # solve 1: 2 iterations; element 0 done after 1
+  events.newton(2), events.newton(1)
+  events.linesearch(4, True), events.linesearch(2, True)  # solve 2: 1 iteration
+  events.newton(1), events.newton(1)
+  records = si.solves(events, batch=2)
+  assert [r["newton"].tolist() for r in records] == [[2, 1], [1, 1]]
+  assert records[0]["ls"].tolist() == [[3, 5], [50, 1]]
+  row = si.summarise(records, batch=2, iterations=100, ls_iterations=50)
+  assert row["newton_per_batch"] == {"mean": 1.5, "max": 2, "share_at_cap": 0.0}
+  assert row["ls_per_element"]["share_at_cap"] == 1 / 6
+  assert row["ls_per_element"]["share_of_capped_without_improvement"] == 1.0
+  assert row["ls_bodies_per_solve"] == {"scan": 75.0, "while": 29.5, "scan_over_while": 150 / 59,
+                                        "while_running_only": 5.0}  # (5 + 1 + 4) / 2
+  assert row["ls_of_finished_elements"] == {"share": 1 / 6, "mean": 50.0, "share_of_capped": 1.0}
+  assert row["ls_per_batch"]["mean_running_only"] == 10 / 3
+  events.newton(3)  # a partial group: the order is not what the parser expects
+  with pytest.raises(RuntimeError, match="unexpected callback order"):
+    si.solves(events, batch=2)
