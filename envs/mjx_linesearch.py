@@ -57,9 +57,9 @@ def resolve(loop: str, platform: str) -> str:
   return loop
 
 
-def _while_loop(cond_fun, body_fun, init_val, max_iter):
+def counted_while_loop(cond_fun, body_fun, init_val, max_iter):
   """``_while_loop_scan``'s semantics (at most ``max_iter`` bodies, none once ``cond_fun`` is false)
-  as a loop that ends when the condition does."""
+  as a loop that ends when the condition does: (the final value, the number of bodies run)."""
 
   def cond(carry):
     val, count = carry
@@ -69,7 +69,11 @@ def _while_loop(cond_fun, body_fun, init_val, max_iter):
     val, count = carry
     return body_fun(val), count + 1
 
-  return jax.lax.while_loop(cond, body, (init_val, 0))[0]
+  return jax.lax.while_loop(cond, body, (init_val, 0))
+
+
+def _while_loop(cond_fun, body_fun, init_val, max_iter):
+  return counted_while_loop(cond_fun, body_fun, init_val, max_iter)[0]
 
 
 def _dispatch(cond_fun, body_fun, init_val, max_iter):

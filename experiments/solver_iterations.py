@@ -100,15 +100,7 @@ def counting(events: Events):
     return out
 
   def ls_loop(cond_fun, body_fun, init_val, max_iter):
-    def cond(carry):
-      val, count = carry
-      return (count < max_iter) & cond_fun(val)
-
-    def body(carry):
-      val, count = carry
-      return body_fun(val), count + 1
-
-    val, count = stock_while(cond, body, (init_val, 0))
+    val, count = mjx_linesearch.counted_while_loop(cond_fun, body_fun, init_val, max_iter)
     # one end of the initial bracket is the point α = 0 (solver._linesearch)
     p0_cost = jnp.where(init_val.lo.alpha == 0, init_val.lo.cost, init_val.hi.cost)
     jax.debug.callback(events.linesearch, count, (val.lo.cost < p0_cost) | (val.hi.cost < p0_cost),
