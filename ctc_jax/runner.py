@@ -245,7 +245,7 @@ class Runner:
 
 
 def _physics_label(env_config) -> str:
-  """e.g. ``exact physics, while line search`` (the MJX loop is named only for the JAX backend)."""
+  """e.g. ``exact physics, while_active line search`` (the MJX loop is named only for the JAX backend)."""
   label = f"{env_config.physics} physics"
   if env_config.backend == "jax":
     label += f", {env_config.linesearch} line search"

@@ -21,6 +21,14 @@ batch: at 256 envs ``while`` runs 1.6× (Ant) to 2.2× (Walker2d) fewer line-sea
 scan (experiments/solver_iterations.py). The ``fast`` profiles run 2 line-search iterations, where
 this changes little.
 
+``while_active`` also ends the search at once for elements whose Newton loop has finished. Under
+``vmap`` the Newton loop runs its body for every element until all are done, and drops what the
+finished ones compute; their searches, about half of all (experiments/solver_iterations.py), only
+made the batch wait. Their condition is ``solver.solve``'s loop condition on the iterate the body
+starts from, which is patched in through ``solver._linesearch`` (``solver_running``). The results
+are again bitwise equal, and the batch runs the searches that count: for Ant at 256 envs 133
+line-search bodies per batched solve against ``while``'s 185.
+
 Which loop a trace gets is chosen per trace (``use``), so envs built with either can live in one
 process: ``install`` puts a dispatcher in place of ``_while_loop_scan`` that reads the choice when
 MJX's solver is *traced*, and does what stock MJX does unless the caller asked for ``while``.
@@ -33,19 +41,23 @@ import contextvars
 from typing import Iterator
 
 import jax
+from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src import solver
 
 from envs.mjx_version import SUPPORTED_MJX, require_supported
 
 # pylint: disable=protected-access  (this module exists to patch MJX internals)
 
-LOOPS = ("scan", "while")
-AUTO_ON = {"cpu": "while"}
+LOOPS = ("scan", "while", "while_active")
+AUTO_ON = {"cpu": "while_active"}
 """What ``auto`` runs per platform (``jax.default_backend()``); any other: MJX's own ``scan``, until
 a GPU measurement says which is faster there."""
 
 _STOCK = solver._while_loop_scan
+_STOCK_SEARCH = solver._linesearch
 _LOOP = contextvars.ContextVar("mjx_linesearch_loop", default="scan")
+_RUNNING = contextvars.ContextVar("mjx_linesearch_running", default=None)
+"""While ``while_active`` traces a line search: its element's Newton condition (a traced bool)."""
 
 
 def resolve(loop: str, platform: str) -> str:
@@ -76,22 +88,53 @@ def _while_loop(cond_fun, body_fun, init_val, max_iter):
   return counted_while_loop(cond_fun, body_fun, init_val, max_iter)[0]
 
 
+def solver_running(m, d, ctx) -> jax.Array:
+  """``solver.solve``'s loop condition (a closure there, as of mujoco-mjx 3.17) on the Newton
+  iterate ``ctx``: whether the element's solver would run another iteration."""
+  improvement = solver._rescale(m, d, ctx.prev_cost - ctx.cost)
+  gradient = solver._rescale(m, d, mjx_math.norm(ctx.grad))
+  done = ctx.solver_niter >= m.opt.iterations
+  done |= improvement < m.opt.tolerance
+  done |= gradient < m.opt.tolerance
+  return ~done
+
+
+def _linesearch(m, d, ctx):
+  """MJX's line search; under ``while_active`` with its element's Newton condition at hand. The
+  Newton body starts from the iterate its loop condition was just evaluated on, so this is that
+  condition. (With ``iterations == 1`` MJX runs the body once without the condition.)"""
+  if _LOOP.get() != "while_active" or m.opt.iterations == 1:
+    return _STOCK_SEARCH(m, d, ctx)
+  token = _RUNNING.set(solver_running(m, d, ctx))
+  try:
+    return _STOCK_SEARCH(m, d, ctx)
+  finally:
+    _RUNNING.reset(token)
+
+
 def _dispatch(cond_fun, body_fun, init_val, max_iter):
-  impl = _while_loop if _LOOP.get() == "while" else _STOCK
-  return impl(cond_fun, body_fun, init_val, max_iter)
+  loop, running = _LOOP.get(), _RUNNING.get()
+  if loop == "scan":
+    return _STOCK(cond_fun, body_fun, init_val, max_iter)
+  if loop == "while_active" and running is not None:
+    return _while_loop(lambda val: running & cond_fun(val), body_fun, init_val, max_iter)
+  return _while_loop(cond_fun, body_fun, init_val, max_iter)
 
 
 def install() -> None:
-  """Put the dispatcher in place of MJX's ``_while_loop_scan`` (idempotent). Until ``use`` asks for
-  ``while``, traces get MJX's own scan. Raises RuntimeError if mujoco-mjx is not 3.17.x."""
+  """Put the dispatcher in place of MJX's ``_while_loop_scan``, and ``_linesearch`` around MJX's
+  (idempotent). Until ``use`` asks for another loop, traces get MJX's own scan. Raises RuntimeError
+  if mujoco-mjx is not 3.17.x."""
   if solver._while_loop_scan is _dispatch:
     return
   require_supported(
       f"envs.mjx_linesearch patches MJX internals (solver._while_loop_scan) as they are in "
       f"mujoco-mjx {SUPPORTED_MJX}x",
-      "Check that MJX's line search still calls it with (cond, body, init, max_iter) before "
-      "updating the patch.")
+      "Check that MJX's line search still calls it with (cond, body, init, max_iter), that "
+      "solver.solve's body still calls solver._linesearch(m, d, ctx) and that its loop condition "
+      "is still solver_running's, before updating the patch.")
   solver._while_loop_scan = _dispatch
+  solver._linesearch = _linesearch
 
 
 @contextlib.contextmanager

@@ -13,7 +13,8 @@
 # Then the benchmarks: experiments/bench_learner.py (ours vs Brax, G = 64) and
 # experiments/bench_env.py (per-element δ: Ant `exact` at batch 256, the default command's env;
 # Hopper `fast` at 1 024), each with MJX's line-search loops in LINESEARCH (envs/mjx_linesearch.py:
-# scan, MJX's own; while, ending once converged). Results in $OUT/flags.tgz and $OUT/profile.tgz,
+# scan, MJX's own; while, ending once converged; while_active, not waiting for finished elements).
+# Results in $OUT/flags.tgz and $OUT/profile.tgz,
 # rewritten after each step.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
 # PROFILE, ENV_PROFILE, SETTINGS (learner benchmark) and ENV_SETTINGS name the settings each step
@@ -30,7 +31,7 @@ ENV_SETTINGS=${ENV_SETTINGS:-"default cb_while"}
 PROFILE=${PROFILE:-default}
 ENV_PROFILE=${ENV_PROFILE:-default}
 ENV_CASES=${ENV_CASES:-"ant:exact:256 hopper:fast:1024"}  # env:physics:batch
-LINESEARCH=${LINESEARCH:-"scan while"}
+LINESEARCH=${LINESEARCH:-"scan while while_active"}
 R=/tmp/flags; mkdir -p "$R"
 nvidia-smi -L > "$R/gpu.txt" 2>&1
 # $OUT takes 8 files: everything goes into two archives, rewritten after every step.

@@ -28,6 +28,7 @@ import dataclasses
 import pathlib
 import sys
 import time
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -38,8 +39,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 import envs  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from envs import mjx_linesearch  # noqa: E402
-from mujoco.mjx._src import math as mjx_math  # noqa: E402  (after envs: no warp import lines)
-from mujoco.mjx._src import solver  # noqa: E402
+from mujoco.mjx._src import solver  # noqa: E402  (after envs: no warp import lines)
 
 # pylint: disable=protected-access  (counts MJX's own loops)
 
@@ -53,6 +53,9 @@ class Args:
   warmup: int = 20
   """Random-action decisions run before counting, so the envs are in contact."""
   physics: str = "exact"
+  linesearch: Literal["while", "while_active"] = "while"
+  """The loop counted (envs/mjx_linesearch.py). Under ``while_active`` the searches of elements
+  whose Newton loop has finished count 0, so the ``while`` bodies are what that loop runs."""
   seed: int = 0
   out: pathlib.Path | None = None
 
@@ -80,14 +83,12 @@ def counting(events: Events):
   still running (under ``vmap`` the batched loop runs its body for every element until all are
   done and drops what the finished ones compute; the condition is solver.solve's, evaluated on the
   iterate the body starts from). Same iterates as without."""
+  mjx_linesearch.install()  # first, or its install while tracing would replace `search` below
   stock_while, stock_ls, stock_search = jax.lax.while_loop, mjx_linesearch._while_loop, solver._linesearch
   active = []  # the element's Newton condition, set at the start of each Newton body (traced)
 
   def search(m, d, ctx):
-    improvement = solver._rescale(m, d, ctx.prev_cost - ctx.cost)
-    gradient = solver._rescale(m, d, mjx_math.norm(ctx.grad))
-    active.append(~((ctx.solver_niter >= m.opt.iterations) | (improvement < m.opt.tolerance)
-                    | (gradient < m.opt.tolerance)))
+    active.append(mjx_linesearch.solver_running(m, d, ctx))
     try:
       return stock_search(m, d, ctx)
     finally:
@@ -171,7 +172,7 @@ def summarise(records: list[dict], batch: int, iterations: int, ls_iterations: i
 
 
 def count(env_name: str, batch: int, args: Args) -> dict:
-  env = envs.make(env_name, mode="constrained", physics=args.physics, linesearch="while")
+  env = envs.make(env_name, mode="constrained", physics=args.physics, linesearch=args.linesearch)
   opt = env.task.mj_model.opt
   key_reset, key_warm, key_count = jax.random.split(jax.random.PRNGKey(args.seed), 3)
   state = jax.jit(jax.vmap(env.reset))(jax.random.split(key_reset, batch))
@@ -193,7 +194,7 @@ def count(env_name: str, batch: int, args: Args) -> dict:
   jax.effects_barrier()
   records = solves(events, batch)
   summary = summarise(records, batch, int(opt.iterations), int(opt.ls_iterations))
-  summary.update(env=env_name, physics=args.physics, decisions=args.decisions, warmup=args.warmup,
+  summary.update(env=env_name, physics=args.physics, linesearch=args.linesearch, decisions=args.decisions, warmup=args.warmup,
                  iterations=int(opt.iterations), ls_iterations=int(opt.ls_iterations),
                  seconds=time.perf_counter() - t0)
   return summary

@@ -81,7 +81,7 @@ def test_cli_run_writes_config_metrics_checkpoint_and_curves(runs, env):
   result, run_dir = runs[env]
   assert result.returncode == 0, result.stderr[-3000:]
   assert f"run dir: {run_dir}" in result.stdout.splitlines()
-  assert "; exact physics, while line search on cpu)" in result.stdout  # what auto resolved to
+  assert "; exact physics, while_active line search on cpu)" in result.stdout  # what auto resolved to
   config = json.loads((run_dir / "config.json").read_text())
   assert config["env"] == env and config["env_config"]["mode"] == "constrained"
   assert config["train"]["num_envs"] == 4 and config["args"]["env"] == env
@@ -171,7 +171,7 @@ def test_linesearch_auto_is_resolved_before_config_json_and_a_resume_may_change_
   written with one resumes under the other."""
   from ctc_jax import checkpoint
   auto = cli.prepare(cli.parse_args(["--env", "hopper"]))
-  assert auto.env.config.linesearch == "while"  # auto on a CPU
+  assert auto.env.config.linesearch == "while_active"  # auto on a CPU
   scan = cli.prepare(cli.parse_args(["--env", "hopper", "--linesearch", "scan"]))
   assert scan.env.config.linesearch == "scan"
   stored = checkpoint.resolved_config(auto.config, auto.env)
