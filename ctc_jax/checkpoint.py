@@ -38,9 +38,11 @@ RESUMABLE_FIELDS = frozenset({
     # The budget and the chunking only decide how far and in which slices the host runs the
     # same sequence of iterations (keys live in the state), and evaluation never touches the
     # train state: none of them shapes the state or changes what an iteration computes. The line
-    # search's loop only decides when MJX stops a converged search (the same result either way).
+    # search's loop only decides when MJX stops a converged search (the same result either way),
+    # and the env chunk how many envs one vmapped step takes (the same result to float32
+    # round-off).
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
-    "env_config.linesearch",
+    "env_config.linesearch", "train.env_chunk",
 })
 
 def added_fields(stored: dict[str, Any]) -> dict[str, Any]:

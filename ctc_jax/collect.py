@@ -24,6 +24,21 @@ EPISODE_SUMS = ("episodes", "episode_return_sum", "episode_decisions_sum", "epis
                 "episode_decision_dt_sum")
 
 
+def batched_step(env, chunk: int):
+  """``jax.vmap(env.step)``, or for ``chunk`` > 0 the same over ``chunk`` envs at a time, one chunk
+  after another (``TrainConfig.env_chunk``; ``chunk`` divides the batch)."""
+  step = jax.vmap(env.step)
+  if not chunk:
+    return step
+
+  def chunked(env_state, action):
+    batch = action.shape[0]
+    split = lambda x: x.reshape((batch // chunk, chunk) + x.shape[1:])
+    out = jax.lax.map(lambda args: step(*args), jax.tree.map(split, (env_state, action)))
+    return jax.tree.map(lambda x: x.reshape((batch,) + x.shape[2:]), out)
+  return chunked
+
+
 def transition(env_state, action, next_state) -> replay.Transition:
   return replay.Transition(
       obs=env_state.obs.astype(jnp.float32), action=action.astype(jnp.float32),
@@ -65,6 +80,9 @@ class Collector:
     self.train_guard = train_guard
     # static: which envs act with the deployed policy (the last ``deterministic_envs``)
     self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
+    self.env_chunk = config.resolved_env_chunk(config.num_envs, placement.devices[0].platform,
+                                               placement.num_devices, env.config.backend)
+    self.step = batched_step(env, self.env_chunk)
 
   def place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
     return buffer.replace(data=self.placement.split(buffer.data, axis=1),
@@ -94,7 +112,7 @@ class Collector:
       action, lengthened = training_guard(cfg, env_config, action, ts.env_state.episode, chunk_credit,
                                           ~self.deterministic)
     action = self.placement.split(action)
-    next_state = self.placement.split(jax.vmap(self.env.step)(ts.env_state, action))
+    next_state = self.placement.split(self.step(ts.env_state, action))
     buffer = self.place_buffer(replay.insert(
         ts.buffer, transition(ts.env_state, action, next_state), valid=~next_state.nonfinite))
     sampled = episode_metrics(next_state, ~self.deterministic)

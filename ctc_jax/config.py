@@ -12,6 +12,9 @@ EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 REPLAY_GATHERS = ("per_step", "per_iteration")
 UPDATE_ORDERS = ("sequential", "simultaneous")
 UPDATE_PASSES = ("auto", "batched", "separate")
+AUTO_ENV_CHUNK = 16
+"""``env_chunk=None`` on a CPU: batches above ``2 * AUTO_ENV_CHUNK`` are stepped in the largest chunk
+of ``AUTO_ENV_CHUNK // 2`` to ``AUTO_ENV_CHUNK`` envs that divides them."""
 TRAIN_BUDGET_GUARDS = ("off", "episode", "chunk", "chunk_pooled")
 
 
@@ -22,6 +25,16 @@ class TrainConfig:
 
   num_envs: int = 64
   """Environments stepped in parallel; one iteration takes one decision from each."""
+  env_chunk: Optional[int] = None
+  """Environments per vmapped physics step: the batch (training's ``num_envs``, evaluation's
+  ``eval_envs``) is stepped ``env_chunk`` at a time, one chunk after another (``lax.map``); it
+  must divide the batch. ``0``: the whole batch in one vmap (as before this option). ``None``
+  (auto): on a CPU with one device, batches above 32 in the largest chunk of 8–16 envs that
+  divides them, the whole batch otherwise and on a GPU or TPU. XLA's CPU code runs the vmapped
+  solver op by op, and past 16–32 envs its arrays outgrow the caches: on the 2-core CPU here
+  256 envs of `exact` physics step 1.5× (Ant) to 2.1× (Hopper, Walker2d) faster in chunks of 16
+  (README, Throughput). The same physics up to float32 round-off, which a chaotic system then
+  amplifies, as any change of batch size does."""
   total_env_steps: int = 1_000_000
   """Budget of decisions (summed over environments) for ``train``."""
   iterations_per_chunk: int = 1000
@@ -193,6 +206,17 @@ class TrainConfig:
     batched = self.update_order == "simultaneous" and self.fused_critics and platform != "cpu"
     return "batched" if batched else "separate"
 
+  def resolved_env_chunk(self, batch: int, platform: str, num_devices: int = 1, backend: str = "jax") -> int:
+    """Envs per vmapped step for a batch of ``batch`` (see ``env_chunk``): the whole batch is 0.
+    Only MJX's ``jax`` backend is stepped in chunks (Warp's bridge runs the batch as its worlds)."""
+    if self.env_chunk is not None:
+      if self.env_chunk and backend != "jax":
+        raise ValueError(f"env_chunk={self.env_chunk} needs backend 'jax', got {backend!r}; pass env_chunk=0")
+      return 0 if self.env_chunk >= batch else self.env_chunk
+    if platform != "cpu" or num_devices > 1 or backend != "jax" or batch <= 2 * AUTO_ENV_CHUNK:
+      return 0
+    return next((d for d in range(AUTO_ENV_CHUNK, AUTO_ENV_CHUNK // 2 - 1, -1) if batch % d == 0), 0)
+
   def validate(self, num_devices: int = 1) -> "TrainConfig":
     """Raises ValueError for settings that cannot work on ``num_devices``; returns self."""
     for name in ("num_envs", "batch_size", "updates_per_step", "buffer_size", "iterations_per_chunk",
@@ -211,6 +235,16 @@ class TrainConfig:
       raise ValueError("update_passes='batched' needs update_order='simultaneous' and fused_critics=True "
                        f"(its critic pass is one evaluation of the stacked critics), got "
                        f"update_order={self.update_order!r}, fused_critics={self.fused_critics}")
+    if self.env_chunk is not None:
+      if self.env_chunk < 0:
+        raise ValueError(f"env_chunk must be >= 0 (0: the whole batch at once), got {self.env_chunk}")
+      for name in ("num_envs", "eval_envs"):
+        batch = getattr(self, name)
+        if 0 < self.env_chunk < batch and batch % self.env_chunk:
+          raise ValueError(f"env_chunk={self.env_chunk} does not divide {name}={batch}")
+      if self.env_chunk and num_devices > 1:
+        raise ValueError(f"env_chunk={self.env_chunk} needs one device (the batch is split over "
+                         f"{num_devices}); pass env_chunk=0 or leave it to auto")
     if not 0 <= self.deterministic_envs < self.num_envs:
       raise ValueError(f"deterministic_envs must be in [0, num_envs={self.num_envs}), got "
                        f"{self.deterministic_envs}")

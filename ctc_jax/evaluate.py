@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from ctc_jax import normalizer as obs_norm
+from ctc_jax.collect import batched_step
 from ctc_jax.config import TrainConfig
 from ctc_jax.deployed import deployed_action
 from ctc_jax.networks import make_networks
@@ -61,6 +62,8 @@ class EvaluationSteps(NamedTuple):
 def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationSteps:
   placement = Placement(devices)
   config.validate(placement.num_devices)
+  step = batched_step(env, config.resolved_env_chunk(config.eval_envs, placement.devices[0].platform,
+                                                     placement.num_devices, env.config.backend))
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   env_config = env.config
   limit = evaluation_limit(config, env_config)
@@ -91,7 +94,7 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
       action, rules, lengthened = act(policy, env_state)
       rules = jnp.concatenate([rules, jnp.ones_like(rules[:1]), lengthened[None].astype(rules.dtype)])
       rule_sums = rule_sums + jnp.sum(jnp.where(finished, 0.0, rules), axis=-1)
-      env_state = placement.split(jax.vmap(env.step)(env_state, action))
+      env_state = placement.split(step(env_state, action))
       newly = env_state.done & ~finished
       first = jax.tree.map(lambda new, old: jnp.where(newly, new, old), env_state.last_episode, first)
       return t + 1, env_state, finished | env_state.done, first, rule_sums

@@ -66,6 +66,8 @@ def resolved(setup: Setup) -> dict[str, Any]:
           "observation_size": env.observation_size, "devices": jax.device_count(),
           "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
           "update_passes": config.resolved_update_passes(jax.default_backend()),
+          "env_chunk": config.resolved_env_chunk(config.num_envs, jax.default_backend(), jax.device_count(),
+                                                 env.config.backend),
           "jax": jax.__version__,
       },
   }

@@ -35,6 +35,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs import mjx_linesearch, physics  # noqa: E402
 from mujoco import mjx  # noqa: E402  (after envs, which keeps MJX's "Failed to import warp" lines quiet)
+from ctc_jax.collect import batched_step  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
 
 VARIANTS = ("fixed", "per_element", "ceiling")
@@ -54,12 +55,16 @@ class Case:
   """The first execution, warm-up included (for ``warp``, Warp builds its kernels then)."""
   backend: str = "jax"
   linesearch: str = "auto"
+  env_chunk: int = 0
+  """Envs per vmapped step (ctc_jax.collect.batched_step; 0: the whole batch); fixed and
+  per_element only."""
 
   @property
   def label(self) -> str:
     backend = "" if self.backend == "jax" else f"{self.backend}/"
     loop = "" if self.linesearch == "auto" else f"/ls={self.linesearch}"
-    return f"{self.env_name}/{backend}{self.profile}{loop}/B={self.batch}/{self.variant}"
+    chunk = f"/chunk={self.env_chunk}" if self.env_chunk else ""
+    return f"{self.env_name}/{backend}{self.profile}{loop}/B={self.batch}{chunk}/{self.variant}"
 
 
 def _env_for(case: Case):
@@ -97,9 +102,11 @@ def build(case: Case) -> Case:
     def init(keys):
       return jax.vmap(env.reset)(keys)
 
+    step = batched_step(env, case.env_chunk)
+
     def run(state, key):
       def decision(state, key_t):
-        return jax.vmap(env.step)(state, _random_actions(key_t, case.batch, env.action_size)), None
+        return step(state, _random_actions(key_t, case.batch, env.action_size)), None
       return jax.lax.scan(decision, state, jax.random.split(key, case.decisions))[0]
 
   case.init = jax.jit(init).lower(keys_shape).compile()
@@ -132,6 +139,7 @@ def result_row(case: Case) -> dict:
   return dict(env=case.env_name, physics=case.profile, backend=case.backend, batch=case.batch,
               variant=case.variant,
               linesearch=mjx_linesearch.resolve(case.linesearch, jax.default_backend()),
+              env_chunk=case.env_chunk,
               decisions_per_s=decisions_per_s, physics_steps_per_s=decisions_per_s * cfg.frame_skip,
               ms_per_decision=1e3 * case.seconds_per_call / case.decisions,
               first_call_seconds=case.first_call_seconds)
@@ -150,12 +158,12 @@ def summarise(rows: list[dict]) -> list[dict]:
   the ceiling."""
   by_key = {}
   for r in rows:
-    key = (r["env"], r.get("backend", "jax"), r["physics"], r.get("linesearch"), r["batch"])
+    key = (r["env"], r.get("backend", "jax"), r["physics"], r.get("linesearch"), r["batch"], r.get("env_chunk", 0))
     by_key.setdefault(key, {})[r["variant"]] = r["decisions_per_s"]
   out = []
-  for (env_name, backend, profile, loop, batch), v in by_key.items():
+  for (env_name, backend, profile, loop, batch, chunk), v in by_key.items():
     if {"fixed", "per_element", "ceiling"} <= v.keys():
-      out.append(dict(env=env_name, physics=profile, backend=backend, linesearch=loop, batch=batch,
+      out.append(dict(env=env_name, physics=profile, backend=backend, linesearch=loop, batch=batch, env_chunk=chunk,
                       per_element_overhead=v["fixed"] / v["per_element"] - 1.0,
                       fixed_share_of_ceiling=v["fixed"] / v["ceiling"],
                       per_element_share_of_ceiling=v["per_element"] / v["ceiling"]))
@@ -168,11 +176,12 @@ def print_tables(rows, summary, device):
         f"{'phys steps/s (fixed)':>21}")
   table = {}
   for r in rows:
-    table.setdefault((r["env"], _physics_label(r), r["batch"]), {})[r["variant"]] = r
+    chunk = f"/{r['env_chunk']}" if r.get("env_chunk") else ""
+    table.setdefault((r["env"], _physics_label(r), f"{r['batch']}{chunk}"), {})[r["variant"]] = r
   for (env_name, profile, batch), v in table.items():
     cell = lambda name: f"{v[name]['decisions_per_s']:12,.0f}" if name in v else f"{'-':>12}"
     steps = f"{v['fixed']['physics_steps_per_s']:21,.0f}" if "fixed" in v else f"{'-':>21}"
-    print(f"{env_name:9} {profile:16} {batch:6d} {cell('fixed')} {cell('per_element')} {cell('ceiling')} {steps}")
+    print(f"{env_name:9} {profile:16} {batch:>6} {cell('fixed')} {cell('per_element')} {cell('ceiling')} {steps}")
   if summary:
     print(f"\n{'env':9} {'physics':16} {'batch':>6} {'per-element cost':>17} {'fixed/ceiling':>14} "
           f"{'per-elem/ceiling':>17}")
@@ -191,6 +200,9 @@ class Args:
   linesearch: tuple[Literal["auto", "scan", "while", "while_active"], ...] = ("auto",)
   """MJX's line-search loops to run (envs.mjx_linesearch); each is a case of its own."""
   batch_sizes: tuple[int, ...] = (1, 4, 16, 64, 256)
+  env_chunks: tuple[int, ...] = (0,)
+  """Envs per vmapped step (TrainConfig.env_chunk; 0: the whole batch), each a case of its own for
+  the fixed and per_element variants of every batch it divides and is smaller than."""
   variants: tuple[Literal["fixed", "per_element", "ceiling"], ...] = VARIANTS
   decisions: int = 20
   """Decisions per timed call."""
@@ -206,6 +218,9 @@ def main(argv=None):
   for b in args.batch_sizes:
     if b < 1:
       raise SystemExit(f"bench_env.py: error: batch sizes must be >= 1, got {b}")
+  for c in args.env_chunks:
+    if c < 0:
+      raise SystemExit(f"bench_env.py: error: env chunks must be >= 0, got {c}")
   for env_name in args.envs:
     for profile in args.physics or []:
       physics.get(env_name, profile)  # unknown profile: clear error before compiling
@@ -219,10 +234,11 @@ def main(argv=None):
   device_name = f"{device.platform}:{getattr(device, 'device_kind', '?')}"
   if device.platform == "cpu":
     device_name += f" ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
-  cases = [Case(e, prof, b, v, args.decisions, backend=backend, linesearch=loop)
+  cases = [Case(e, prof, b, v, args.decisions, backend=backend, linesearch=loop, env_chunk=c)
            for backend in args.backends for loop in args.linesearch
            for e in args.envs for prof in (args.physics or sorted(physics.PROFILES[e]))
-           for b in args.batch_sizes for v in args.variants]
+           for b in args.batch_sizes for c in args.env_chunks for v in args.variants
+           if c == 0 or (v != "ceiling" and c < b and b % c == 0)]
   print(f"{len(cases)} cases on {device_name}; compiling with {args.compile_workers} workers", flush=True)
 
   start = time.perf_counter()

@@ -107,7 +107,8 @@ def test_cli_run_writes_config_metrics_checkpoint_and_curves(runs, env):
 @pytest.mark.parametrize("argv,message", [
     (["--env", "nope"], "unknown environment 'nope'"),
     (["--sim-dt-min", "0.01", "--sim-dt-max", "0.001"], "timestep bounds are reversed"),
-], ids=["unknown-env", "reversed-dt-bounds"])
+    (["--num-envs", "64", "--env-chunk", "24"], "env_chunk=24 does not divide num_envs=64"),
+], ids=["unknown-env", "reversed-dt-bounds", "env-chunk-not-dividing"])
 def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, tmp_path):
   start = time.perf_counter()
   result = _run(*argv, "--log-dir", str(tmp_path), timeout=120)
@@ -168,7 +169,7 @@ def test_physics_auto_runs_exact_on_a_cpu_and_the_table_on_an_accelerator(cli):
 
 def test_linesearch_auto_is_resolved_before_config_json_and_a_resume_may_change_it(cli):
   """The line-search loop is recorded as the one run, and (the same result either way) a checkpoint
-  written with one resumes under the other."""
+  written with one resumes under the other; so does one written with another env chunk."""
   from ctc_jax import checkpoint
   auto = cli.prepare(cli.parse_args(["--env", "hopper"]))
   assert auto.env.config.linesearch == "while_active"  # auto on a CPU
@@ -178,6 +179,11 @@ def test_linesearch_auto_is_resolved_before_config_json_and_a_resume_may_change_
   assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(scan.config, scan.env)) == []
   del stored["env_config"]["linesearch"]  # a checkpoint from before the option
   assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(scan.config, scan.env)) == []
+  # the env chunk too (the same run to float32 round-off), also from before that option
+  chunked = cli.prepare(cli.parse_args(["--env", "hopper", "--env-chunk", "16"]))
+  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(chunked.config, chunked.env)) == []
+  del stored["train"]["env_chunk"]
+  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(chunked.config, chunked.env)) == []
   with pytest.raises(SystemExit) as refused:  # tyro names the choices
     cli.parse_args(["--env", "hopper", "--linesearch", "zoom"])
   assert refused.value.code == 2

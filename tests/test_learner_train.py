@@ -216,6 +216,43 @@ def test_evaluate_runs_one_full_episode_per_env():
       float(metrics["eval_seconds"]) / float(metrics["eval_decisions"]), rel=0.3)
 
 
+def test_env_chunk_steps_the_batch_a_chunk_at_a_time_with_the_same_result():
+  """Training and evaluation with the batch stepped 2 envs at a time (``lax.map``) against one
+  vmap: the same run to float32 round-off, and the chunked program does step in chunks."""
+  env = TrackingProbe("constrained")
+  runs, scans = {}, {}
+  for chunk in (0, 2):
+    cfg = dataclasses.replace(TINY, env_chunk=chunk)
+    init, train_chunk, _ = make_train(cfg, env)
+    state = init(jax.random.PRNGKey(6))
+    scans[chunk] = str(jax.make_jaxpr(train_chunk)(state)).count(" scan[")
+    state, metrics = jax.jit(train_chunk)(state)
+    runs[chunk] = (state.env_state, metrics, jax.jit(make_evaluate(cfg, env))(state, jax.random.PRNGKey(7)))
+  assert scans[2] > scans[0], scans  # the chunks' lax.map
+  for a, b in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(runs[2])):
+    np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-4, atol=1e-5)
+
+
+def test_env_chunk_resolves_per_platform_and_bad_chunks_are_refused():
+  auto = TrainConfig()
+  assert [auto.resolved_env_chunk(n, "cpu") for n in (16, 32, 36, 48, 100, 256, 97)] == [0, 0, 12, 16, 10, 16, 0]
+  assert auto.resolved_env_chunk(256, "gpu") == 0 and auto.resolved_env_chunk(256, "cpu", 2) == 0
+  assert auto.resolved_env_chunk(256, "cpu", backend="warp") == 0
+  assert TrainConfig(env_chunk=0).resolved_env_chunk(256, "cpu") == 0
+  assert TrainConfig(env_chunk=64).resolved_env_chunk(256, "gpu") == 64
+  assert TrainConfig(env_chunk=64).resolved_env_chunk(16, "gpu") == 0  # a batch within one chunk
+  with pytest.raises(ValueError, match="env_chunk must be >= 0"):
+    TrainConfig(env_chunk=-1).validate()
+  with pytest.raises(ValueError, match="env_chunk=3 does not divide num_envs=64"):
+    TrainConfig(env_chunk=3, eval_envs=3).validate()
+  with pytest.raises(ValueError, match="env_chunk=8 does not divide eval_envs=12"):
+    TrainConfig(env_chunk=8, eval_envs=12).validate()
+  with pytest.raises(ValueError, match="needs one device"):
+    TrainConfig(env_chunk=8).validate(num_devices=2)
+  with pytest.raises(ValueError, match="needs backend 'jax'"):
+    TrainConfig(env_chunk=8).resolved_env_chunk(64, "gpu", backend="warp")
+
+
 def test_invalid_sizes_raise_before_compiling():
   with pytest.raises(ValueError, match="less than one chunk"):
     make_train(dataclasses.replace(TINY, total_env_steps=10), TrackingProbe())
