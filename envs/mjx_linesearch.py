@@ -31,7 +31,7 @@ line-search bodies per batched solve against ``while``'s 185.
 
 Which loop a trace gets is chosen per trace (``use``), so envs built with either can live in one
 process: ``install`` puts a dispatcher in place of ``_while_loop_scan`` that reads the choice when
-MJX's solver is *traced*, and does what stock MJX does unless the caller asked for ``while``.
+MJX's solver is *traced*, and does what stock MJX does unless the caller asked for a while loop.
 """
 
 from __future__ import annotations
