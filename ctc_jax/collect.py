@@ -39,6 +39,13 @@ def batched_step(env, chunk: int):
   return chunked
 
 
+def placed_step(config: TrainConfig, env, batch: int, placement: Placement):
+  """``batched_step`` with ``config.env_chunk`` resolved for ``batch`` envs on ``placement``'s
+  devices (training's and evaluation's batches)."""
+  return batched_step(env, config.resolved_env_chunk(batch, placement.devices[0].platform,
+                                                     placement.num_devices, env.config.backend))
+
+
 def transition(env_state, action, next_state) -> replay.Transition:
   return replay.Transition(
       obs=env_state.obs.astype(jnp.float32), action=action.astype(jnp.float32),
@@ -80,9 +87,7 @@ class Collector:
     self.train_guard = train_guard
     # static: which envs act with the deployed policy (the last ``deterministic_envs``)
     self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
-    self.env_chunk = config.resolved_env_chunk(config.num_envs, placement.devices[0].platform,
-                                               placement.num_devices, env.config.backend)
-    self.step = batched_step(env, self.env_chunk)
+    self.step = placed_step(config, env, config.num_envs, placement)
 
   def place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
     return buffer.replace(data=self.placement.split(buffer.data, axis=1),

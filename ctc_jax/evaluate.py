@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from ctc_jax import normalizer as obs_norm
-from ctc_jax.collect import batched_step
+from ctc_jax.collect import placed_step
 from ctc_jax.config import TrainConfig
 from ctc_jax.deployed import deployed_action
 from ctc_jax.networks import make_networks
@@ -62,8 +62,7 @@ class EvaluationSteps(NamedTuple):
 def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationSteps:
   placement = Placement(devices)
   config.validate(placement.num_devices)
-  step = batched_step(env, config.resolved_env_chunk(config.eval_envs, placement.devices[0].platform,
-                                                     placement.num_devices, env.config.backend))
+  step = placed_step(config, env, config.eval_envs, placement)
   networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   env_config = env.config
   limit = evaluation_limit(config, env_config)
