@@ -25,8 +25,33 @@
 # device: the first call should print them, `python3 -m pip list`, and import train.py first).
 # Since the pooled-guard results the tracked tree is 54 MiB, so carry ".whl/leaner" (tree + lean no
 # longer fit). It also drops four mujoco extension modules no training or benchmark imports.
+#
+# experiments/device_site.sh --warp (in the project's venv) packs warp-lang (the version mujoco-mjx's `warp` extra pins) for
+# the Warp GPU study, in two parts small enough to travel one per call: .whl/warp1/part and
+# .whl/warp2/part, to be joined there (`cat .whl/warp1/part .whl/warp2/part | tar -C /tmp/site -xJ`).
+# The wheel is 149 MB; its CPU compiler (bin/warp-clang.so, loaded only if present), examples and
+# tests are dropped: about 76 MiB with xz, more than one call carries beside the tracked tree. So
+# the two calls run back to back on one warm machine (git-ignored paths left there survive while it
+# stays warm), and the committed results are taken out of the tree that travels for them
+# (experiments/device_warp.sh says how).
 set -euo pipefail
 root=$(git rev-parse --show-toplevel); cd "$root"
+if [ "${1:-}" = "--warp" ]; then
+  version=$(python3 -c "import importlib.metadata as m, re; print(next(re.search(r'==([0-9.]+)', r)[1] \
+    for r in m.requires('mujoco-mjx') if r.startswith('warp-lang')))")
+  work=$(mktemp -d); trap 'rm -rf "$work"' EXIT
+  python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+    --platform manylinux_2_28_x86_64 -d "$work" "warp-lang==$version"
+  mkdir -p "$work/site" && (cd "$work/site" && python3 -m zipfile -e "$work"/warp_lang-*.whl .)
+  rm -rf "$work/site/warp/bin/warp-clang.so" "$work/site/warp/examples" "$work/site/warp/tests"
+  tar -C "$work/site" -cf - . | xz -T0 -9 > "$work/warp.tar.xz"
+  size=$(stat -c %s "$work/warp.tar.xz"); half=$(( (size + 1) / 2 ))
+  mkdir -p .whl/warp1 .whl/warp2
+  head -c "$half" "$work/warp.tar.xz" > .whl/warp1/part
+  tail -c +"$((half + 1))" "$work/warp.tar.xz" > .whl/warp2/part
+  echo "warp-lang $version: $((size >> 20)) MiB in .whl/warp1/part and .whl/warp2/part"
+  exit 0
+fi
 IMAGE_HAS="absl-py attrs certifi charset-normalizer click cloudpickle etils flax fsspec humanize idna
 jinja2 markdown-it-py markupsafe mdurl ml-dtypes msgpack opt-einsum optax orbax-checkpoint packaging
 protobuf psutil pygments pyparsing python-dateutil pyyaml requests rich simplejson tqdm treescope
