@@ -43,7 +43,7 @@ def placed_step(config: TrainConfig, env, batch: int, placement: Placement):
   """``batched_step`` with ``config.env_chunk`` resolved for ``batch`` envs on ``placement``'s
   devices (training's and evaluation's batches)."""
   return batched_step(env, config.resolved_env_chunk(batch, placement.devices[0].platform,
-                                                     placement.num_devices, env.config.backend))
+                                                     placement.num_devices, env.config.backend, env.name))
 
 
 def transition(env_state, action, next_state) -> replay.Transition:

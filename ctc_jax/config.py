@@ -12,9 +12,13 @@ EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 REPLAY_GATHERS = ("per_step", "per_iteration")
 UPDATE_ORDERS = ("sequential", "simultaneous")
 UPDATE_PASSES = ("auto", "batched", "separate")
-AUTO_ENV_CHUNK = 16
-"""``env_chunk=None`` on a CPU: batches above ``2 * AUTO_ENV_CHUNK`` are stepped in the largest chunk
-of ``AUTO_ENV_CHUNK // 2`` to ``AUTO_ENV_CHUNK`` envs that divides them."""
+AUTO_ENV_CHUNK = {"ant": 8}
+"""``env_chunk=None`` on a CPU: per env, the chunk ``c`` (16 where unlisted). Batches above ``2 * c`` are
+stepped in the largest chunk of ``c // 2`` to ``c`` envs that divides them. Ant's larger solver (14
+dofs, up to 108 constraint rows) outgrows the caches at fewer envs: at 256 envs it stepped 1.4× faster
+in chunks of 8 than of 16, at 32 envs 1.4× faster in chunks of 8 than as one vmap, at 16 envs no faster
+(README, Throughput)."""
+AUTO_ENV_CHUNK_DEFAULT = 16
 TRAIN_BUDGET_GUARDS = ("off", "episode", "chunk", "chunk_pooled")
 
 
@@ -30,7 +34,8 @@ class TrainConfig:
   ``eval_envs``) is stepped ``env_chunk`` at a time, one chunk after another (``lax.map``); it
   must divide the batch. ``0``: the whole batch in one vmap (as before this option). ``None``
   (auto): on a CPU with one device, batches above 32 in the largest chunk of 8–16 envs that
-  divides them, the whole batch otherwise and on a GPU or TPU. XLA's CPU code runs the vmapped
+  divides them (for Ant above 16 in chunks of 4–8: ``AUTO_ENV_CHUNK``), the whole batch otherwise
+  and on a GPU or TPU. XLA's CPU code runs the vmapped
   solver op by op, and past 16–32 envs its arrays outgrow the caches: on the 2-core CPU here
   256 envs of `exact` physics step 1.5× (Ant) to 2.1× (Hopper, Walker2d) faster in chunks of 16
   (README, Throughput). The same physics up to float32 round-off, which a chaotic system then
@@ -206,16 +211,19 @@ class TrainConfig:
     batched = self.update_order == "simultaneous" and self.fused_critics and platform != "cpu"
     return "batched" if batched else "separate"
 
-  def resolved_env_chunk(self, batch: int, platform: str, num_devices: int = 1, backend: str = "jax") -> int:
-    """Envs per vmapped step for a batch of ``batch`` (see ``env_chunk``): the whole batch is 0.
-    Only MJX's ``jax`` backend is stepped in chunks (Warp's bridge runs the batch as its worlds)."""
+  def resolved_env_chunk(self, batch: int, platform: str, num_devices: int = 1, backend: str = "jax",
+                         env_name: str = "") -> int:
+    """Envs per vmapped step for a batch of ``batch`` of ``env_name`` (see ``env_chunk``): the whole
+    batch is 0. Only MJX's ``jax`` backend is stepped in chunks (Warp's bridge runs the batch as its
+    worlds)."""
     if self.env_chunk is not None:
       if self.env_chunk and backend != "jax":
         raise ValueError(f"env_chunk={self.env_chunk} needs backend 'jax', got {backend!r}; pass env_chunk=0")
       return 0 if self.env_chunk >= batch else self.env_chunk
-    if platform != "cpu" or num_devices > 1 or backend != "jax" or batch <= 2 * AUTO_ENV_CHUNK:
+    chunk = AUTO_ENV_CHUNK.get(env_name, AUTO_ENV_CHUNK_DEFAULT)
+    if platform != "cpu" or num_devices > 1 or backend != "jax" or batch <= 2 * chunk:
       return 0
-    return next((d for d in range(AUTO_ENV_CHUNK, AUTO_ENV_CHUNK // 2 - 1, -1) if batch % d == 0), 0)
+    return next((d for d in range(chunk, chunk // 2 - 1, -1) if batch % d == 0), 0)
 
   def validate(self, num_devices: int = 1) -> "TrainConfig":
     """Raises ValueError for settings that cannot work on ``num_devices``; returns self."""

@@ -67,7 +67,7 @@ def resolved(setup: Setup) -> dict[str, Any]:
           "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
           "update_passes": config.resolved_update_passes(jax.default_backend()),
           "env_chunk": config.resolved_env_chunk(config.num_envs, jax.default_backend(), jax.device_count(),
-                                                 env.config.backend),
+                                                 env.config.backend, env.name),
           "jax": jax.__version__,
       },
   }
