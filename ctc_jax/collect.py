@@ -39,11 +39,15 @@ def batched_step(env, chunk: int):
   return chunked
 
 
+def env_chunk(config: TrainConfig, env, batch: int, placement: Placement) -> int:
+  """``config.env_chunk`` resolved for ``batch`` envs of ``env`` on ``placement``'s devices."""
+  return config.resolved_env_chunk(batch, placement.devices[0].platform, placement.num_devices,
+                                   env.config.backend, env.name)
+
+
 def placed_step(config: TrainConfig, env, batch: int, placement: Placement):
-  """``batched_step`` with ``config.env_chunk`` resolved for ``batch`` envs on ``placement``'s
-  devices (training's and evaluation's batches)."""
-  return batched_step(env, config.resolved_env_chunk(batch, placement.devices[0].platform,
-                                                     placement.num_devices, env.config.backend, env.name))
+  """``batched_step`` with ``env_chunk`` (training's and evaluation's batches)."""
+  return batched_step(env, env_chunk(config, env, batch, placement))
 
 
 def transition(env_state, action, next_state) -> replay.Transition:

@@ -21,12 +21,13 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from ctc_jax import checkpoint
+from ctc_jax import checkpoint, collect
 from ctc_jax.config import TrainConfig
 from ctc_jax.evaluate import deployed_policy
 from ctc_jax.logger import RunLogger, write_atomic
 from ctc_jax.pacing import Interrupts, Pacer, merge_chunk_metrics, process_seconds, timed
 from ctc_jax.plot import plot_run
+from ctc_jax.sharding import Placement
 
 
 @dataclasses.dataclass
@@ -66,8 +67,7 @@ def resolved(setup: Setup) -> dict[str, Any]:
           "observation_size": env.observation_size, "devices": jax.device_count(),
           "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
           "update_passes": config.resolved_update_passes(jax.default_backend()),
-          "env_chunk": config.resolved_env_chunk(config.num_envs, jax.default_backend(), jax.device_count(),
-                                                 env.config.backend, env.name),
+          "env_chunk": collect.env_chunk(config, env, config.num_envs, Placement()),
           "jax": jax.__version__,
       },
   }

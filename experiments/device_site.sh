@@ -30,7 +30,7 @@
 # the Warp GPU study, in two parts small enough to travel one per call: .whl/warp1/part and
 # .whl/warp2/part, to be joined there (`cat .whl/warp1/part .whl/warp2/part | tar -C /tmp/site -xJ`).
 # The wheel is 149 MB; its CPU compiler (bin/warp-clang.so, loaded only if present), examples and
-# tests are dropped: about 76 MiB with xz, more than one call carries beside the tracked tree. So
+# tests are dropped: 75 MiB with xz, more than one call carries beside the tracked tree. So
 # the two calls run back to back on one warm machine (git-ignored paths left there survive while it
 # stays warm), and the committed results are taken out of the tree that travels for them
 # (experiments/device_warp.sh says how).
