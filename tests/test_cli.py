@@ -189,6 +189,16 @@ def test_linesearch_auto_is_resolved_before_config_json_and_a_resume_may_change_
   assert refused.value.code == 2
 
 
+def test_config_json_records_the_env_chunk_the_env_step_runs(cli):
+  """derived.env_chunk is the chunk of the env named (Ant's auto chunk is smaller), or the user's."""
+  from ctc_jax import runner
+  chunks = {argv: runner.resolved(cli.prepare(cli.parse_args(list(argv))))["derived"]["env_chunk"]
+            for argv in (("--env", "ant", "--num-envs", "256"), ("--env", "hopper", "--num-envs", "256"),
+                         ("--env", "ant", "--num-envs", "256", "--env-chunk", "0"),
+                         ("--env", "ant", "--num-envs", "16"))}
+  assert list(chunks.values()) == [8, 16, 0, 0], chunks
+
+
 def test_preset_cpu_sets_the_small_scale_and_explicit_options_override_it(cli):
   args = cli.parse_args(["--env", "hopper", "--preset", "cpu"])
   assert (args.train.num_envs, args.train.total_env_steps, args.train.actor_hidden, args.eval_every) == (
