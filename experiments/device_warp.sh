@@ -8,6 +8,8 @@
 # Call 1, carry [".whl/leaner", ".whl/warp1"]:  bash experiments/device_warp.sh 1
 #   unpacks our site pack and keeps the first part; then MJX's JAX backend on Ant `exact` at 256
 #   envs under each line-search loop (as device_flags.sh's env step), so the call is useful alone.
+#   (Any call that unpacks .whl/leaner into /tmp/site and carries .whl/warp1 serves as call 1, e.g.
+#   experiments/device_flags.sh with the same carry: stage 2 needs only those two on the machine.)
 # Call 2, at once, carry [".whl/warp2"]:  bash experiments/device_warp.sh 2
 #   joins the parts into the site folder, then per backend (one process each, so the compile time
 #   is the backend's): experiments/bench_env.py with per-element δ, `exact` and `fast`, Ant and
