@@ -51,11 +51,13 @@ class Args:
   backend: Literal["jax", "warp"] = "jax"
   """MJX implementation: jax (MJX's own, float32 or float64) or warp (MuJoCo Warp's kernels,
   float32 only; needs the optional warp-lang: pip install -e ".[warp]")."""
-  linesearch: Literal["auto", "scan", "while", "while_active"] = "auto"
+  linesearch: Literal["auto", "scan", "while", "while_active", "closed_form"] = "auto"
   """How MJX's solver loops over its line search (jax backend): scan (MJX's own, every step
   computed), while (the same steps, ending once the batch has converged; the same result),
-  while_active (as while, not waiting for elements whose solver has finished; the same result) or
-  auto (while_active on a CPU, scan on a GPU or TPU). config.json records the loop run."""
+  while_active (as while, not waiting for elements whose solver has finished; the same result),
+  closed_form (no loop: the exact minimizer along the search, within MJX's line-search tolerance of
+  the others, not bitwise equal) or auto (while_active on a CPU, scan on a GPU or TPU). config.json
+  records the loop run."""
   target_decision_dt: Optional[float] = None
   """Target mean decision time Δ = n·δ (s) of the constrained mode; None: the task's Table 3
   value. Give this or --decisions-per-episode, not both."""

@@ -29,6 +29,18 @@ starts from, which is patched in through ``solver._linesearch`` (``solver_runnin
 are again bitwise equal, and the batch runs the searches that count: for Ant at 256 envs 133
 line-search bodies per batched solve against ``while``'s 185.
 
+``closed_form`` replaces the search itself: it finds the exact minimizer of the cost along the
+search direction, without a loop. With pyramidal cones and no friction loss (Hopper, Walker2d and
+Ant) that cost is a convex piecewise quadratic in the step size α: a constraint row enters or
+leaves the active set where ``Jaref + α·J·search`` crosses zero. Its slope is evaluated at every
+such crossing at once (an nefc × nefc comparison per element, one fused step on a GPU), the pair
+of adjacent crossings where the slope changes sign brackets the minimizer, and on that segment the
+cost is one quadratic, minimized in closed form. MJX's zoom search stops once the slope is below
+its tolerance, so the two differ within that tolerance: the states are *not* bitwise equal to
+``scan``'s (the parity tests against Gymnasium bound them). Under ``vmap`` no element waits for
+another's search, which is what the loops above cannot avoid. Models with elliptic cones or friction
+loss are refused.
+
 Which loop a trace gets is chosen per trace (``use``), so envs built with either can live in one
 process: ``install`` puts a dispatcher in place of ``_while_loop_scan`` that reads the choice when
 MJX's solver is *traced*, and does what stock MJX does unless the caller asked for a while loop.
@@ -41,14 +53,18 @@ import contextvars
 from typing import Iterator
 
 import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
 from mujoco.mjx._src import math as mjx_math
-from mujoco.mjx._src import solver
+from mujoco.mjx._src import solver, support
+from mujoco.mjx._src.types import ConeType, DisableBit
 
 from envs.mjx_version import SUPPORTED_MJX, require_supported
 
 # pylint: disable=protected-access  (this module exists to patch MJX internals)
 
-LOOPS = ("scan", "while", "while_active")
+LOOPS = ("scan", "while", "while_active", "closed_form")
 AUTO_ON = {"cpu": "while_active"}
 """What ``auto`` runs per platform (``jax.default_backend()``); any other: MJX's own ``scan``, until
 a GPU measurement says which is faster there."""
@@ -99,10 +115,60 @@ def solver_running(m, d, ctx) -> jax.Array:
   return ~done
 
 
+def closed_form(m, d, ctx):
+  """The step to the exact minimizer of the solver's cost along ``ctx.search`` (pyramidal cones, no
+  friction loss): the same quadratics as MJX's ``solver._linesearch``, minimized without a loop.
+  Like MJX's search, the step is taken only if it lowers the cost."""
+  if m.opt.cone != ConeType.PYRAMIDAL:
+    raise ValueError("linesearch closed_form needs pyramidal friction cones; this model's are "
+                     "elliptic (use scan, while or while_active)")
+  if (np.any(m._impl.dof_hasfrictionloss) or np.any(m._impl.tendon_hasfrictionloss)) and not (
+      m.opt.disableflags & DisableBit.FRICTIONLOSS):
+    raise ValueError("linesearch closed_form does not handle friction loss, which this model has "
+                     "(use scan, while or while_active)")
+  mv = support.mul_m(m, d, ctx.search)
+  jv = d._impl.efc_J @ ctx.search
+  # the cost along the search, as in solver._linesearch: Gauss term + active rows' quadratics
+  quad_gauss = jnp.stack((ctx.gauss, jnp.dot(ctx.search, ctx.Ma) - jnp.dot(ctx.search, d.qfrc_smooth),
+                          0.5 * jnp.dot(ctx.search, mv)))
+  quad = (jnp.stack((0.5 * ctx.Jaref * ctx.Jaref, jv * ctx.Jaref, 0.5 * jv * jv)) * d._impl.efc_D).T
+  x0 = ctx.Jaref
+  always = jnp.arange(x0.shape[0]) < d._impl.ne + d._impl.nf  # equality and friction rows
+  crosses = ~always & (jv != 0)
+  kinks = jnp.where(crosses, -x0 / jnp.where(crosses, jv, 1.0), 0.0)  # where a row turns on or off
+
+  def coefficients(alphas):
+    """The linear and quadratic coefficient of the cost's quadratic at each of ``alphas``."""
+    active = always | (x0 + alphas[:, None] * jv < 0)
+    active = active.astype(quad.dtype)
+    return quad_gauss[1] + active @ quad[:, 1], quad_gauss[2] + active @ quad[:, 2]
+
+  q1, q2 = coefficients(kinks)
+  slope = q1 + 2 * kinks * q2  # the cost is convex, so its slope does not decrease along α
+  inf = jnp.array(jnp.inf, x0.dtype)
+  lo = jnp.max(jnp.where(crosses & (slope < 0), kinks, -inf))
+  hi = jnp.min(jnp.where(crosses & (slope >= 0), kinks, inf))
+  # a point strictly inside [lo, hi], where no row turns on or off: its quadratic is the cost there
+  inside = jnp.where(jnp.isfinite(lo) & jnp.isfinite(hi), 0.5 * (lo + hi),
+                     jnp.where(jnp.isfinite(lo), lo + jnp.maximum(1.0, jnp.abs(lo)),
+                               jnp.where(jnp.isfinite(hi), hi - jnp.maximum(1.0, jnp.abs(hi)), 0.0)))
+  q1, q2 = coefficients(inside[None])
+  alpha = jnp.clip(-q1[0] / (2 * q2[0] + (q2[0] == 0) * mujoco.mjMINVAL), lo, hi)
+
+  point = lambda a: solver._LSPoint.create(m, d, ctx, a, jv, quad, quad_gauss, 0.0, 0.0, 0.0, 0.0)
+  improved = point(alpha).cost < point(jnp.zeros_like(alpha)).cost
+  step = improved * alpha
+  return ctx.replace(qacc=ctx.qacc + step * ctx.search, Ma=ctx.Ma + step * mv,
+                     Jaref=ctx.Jaref + step * jv)
+
+
 def _linesearch(m, d, ctx):
-  """MJX's line search; under ``while_active`` with its element's Newton condition at hand. The
-  Newton body starts from the iterate its loop condition was just evaluated on, so this is that
-  condition. (With ``iterations == 1`` MJX runs the body once without the condition.)"""
+  """MJX's line search (or ``closed_form``); under ``while_active`` with its element's Newton
+  condition at hand. The Newton body starts from the iterate its loop condition was just evaluated
+  on, so this is that condition. (With ``iterations == 1`` MJX runs the body once without the
+  condition.)"""
+  if _LOOP.get() == "closed_form":
+    return closed_form(m, d, ctx)
   if _LOOP.get() != "while_active" or m.opt.iterations == 1:
     return _STOCK_SEARCH(m, d, ctx)
   token = _RUNNING.set(solver_running(m, d, ctx))
@@ -114,7 +180,7 @@ def _linesearch(m, d, ctx):
 
 def _dispatch(cond_fun, body_fun, init_val, max_iter):
   loop, running = _LOOP.get(), _RUNNING.get()
-  if loop == "scan":
+  if loop in ("scan", "closed_form"):
     return _STOCK(cond_fun, body_fun, init_val, max_iter)
   if loop == "while_active" and running is not None:
     return _while_loop(lambda val: running & cond_fun(val), body_fun, init_val, max_iter)

@@ -197,7 +197,7 @@ class Args:
   """Physics profiles; None: every profile the env has."""
   backends: tuple[Literal["jax", "warp"], ...] = ("jax",)
   """MJX implementations (warp needs the optional warp-lang)."""
-  linesearch: tuple[Literal["auto", "scan", "while", "while_active"], ...] = ("auto",)
+  linesearch: tuple[Literal["auto", "scan", "while", "while_active", "closed_form"], ...] = ("auto",)
   """MJX's line-search loops to run (envs.mjx_linesearch); each is a case of its own."""
   batch_sizes: tuple[int, ...] = (1, 4, 16, 64, 256)
   env_chunks: tuple[int, ...] = (0,)
