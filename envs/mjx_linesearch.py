@@ -1,4 +1,5 @@
-"""MJX's line search as a loop that stops once it has converged, for MJX 3.17 (``impl="jax"``).
+"""MJX's line search as a loop that stops once it has converged, or in closed form with no loop, for
+MJX 3.17 (``impl="jax"``).
 
 Why this exists
 ---------------

@@ -13,7 +13,8 @@
 # Then the benchmarks: experiments/bench_learner.py (ours vs Brax, G = 64) and
 # experiments/bench_env.py (per-element δ: Ant `exact` at batch 256, the default command's env;
 # Hopper `fast` at 1 024), each with MJX's line-search loops in LINESEARCH (envs/mjx_linesearch.py:
-# scan, MJX's own; while, ending once converged; while_active, not waiting for finished elements).
+# scan, MJX's own; while, ending once converged; while_active, not waiting for finished elements;
+# closed_form, the exact minimizer along the search with no loop, not bitwise the others).
 # Results in $OUT/flags.tgz and $OUT/profile.tgz,
 # rewritten after each step.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
@@ -31,7 +32,7 @@ ENV_SETTINGS=${ENV_SETTINGS:-"default cb_while"}
 PROFILE=${PROFILE:-default}
 ENV_PROFILE=${ENV_PROFILE:-default}
 ENV_CASES=${ENV_CASES:-"ant:exact:256 hopper:fast:1024"}  # env:physics:batch
-LINESEARCH=${LINESEARCH:-"scan while while_active"}
+LINESEARCH=${LINESEARCH:-"scan while while_active closed_form"}
 R=/tmp/flags; mkdir -p "$R"
 nvidia-smi -L > "$R/gpu.txt" 2>&1
 # $OUT takes 8 files: everything goes into two archives, rewritten after every step.

@@ -56,8 +56,9 @@ class Args:
   episodes: int = 16
   """Episodes per seed and simulator."""
   simulators: tuple[str, ...] = ("exact", "fast", "gymnasium")
-  """MJX physics profiles, ``warp_<profile>`` (the profile on MJX's MuJoCo Warp backend, which
-  needs warp-lang), and ``gymnasium`` (C MuJoCo)."""
+  """MJX physics profiles, ``<profile>_closed_form`` (the profile with MJX's closed-form line
+  search, ``--linesearch closed_form``), ``warp_<profile>`` (the profile on MJX's MuJoCo Warp
+  backend, which needs warp-lang), and ``gymnasium`` (C MuJoCo)."""
   margin: float = 0.10
   """Relative margin of the verdict (fraction of the training simulator's mean return)."""
   results: pathlib.Path = RESULTS
@@ -210,6 +211,9 @@ def simulator_env(run: dict, args: Args, sim: str):
   if sim.startswith("warp_"):  # one world: mjx_episodes runs warp episodes one call each
     return run_env(run, args.env, args.mode, physics=sim[len("warp_"):], backend="warp",
                    max_worlds=1)
+  if sim.endswith("_closed_form"):
+    return run_env(run, args.env, args.mode, physics=sim[:-len("_closed_form")],
+                   linesearch="closed_form")
   return run_env(run, args.env, args.mode, physics=sim)
 
 

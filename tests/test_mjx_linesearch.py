@@ -1,5 +1,6 @@
 """MJX's line search as a while loop (envs/mjx_linesearch.py): the same physics as MJX's own scan,
-chosen per trace, resolved per platform, and refused when unknown."""
+chosen per trace, resolved per platform, and refused when unknown; and the closed-form search,
+which lowers the cost at least as far as MJX's with no loop."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
+from mujoco.mjx._src import solver
 
 import envs
 from envs import mjx_linesearch
@@ -71,6 +73,7 @@ def test_auto_resolves_per_platform_and_unknown_loops_are_refused():
   assert mjx_linesearch.resolve("auto", "cpu") == "while_active"
   assert mjx_linesearch.resolve("auto", "gpu") == "scan"
   assert mjx_linesearch.resolve("scan", "cpu") == "scan"
+  assert mjx_linesearch.resolve("closed_form", "gpu") == "closed_form"
   assert envs.make_config("hopper").linesearch == mjx_linesearch.resolve("auto", jax.default_backend())
   assert envs.make_config("hopper", linesearch="scan").linesearch == "scan"
   with pytest.raises(ValueError, match="unknown linesearch 'zoom'"):
@@ -102,3 +105,65 @@ def test_while_active_skips_only_the_searches_of_finished_elements():
     np.testing.assert_array_equal(np.where(a["running"], a["ls"], 0), b["ls"])
     finished_searched += int((a["ls"][~a["running"]] > 0).sum())
   assert finished_searched > 0
+
+
+def _first_newton_iterate(states, model):
+  """The solver's context where its Newton loop starts (qacc_smooth, constraints of ``states``)."""
+  d = mjx.forward(model, states)
+  d = d.replace(qacc=d.qacc_smooth)
+  return d, solver.Context.create(model, d)
+
+
+def test_closed_form_lowers_the_cost_at_least_as_far_as_mjx_search_without_a_loop():
+  """From the first Newton iterate of states in contact, the closed-form step lowers the solver's
+  cost at least as far as MJX's zoom search does (to float32 round-off), and by far more than
+  round-off; one vmapped step then stays within 1e-4 of scan's, and its trace has no line-search
+  loop left (only the Newton loop)."""
+  mj_model = mujoco.MjModel.from_xml_path(gymnasium_asset("hopper.xml"))
+  model = mjx.put_model(mj_model)
+  batch, stepper = _hopper_in_contact(batch=8)
+
+  def cost_after(search):
+    def one(d):
+      d, ctx = _first_newton_iterate(d, model)
+      return ctx.cost, solver._update_constraint(model, d, search(model, d, ctx)).cost
+    return jax.jit(jax.vmap(one))(batch)
+
+  start, zoom = cost_after(mjx_linesearch._STOCK_SEARCH)
+  _, closed = cost_after(mjx_linesearch.closed_form)
+  start, zoom, closed = map(np.asarray, (start, zoom, closed))
+  assert (start - zoom > 1.0).all(), (start, zoom)  # the search had a long way to go
+  np.testing.assert_array_less(closed, zoom + 1e-6 * np.abs(start) + 1e-3)
+
+  count = lambda loop, name: _primitives(jax.make_jaxpr(stepper(loop))(batch).jaxpr).count(name)
+  assert count("closed_form", "scan") == count("while", "scan") < count("scan", "scan")
+  assert count("closed_form", "while") == count("scan", "while")  # the Newton loop alone
+  got, ref = jax.jit(stepper("closed_form"))(batch), jax.jit(stepper("scan"))(batch)
+  for field in ("qpos", "qvel", "qacc"):
+    np.testing.assert_allclose(np.asarray(getattr(got, field)), np.asarray(getattr(ref, field)),
+                               atol=1e-4, rtol=1e-4, err_msg=field)
+
+
+_BALL = """<mujoco><option cone="{cone}"/><worldbody><geom type="plane" size="1 1 .1"/>
+<body pos="0 0 .09"><joint type="slide" axis="1 0 0" frictionloss="{fl}"/>
+<joint type="slide" axis="0 0 1"/><geom type="sphere" size=".1"/></body></worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("cone, frictionloss, refusal", [("elliptic", 0, "elliptic"),
+                                                          ("pyramidal", 0.1, "friction loss"),
+                                                          ("pyramidal", 0, None)])
+def test_closed_form_refuses_what_it_does_not_model(cone, frictionloss, refusal):
+  """Elliptic cones and friction loss are refused when the step is traced; MJX's own search traces
+  the same models, and a pyramidal frictionless one traces under closed_form too."""
+  mj_model = mujoco.MjModel.from_xml_string(_BALL.format(cone=cone, fl=frictionloss))
+  model, data = mjx.put_model(mj_model), mjx.make_data(mj_model)
+
+  def trace(loop):
+    with mjx_linesearch.use(loop):
+      return jax.make_jaxpr(lambda d: mjx.step(model, d))(data)
+  trace("scan")
+  if refusal is None:
+    trace("closed_form")
+    return
+  with pytest.raises(ValueError, match=refusal):
+    trace("closed_form")

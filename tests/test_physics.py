@@ -1,10 +1,13 @@
 """Physics profiles: every profile keeps test_parity's one-decision float32 tolerances against
-Gymnasium, and ``fast`` keeps random-policy episode statistics within exact's own spread.
+Gymnasium, and ``fast`` keeps random-policy episode statistics within exact's own spread. So does
+``exact`` under the closed-form line search (envs/mjx_linesearch.py), which is not bitwise MJX's.
 
 The measurements are ``envs/fidelity.py``'s, which ``experiments/physics_study.py`` also uses.
 """
 
 from __future__ import annotations
+
+import functools
 
 import pytest
 
@@ -84,22 +87,49 @@ STATS_MAX_DECISIONS = {"ant": 50}
 ACTION_NUDGE = 1e-4  # about the float32 one-decision error we accept (test_parity: 2e-4)
 
 
+def _stats(c, env_name, nudge=0.0):
+  return random_policy_stats(c, STATS_EPISODES, batch=STATS_EPISODES,
+                             max_decisions=STATS_MAX_DECISIONS.get(env_name), action_nudge=nudge)
+
+
+@functools.lru_cache(maxsize=None)
+def _exact_and_nudged(env_name):
+  """Random-policy statistics of ``exact`` and of ``exact`` under the action nudge (computed once)."""
+  exact_c = compiled(env_name, "mdp")
+  return _stats(exact_c, env_name), _stats(exact_c, env_name, ACTION_NUDGE)
+
+
+def _check_within_exact_spread(env_name, other, label):
+  exact, nudged = _exact_and_nudged(env_name)
+  check = spread_check(other, exact, nudged)
+  summary = " ".join(f"{k}: {label}−exact {v['fast_minus_exact']:+.4g}, nudged−exact "
+                     f"{v['nudged_minus_exact']:+.4g}, bound {v['bound']:.3g};"
+                     for k, v in check.items() if k != "passes")
+  print(f"{env_name}: {summary}")
+  assert exact["blowups"] == 0 and other["blowups"] == 0 and nudged["blowups"] == 0, summary
+  assert check["passes"], summary
+  # the nudge is a real perturbation: some episodes change (else the test could not fail)
+  assert nudged["lengths"] != exact["lengths"] or nudged["returns"] != exact["returns"], summary
+
+
 @pytest.mark.skipif(X64, reason="the statistics check runs in float32")
 def test_fast_keeps_random_policy_statistics_within_the_exact_spread(env_name):
   """Random-policy episode statistics of fast differ from exact's by no more than exact's own
   differ from a nudged exact's (spread_check), on the same 120 episodes."""
-  cap = STATS_MAX_DECISIONS.get(env_name)
-  run = lambda c, nudge=0.0: random_policy_stats(c, STATS_EPISODES, batch=STATS_EPISODES,
-                                                 max_decisions=cap, action_nudge=nudge)
-  exact_c = compiled(env_name, "mdp")
-  exact, nudged = run(exact_c), run(exact_c, ACTION_NUDGE)
-  fast = run(compiled(env_name, "mdp", physics="fast"))
-  check = spread_check(fast, exact, nudged)
-  summary = " ".join(f"{k}: fast−exact {v['fast_minus_exact']:+.4g}, nudged−exact "
-                     f"{v['nudged_minus_exact']:+.4g}, bound {v['bound']:.3g};"
-                     for k, v in check.items() if k != "passes")
-  print(f"{env_name}: {summary}")
-  assert exact["blowups"] == 0 and fast["blowups"] == 0 and nudged["blowups"] == 0, summary
-  assert check["passes"], summary
-  # the nudge is a real perturbation: some episodes change (else the test could not fail)
-  assert nudged["lengths"] != exact["lengths"] or nudged["returns"] != exact["returns"], summary
+  _check_within_exact_spread(env_name, _stats(compiled(env_name, "mdp", physics="fast"), env_name),
+                             "fast")
+
+
+@pytest.mark.skipif(X64, reason="the closed-form search is checked in float32")
+def test_closed_form_line_search_keeps_parity_and_the_exact_statistics(env_name):
+  """``exact`` with the closed-form line search: test_parity's one-decision tolerances against
+  Gymnasium, and random-policy statistics within exact's own spread (as fast above)."""
+  c = compiled(env_name, "mdp", linesearch="closed_form")
+  err = one_decision_errors(c, env_name)
+  obs_tol, rew_tol = parity_tolerance(env_name)
+  print(f"{env_name}: one decision, observation error {err['obs_err']:.3g}, reward error "
+        f"{err['reward_err']:.3g}")
+  assert err["obs_err"] < obs_tol, f"observation differs by {err['obs_err']:.3g}"
+  assert err["reward_err"] < rew_tol, f"reward differs by {err['reward_err']:.3g}"
+  assert err["terminal_ok"], "terminal flags differ from Gymnasium's"
+  _check_within_exact_spread(env_name, _stats(c, env_name), "closed_form")
