@@ -35,6 +35,7 @@ class Settings:
   seed: int = 0
   donate: bool = True
   physics: str | None = None
+  linesearch: str | None = None
   num_seeds: int = 1  # ours: seeds vmapped in one program, rates summed over them
 
   def updates(self, num_envs: int) -> int:

@@ -155,6 +155,8 @@ class Args:
   measure: tuple[Literal["ceiling", "ours", "brax"], ...] = MEASUREMENTS
   physics: Optional[str] = None
   """Physics profile of envs.make; None: the env's."""
+  linesearch: Optional[str] = None
+  """MJX's line search (envs.mjx_linesearch: scan, while, while_active, closed_form); None: auto."""
   donate: bool = True
   """Donate state buffers to our jits (--no-donate: do not)."""
   seed: int = 0
@@ -178,7 +180,7 @@ def main(argv=None):
                min_seconds=args.min_seconds if args.min_seconds is not None else (2.0 if small else 3.0),
                max_calls=args.max_calls, brax_max_epochs=args.brax_max_epochs,
                brax_min_replay=args.brax_min_replay, seed=args.seed, donate=args.donate,
-               physics=args.physics, num_seeds=args.num_seeds)
+               physics=args.physics, linesearch=args.linesearch, num_seeds=args.num_seeds)
   out = args.out or os.path.join(HERE, "results", f"bench_train_{plat}.json")
   device = jax.devices()[0]
   patch = (brax_adapter.restore_device_put_replicated()
@@ -210,6 +212,8 @@ def main(argv=None):
 
   for env_name in args.envs:
     overrides = {"physics": s.physics} if s.physics else {}
+    if s.linesearch:
+      overrides["linesearch"] = s.linesearch
     try:
       env = envs.make(env_name, mode="mdp", **overrides)
     except Exception as exc:  # noqa: BLE001

@@ -53,9 +53,10 @@ class Args:
   warmup: int = 20
   """Random-action decisions run before counting, so the envs are in contact."""
   physics: str = "exact"
-  linesearch: Literal["while", "while_active"] = "while"
+  linesearch: Literal["while", "while_active", "closed_form"] = "while"
   """The loop counted (envs/mjx_linesearch.py). Under ``while_active`` the searches of elements
-  whose Newton loop has finished count 0, so the ``while`` bodies are what that loop runs."""
+  whose Newton loop has finished count 0, so the ``while`` bodies are what that loop runs. Under
+  ``closed_form`` there is no line-search loop: only the Newton iterations are counted."""
   seed: int = 0
   out: pathlib.Path | None = None
 
@@ -141,6 +142,15 @@ def solves(events: Events, batch: int) -> list[dict]:
 def summarise(records: list[dict], batch: int, iterations: int, ls_iterations: int) -> dict:
   newton = np.concatenate([r["newton"] for r in records])
   newton_batch = np.array([r["newton"].max() for r in records])
+  counts = {
+      "batch": batch, "batched_solves": len(records),
+      "newton_per_element": {"median": float(np.median(newton)), "p99": float(np.percentile(newton, 99)),
+                             "max": int(newton.max()), "share_at_cap": float((newton >= iterations).mean())},
+      "newton_per_batch": {"mean": float(newton_batch.mean()), "max": int(newton_batch.max()),
+                           "share_at_cap": float((newton_batch >= iterations).mean())},
+  }
+  if not any(r["ls"].size for r in records):  # closed_form: no line-search loop to count
+    return counts
   ls = np.concatenate([r["ls"].ravel() for r in records])
   improved = np.concatenate([r["improved"].ravel() for r in records])
   ls_batch = np.concatenate([r["ls"].max(axis=1) for r in records])
@@ -150,12 +160,7 @@ def summarise(records: list[dict], batch: int, iterations: int, ls_iterations: i
   # what a line search that ends at once for finished elements would leave the batch to run
   ls_batch_running = np.concatenate([np.where(r["running"], r["ls"], 0).max(axis=1) for r in records])
   at_cap = ls >= ls_iterations
-  return {
-      "batch": batch, "batched_solves": len(records),
-      "newton_per_element": {"median": float(np.median(newton)), "p99": float(np.percentile(newton, 99)),
-                             "max": int(newton.max()), "share_at_cap": float((newton >= iterations).mean())},
-      "newton_per_batch": {"mean": float(newton_batch.mean()), "max": int(newton_batch.max()),
-                           "share_at_cap": float((newton_batch >= iterations).mean())},
+  return counts | {
       "ls_per_element": {"mean": float(ls.mean()), "p99": float(np.percentile(ls, 99)),
                          "share_at_cap": float(at_cap.mean()),
                          "share_of_capped_without_improvement": float((~improved[at_cap]).mean())
@@ -206,9 +211,13 @@ def main(args: Args) -> dict:
     for batch in args.batch_sizes:
       row = count(env_name, batch, args)
       rows.append(row)
-      print(f"{env_name:9s} batch {batch:4d}: Newton per element median {row['newton_per_element']['median']:.0f}"
-            f" max {row['newton_per_element']['max']} (cap {row['iterations']}), per batch mean"
-            f" {row['newton_per_batch']['mean']:.1f} max {row['newton_per_batch']['max']};"
+      newton = (f"{env_name:9s} batch {batch:4d}: Newton per element median {row['newton_per_element']['median']:.0f}"
+                f" max {row['newton_per_element']['max']} (cap {row['iterations']}), per batch mean"
+                f" {row['newton_per_batch']['mean']:.1f} max {row['newton_per_batch']['max']}")
+      if "ls_per_element" not in row:
+        print(newton + " (no line-search loop)", flush=True)
+      else:
+        print(newton + ";"
             f" line search per element mean {row['ls_per_element']['mean']:.1f}, at cap"
             f" {100 * row['ls_per_element']['share_at_cap']:.1f} % (of those without improvement"
             f" {100 * (row['ls_per_element']['share_of_capped_without_improvement'] or 0):.0f} %),"
