@@ -25,6 +25,7 @@ import tyro
 
 import envs
 from envs import physics as physics_profiles
+from envs.config import LINESEARCH_LOOPS
 from ctc_jax import checkpoint
 from ctc_jax.checkpoint import CheckpointError
 from ctc_jax.config import TrainConfig, json_fields, train_config_fields
@@ -51,7 +52,7 @@ class Args:
   backend: Literal["jax", "warp"] = "jax"
   """MJX implementation: jax (MJX's own, float32 or float64) or warp (MuJoCo Warp's kernels,
   float32 only; needs the optional warp-lang: pip install -e ".[warp]")."""
-  linesearch: Literal["auto", "scan", "while", "while_active", "closed_form"] = "auto"
+  linesearch: Literal[LINESEARCH_LOOPS] = "auto"
   """How MJX's solver loops over its line search (jax backend): scan (MJX's own, every step
   computed), while (the same steps, ending once the batch has converged; the same result),
   while_active (as while, not waiting for elements whose solver has finished; the same result),

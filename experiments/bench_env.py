@@ -34,6 +34,7 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs import mjx_linesearch, physics  # noqa: E402
+from envs.config import LINESEARCH_LOOPS  # noqa: E402
 from mujoco import mjx  # noqa: E402  (after envs, which keeps MJX's "Failed to import warp" lines quiet)
 from ctc_jax.collect import batched_step  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
@@ -197,7 +198,7 @@ class Args:
   """Physics profiles; None: every profile the env has."""
   backends: tuple[Literal["jax", "warp"], ...] = ("jax",)
   """MJX implementations (warp needs the optional warp-lang)."""
-  linesearch: tuple[Literal["auto", "scan", "while", "while_active", "closed_form"], ...] = ("auto",)
+  linesearch: tuple[Literal[LINESEARCH_LOOPS], ...] = ("auto",)
   """MJX's line-search loops to run (envs.mjx_linesearch); each is a case of its own."""
   batch_sizes: tuple[int, ...] = (1, 4, 16, 64, 256)
   env_chunks: tuple[int, ...] = (0,)

@@ -65,6 +65,7 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
 import envs  # noqa: E402
+from envs.config import LINESEARCH_LOOPS  # noqa: E402
 import brax_adapter  # noqa: E402
 from bench_timing import LEARNING_STARTS_NEVER, Settings, measure_ceiling, measure_ours  # noqa: E402
 MEASUREMENTS = ("ceiling", "ours", "brax")  # "ours" times collect-only and training
@@ -155,8 +156,8 @@ class Args:
   measure: tuple[Literal["ceiling", "ours", "brax"], ...] = MEASUREMENTS
   physics: Optional[str] = None
   """Physics profile of envs.make; None: the env's."""
-  linesearch: Optional[str] = None
-  """MJX's line search (envs.mjx_linesearch: scan, while, while_active, closed_form); None: auto."""
+  linesearch: Optional[Literal[LINESEARCH_LOOPS]] = None
+  """MJX's line search (envs.mjx_linesearch); None: the env's default (auto)."""
   donate: bool = True
   """Donate state buffers to our jits (--no-donate: do not)."""
   seed: int = 0
