@@ -66,7 +66,7 @@ for s in $ENV_SETTINGS; do
     XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${ENV_S:-100}" python experiments/bench_env.py \
       --envs "$env" --physics "$physics" --batch-sizes "$batch" --variants per_element --min-seconds 2 \
       --linesearch $LINESEARCH \
-      --out "$R/env_${env}_$s.json" > "$R/env_${env}_$s.log" 2>&1
-    echo "rc=$?" >> "$R/env_${env}_$s.log"; pack
+      --out "$R/env_${env}_${physics}_$s.json" > "$R/env_${env}_${physics}_$s.log" 2>&1
+    echo "rc=$?" >> "$R/env_${env}_${physics}_$s.log"; pack
   done
 done
