@@ -25,7 +25,7 @@ import tyro
 
 import envs
 from envs import physics as physics_profiles
-from envs.config import LINESEARCH_LOOPS
+from envs.config import BACKENDS, LINESEARCH_LOOPS, MODES
 from ctc_jax import checkpoint
 from ctc_jax.checkpoint import CheckpointError
 from ctc_jax.config import TrainConfig, json_fields, train_config_fields
@@ -42,14 +42,14 @@ class Args:
 
   env: str = "hopper"
   """Task: hopper, walker2d or ant (Gymnasium's -v5 tasks ported to MJX)."""
-  mode: Literal["mdp", "ctc", "constrained"] = "constrained"
+  mode: Literal[MODES] = "constrained"
   """mdp: fixed δ_ori (the standard MDP); ctc: learned δ, unconstrained; constrained: learned δ
   with a Lagrange multiplier λ holding the mean decision time at >= Δ."""
   physics: str = "auto"
   """Physics profile (envs.physics): exact keeps Gymnasium's solver options; fast caps the solver;
   auto runs exact on a CPU, and on a GPU the env's profile in envs.physics.AUTO_ON_ACCELERATOR
   (fast where its policies passed the transfer check). config.json records the profile run."""
-  backend: Literal["jax", "warp"] = "jax"
+  backend: Literal[BACKENDS] = "jax"
   """MJX implementation: jax (MJX's own, float32 or float64) or warp (MuJoCo Warp's kernels,
   float32 only; needs the optional warp-lang: pip install -e ".[warp]")."""
   linesearch: Literal[LINESEARCH_LOOPS] = "auto"

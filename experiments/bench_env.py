@@ -34,7 +34,7 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs import mjx_linesearch, physics  # noqa: E402
-from envs.config import LINESEARCH_LOOPS  # noqa: E402
+from envs.config import BACKENDS, LINESEARCH_LOOPS  # noqa: E402
 from mujoco import mjx  # noqa: E402  (after envs, which keeps MJX's "Failed to import warp" lines quiet)
 from ctc_jax.collect import batched_step  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
@@ -196,7 +196,7 @@ class Args:
   envs: tuple[Literal["hopper", "walker2d", "ant"], ...] = ("hopper", "walker2d", "ant")
   physics: Optional[tuple[str, ...]] = None
   """Physics profiles; None: every profile the env has."""
-  backends: tuple[Literal["jax", "warp"], ...] = ("jax",)
+  backends: tuple[Literal[BACKENDS], ...] = ("jax",)
   """MJX implementations (warp needs the optional warp-lang)."""
   linesearch: tuple[Literal[LINESEARCH_LOOPS], ...] = ("auto",)
   """MJX's line-search loops to run (envs.mjx_linesearch); each is a case of its own."""

@@ -42,9 +42,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import train  # noqa: E402
 from ctc_jax.logger import CONFIG_FILE, read_metrics, write_atomic, write_json  # noqa: E402
 from ctc_jax.runner import POLICY_FILE, run  # noqa: E402
+from envs.config import MODES  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
-Mode = Literal["mdp", "ctc", "constrained"]
+Mode = Literal[MODES]
 
 COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "wall_seconds",
            "episode_return", "episode_decisions", "episode_seconds", "episode_decision_dt", "lam",
