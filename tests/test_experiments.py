@@ -252,6 +252,15 @@ def test_policy_transfer_refuses_an_unknown_simulator_before_running(tmp_path):
     assert (warp.config.physics, warp.config.backend, warp.config.max_worlds) == ("fast", "warp", 1)
 
 
+def test_linesearch_fidelity_refuses_an_unknown_profile_before_compiling(tmp_path):
+  import linesearch_fidelity
+  args = linesearch_fidelity.Args(envs=("hopper", "ant"), physics="turbo",
+                                  out=str(tmp_path / "f.json"))
+  with pytest.raises(SystemExit, match="unknown physics profile 'turbo' for hopper"):
+    linesearch_fidelity.main(args)
+  assert not (tmp_path / "f.json").exists()
+
+
 def test_policy_transfer_pooled_interval_and_verdicts():
   """Pooled over seeds: one seed reduces to Welch's interval; with several, the mean of the per-seed
   differences and the variance of that mean; the one-sided verdict reads only the lower side."""
