@@ -1,8 +1,9 @@
 """One gradient step of every trained quantity: twin critics (Eqs. 11-12), actor (Eq. 13),
 entropy temperature, the dual λ (Eq. 14) and the Polyak average of the target critics.
 
-``make_gradient_step`` builds the step from loss closures and one gradient-update helper; the
-loss arithmetic itself is ``ctc_jax/losses.py``, the λ update ``ctc_jax/dual.py``.
+``make_gradient_step`` composes the step from loss factories (``make_losses``, one pass per loss;
+``make_joint_loss``, one pass for all) and the update each form runs; the loss arithmetic itself
+is ``ctc_jax/losses.py``, the λ update ``ctc_jax/dual.py``.
 """
 
 from __future__ import annotations
@@ -79,11 +80,19 @@ class Terms:
     return learner.dual.lam if self.constrained else jnp.zeros((), jnp.float32)
 
 
-def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, opt: Optimisers,
-                       target_entropy: float, placement: Placement) -> Callable:
-  """``step(learner, normalizer, batch, buffer, measured_decision_dt, key) -> (learner, metrics)``
-  on one replay ``batch`` (None: drawn here from ``buffer``, which also serves ``recent``);
-  ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π itself."""
+@dataclasses.dataclass(frozen=True)
+class Losses:
+  """Each loss as ``loss(params, ...) -> (loss, aux)``, the parameters it trains first."""
+  critic: Callable
+  """(critic_params, learner, batch, obs, next_obs, key): Eqs. 11-12."""
+  actor: Callable
+  """(actor_params, learner, obs, key): Eq. 13; aux (log-probs, penalties) of the batch."""
+  alpha: Callable
+  """(log_alpha, log_prob): the entropy temperature."""
+
+
+def make_losses(config: TrainConfig, terms: Terms, networks: Networks, target_entropy: float) -> Losses:
+  """The three losses, each on its own pass (``update_passes=separate``)."""
   env_config = terms.env_config
 
   def policy(actor_params, obs, key):
@@ -91,7 +100,6 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     return sample_tanh_gaussian(key, mean, log_std)
 
   def critic_loss(critic_params, learner, batch, obs, next_obs, key):
-    """Eqs. 11-12 on one batch."""
     alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
     next_action, next_log_prob = policy(learner.actor_params, next_obs, key)
     next_q = networks.critic_apply(learner.target_critic_params, next_obs, next_action).min(0)
@@ -103,7 +111,6 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     return losses.critic_loss(networks.critic_apply(critic_params, obs, batch.action), target), ()
 
   def actor_loss(actor_params, learner, obs, key):
-    """Eq. 13, pathwise through (a, δ); aux: the batch's log-probs and penalties."""
     alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
     action, log_prob = policy(actor_params, obs, key)
     q_min = networks.critic_apply(learner.critic_params, obs, action).min(0)
@@ -114,41 +121,22 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
   def alpha_loss(log_alpha, log_prob):
     return losses.temperature_loss(log_alpha, log_prob, target_entropy), ()
 
-  def recent_penalty(actor_params, normalizer, buffer, key) -> jax.Array:
-    """``dual_estimator=recent``: mean penalty of the current policy on states of the last
-    ``dual_window`` iterations, the smaller of the sampled δ's and the deployed rule's."""
-    key_batch, key_policy = jax.random.split(key)
-    batch = replay.sample_recent(buffer, key_batch, config.batch_size, config.dual_window,
-                                 placement.num_devices)
-    mean, log_std = networks.actor_apply(actor_params, terms.normalize(normalizer, batch.obs))
-    sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)
-    deployed, _ = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
-    return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
-                                             jnp.mean(terms.penalty(deployed))))
+  return Losses(critic=critic_loss, actor=actor_loss, alpha=alpha_loss)
 
-  def separate(learner: Learner, batch, obs, next_obs, key_next, key_actor):
-    """Critics, then the actor (``sequential``: on the updated critics; ``simultaneous``: on the
-    step's starting ones), then α on the actor's log-probs: one pass and gradient per loss."""
-    c_loss, _, critic_params, critic_opt = gradient_update(
-        critic_loss, opt.critic, learner.critic_params, learner.critic_opt_state, learner, batch,
-        obs, next_obs, key_next)
-    updated = learner.replace(critic_params=critic_params, critic_opt_state=critic_opt)
-    seen = updated if config.update_order == "sequential" else learner
-    a_loss, (log_prob, penalty), actor_params, actor_opt = gradient_update(
-        actor_loss, opt.actor, learner.actor_params, learner.actor_opt_state, seen, obs, key_actor)
-    t_loss, _, log_alpha, alpha_opt = gradient_update(
-        alpha_loss, opt.alpha, learner.log_alpha, learner.alpha_opt_state, log_prob)
-    return updated.replace(actor_params=actor_params, actor_opt_state=actor_opt, log_alpha=log_alpha,
-                           alpha_opt_state=alpha_opt), (c_loss, a_loss, t_loss, log_prob, penalty)
+
+def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
+                    target_entropy: float) -> Callable:
+  """``joint(params, learner, batch, obs, next_obs, key_next, key_actor) -> (sum, aux)``, params
+  (critics, actor, log α): Eqs. 11-13 and α's loss at the step's starting parameters, as one sum
+  whose gradient in each of the three is that of its own loss (stop-gradients keep the rest out).
+  The actor runs once on [obs; next_obs]; the critics, their frozen copies (for the actor's loss)
+  and the targets run as one ensemble on their 3·n inputs, whose backward pass also forms the
+  dropped gradients of the copies, the targets and the next-state rows."""
+  env_config = terms.env_config
+  sg = jax.lax.stop_gradient
 
   def joint_loss(params, learner, batch, obs, next_obs, key_next, key_actor):
-    """Eqs. 11-13 and α's loss at the step's starting parameters, as one sum whose gradient in
-    each of (critics, actor, log α) is that of its own loss (stop-gradients keep the rest out).
-    The actor runs once on [obs; next_obs]; the critics, their frozen copies (for the actor's
-    loss) and the targets run as one ensemble on their 3·n inputs, whose backward pass also forms
-    the dropped gradients of the copies, the targets and the next-state rows."""
     critic_params, actor_params, log_alpha = params
-    sg = jax.lax.stop_gradient
     alpha, lam, b = jnp.exp(sg(log_alpha)), terms.lam(learner), obs.shape[0]
     mean, log_std = networks.actor_apply(actor_params, jnp.concatenate([obs, next_obs]))
     eps = jnp.concatenate([jax.random.normal(key_actor, mean[:b].shape, mean.dtype),
@@ -175,8 +163,35 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     t_loss = losses.temperature_loss(log_alpha, pi_log_prob, target_entropy)
     return c_loss + a_loss + t_loss, (c_loss, a_loss, t_loss, pi_log_prob, penalty)
 
-  def batched(learner: Learner, batch, obs, next_obs, key_next, key_actor):
-    """``simultaneous``'s three updates from one gradient of ``joint_loss``."""
+  return joint_loss
+
+
+def make_separate_update(config: TrainConfig, opt: Optimisers, loss: Losses) -> Callable:
+  """``update(learner, batch, obs, next_obs, key_next, key_actor) -> (learner, (losses…, log_prob,
+  penalty))``: critics, then the actor (``sequential``: on the updated critics; ``simultaneous``:
+  on the step's starting ones), then α on the actor's log-probs; one pass and gradient per loss."""
+
+  def update(learner: Learner, batch, obs, next_obs, key_next, key_actor):
+    c_loss, _, critic_params, critic_opt = gradient_update(
+        loss.critic, opt.critic, learner.critic_params, learner.critic_opt_state, learner, batch,
+        obs, next_obs, key_next)
+    updated = learner.replace(critic_params=critic_params, critic_opt_state=critic_opt)
+    seen = updated if config.update_order == "sequential" else learner
+    a_loss, (log_prob, penalty), actor_params, actor_opt = gradient_update(
+        loss.actor, opt.actor, learner.actor_params, learner.actor_opt_state, seen, obs, key_actor)
+    t_loss, _, log_alpha, alpha_opt = gradient_update(
+        loss.alpha, opt.alpha, learner.log_alpha, learner.alpha_opt_state, log_prob)
+    return updated.replace(actor_params=actor_params, actor_opt_state=actor_opt, log_alpha=log_alpha,
+                           alpha_opt_state=alpha_opt), (c_loss, a_loss, t_loss, log_prob, penalty)
+
+  return update
+
+
+def make_batched_update(opt: Optimisers, joint_loss: Callable) -> Callable:
+  """The same signature as ``make_separate_update``'s: ``simultaneous``'s three updates from one
+  gradient of ``joint_loss``."""
+
+  def update(learner: Learner, batch, obs, next_obs, key_next, key_actor):
     params = (learner.critic_params, learner.actor_params, learner.log_alpha)
     (_, aux), grads = jax.value_and_grad(joint_loss, has_aux=True)(params, learner, batch, obs,
                                                                    next_obs, key_next, key_actor)
@@ -189,8 +204,39 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
                            actor_params=actor_params, actor_opt_state=actor_opt,
                            log_alpha=log_alpha, alpha_opt_state=alpha_opt), aux
 
-  passes = config.resolved_update_passes(placement.devices[0].platform)
-  update_networks = batched if passes == "batched" else separate
+  return update
+
+
+def make_recent_penalty(config: TrainConfig, terms: Terms, networks: Networks,
+                        placement: Placement) -> Callable:
+  """``dual_estimator=recent``: ``(actor_params, normalizer, buffer, key) ->`` the mean penalty of
+  the current policy on states of the last ``dual_window`` iterations, the smaller of the sampled
+  δ's and the deployed rule's."""
+
+  def recent_penalty(actor_params, normalizer, buffer, key) -> jax.Array:
+    key_batch, key_policy = jax.random.split(key)
+    batch = replay.sample_recent(buffer, key_batch, config.batch_size, config.dual_window,
+                                 placement.num_devices)
+    mean, log_std = networks.actor_apply(actor_params, terms.normalize(normalizer, batch.obs))
+    sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)
+    deployed, _ = deterministic_policy_action(terms.env_config, config.eval_time_action, mean, log_std)
+    return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
+                                             jnp.mean(terms.penalty(deployed))))
+
+  return recent_penalty
+
+
+def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, opt: Optimisers,
+                       target_entropy: float, placement: Placement) -> Callable:
+  """``step(learner, normalizer, batch, buffer, measured_decision_dt, key) -> (learner, metrics)``
+  on one replay ``batch`` (None: drawn here from ``buffer``, which also serves ``recent``);
+  ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π itself."""
+  if config.resolved_update_passes(placement.devices[0].platform) == "batched":
+    update_networks = make_batched_update(opt, make_joint_loss(config, terms, networks, target_entropy))
+  else:
+    update_networks = make_separate_update(config, opt, make_losses(config, terms, networks,
+                                                                    target_entropy))
+  recent_penalty = make_recent_penalty(config, terms, networks, placement)
 
   def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, key):
     key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)
@@ -205,7 +251,7 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     elif config.dual_estimator == "recent":
       mean_penalty = recent_penalty(learner.actor_params, normalizer, buffer, key_recent)
     else:
-      mean_penalty = losses.time_penalty(measured_decision_dt, env_config.target_decision_dt)
+      mean_penalty = losses.time_penalty(measured_decision_dt, terms.env_config.target_decision_dt)
     d_loss = jnp.zeros((), jnp.float32)
     if terms.constrained:  # static: λ stays put outside the constrained mode
       d_loss = dual_lib.loss(learner.dual.lam, mean_penalty)
