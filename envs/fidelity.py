@@ -112,6 +112,29 @@ def parity_tolerance(env_name: str) -> tuple[float, float]:
   return tolerance(ONE_DECISION_TOL, env_name, x64())
 
 
+def parity_passes(err: dict, env_name: str) -> bool:
+  """test_parity's one-decision verdict on a ``one_decision_errors`` result."""
+  obs_tol, rew_tol = parity_tolerance(env_name)
+  return bool(err["obs_err"] < obs_tol and err["reward_err"] < rew_tol and err["terminal_ok"])
+
+
+# The short statistics check (tests/test_physics.py, tests/test_backend.py,
+# experiments/linesearch_fidelity.py): 120 fixed episodes, run 120 at a time (the batch shape the
+# parity tests compile, so no extra compilation). Ant's random episodes run up to 1000 decisions,
+# so here they are cut at 50 (the statistics of 2.5 s episodes; experiments/physics_study.py runs
+# the long ones).
+SHORT_STATS_EPISODES = 120
+SHORT_STATS_MAX_DECISIONS = {"ant": 50}
+ACTION_NUDGE = 1e-4  # about the float32 one-decision error we accept (test_parity: 2e-4)
+
+
+def short_random_policy_stats(c, env_name: str, action_nudge: float = 0.0) -> dict:
+  """``random_policy_stats`` on the short check's episodes."""
+  return random_policy_stats(c, SHORT_STATS_EPISODES, batch=SHORT_STATS_EPISODES,
+                             max_decisions=SHORT_STATS_MAX_DECISIONS.get(env_name),
+                             action_nudge=action_nudge)
+
+
 def episodeas_actions(seed: int, episode: int, decisions: int, nu: int) -> np.ndarray:
   """Uniform [-1, 1] actions of one episode: a function of (seed, episode) only, so two profiles
   see the same actions at the same decision of the same episode, however long earlier ones ran."""

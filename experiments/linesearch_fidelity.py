@@ -34,12 +34,9 @@ import tyro  # noqa: E402
 import envs  # noqa: E402
 from envs import physics  # noqa: E402
 from envs.config import LINESEARCH_LOOPS  # noqa: E402
-from envs.fidelity import (Batched, one_decision_errors, parity_tolerance,  # noqa: E402
-                           random_policy_stats, spread_check)
-
-EPISODES = 120
-MAX_DECISIONS = {"ant": 50}  # as tests/test_physics.py: Ant's random episodes run up to 1000
-ACTION_NUDGE = 1e-4
+from envs.fidelity import (ACTION_NUDGE, SHORT_STATS_EPISODES, Batched,  # noqa: E402
+                           one_decision_errors, parity_passes, parity_tolerance,
+                           short_random_policy_stats as stats, spread_check)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,11 +50,6 @@ class Args:
   """JSON path (``<physics>`` is replaced), rewritten after each env."""
 
 
-def stats(c, env_name, nudge=0.0):
-  return random_policy_stats(c, EPISODES, batch=EPISODES, max_decisions=MAX_DECISIONS.get(env_name),
-                             action_nudge=nudge)
-
-
 def main(args: Args) -> dict:
   if jax.config.jax_enable_x64:
     raise SystemExit("linesearch_fidelity.py: error: runs in float32; unset JAX_ENABLE_X64")
@@ -68,7 +60,7 @@ def main(args: Args) -> dict:
     raise SystemExit(f"linesearch_fidelity.py: error: {e}") from None
   path = args.out.replace("<physics>", args.physics)
   out = {"device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind}",
-         "physics": args.physics, "episodes": EPISODES, "action_nudge": ACTION_NUDGE, "envs": {}}
+         "physics": args.physics, "episodes": SHORT_STATS_EPISODES, "action_nudge": ACTION_NUDGE, "envs": {}}
   for env_name in args.envs:
     exact = Batched(envs.make(env_name, mode="mdp"))  # auto: the same states as scan
     reference, nudged = stats(exact, env_name), stats(exact, env_name, ACTION_NUDGE)
@@ -81,8 +73,7 @@ def main(args: Args) -> dict:
       check = spread_check(stats(c, env_name), reference, nudged)
       rows[loop] = {"obs_err": float(err["obs_err"]), "reward_err": float(err["reward_err"]),
                     "terminal_ok": bool(err["terminal_ok"]), "obs_tol": obs_tol, "reward_tol": rew_tol,
-                    "parity_passes": bool(err["obs_err"] < obs_tol and err["reward_err"] < rew_tol
-                                          and err["terminal_ok"]),
+                    "parity_passes": parity_passes(err, env_name),
                     "statistics": check, "seconds": time.perf_counter() - start}
       print(f"{env_name} {args.physics}/{loop}: observation error {err['obs_err']:.3g} (tol "
             f"{obs_tol:g}), reward {err['reward_err']:.3g}; statistics − exact: " + ", ".join(

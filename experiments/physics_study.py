@@ -51,8 +51,8 @@ import tyro  # noqa: E402
 
 import envs  # noqa: E402
 from envs import physics  # noqa: E402
-from envs.fidelity import (Batched, episodes, one_decision_errors, parity_tolerance,  # noqa: E402
-                           random_policy_stats, restart, stats_differences)
+from envs.fidelity import (Batched, episodes, one_decision_errors, parity_passes,  # noqa: E402
+                           parity_tolerance, random_policy_stats, restart, stats_differences)
 from envs.reference import GYM_IDS  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -108,7 +108,7 @@ def evaluate(env_name, name, profile, args, exact):
   timer = _Timer(c, args.steps)
   obs_tol, rew_tol = parity_tolerance(env_name)
   par = one_decision_errors(c, env_name, states=120, chunk=BATCH)  # test_parity (a)'s states
-  par["passes"] = bool(par["obs_err"] < obs_tol and par["reward_err"] < rew_tol and par["terminal_ok"])
+  par["passes"] = parity_passes(par, env_name)
   row = {"env": env_name, "profile": name, "settings": describe(c.env),
          "options": {k: (float(v) if isinstance(v, float) else int(v)) for k, v in profile.options.items()},
          "contacts": {g: list(v) for g, v in profile.contacts.items()},

@@ -92,14 +92,12 @@ def test_warp_contact_overflow_is_a_counted_reset():
 def test_warp_keeps_random_policy_statistics_within_the_exact_spread(env_name):
   """test_physics's statistical check with warp in the place of fast: random-policy episode
   statistics of warp exact against jax exact, judged by jax exact's own spread under a nudge."""
-  from envs.fidelity import random_policy_stats, spread_check
-  from test_physics import ACTION_NUDGE, STATS_EPISODES, STATS_MAX_DECISIONS
-  cap = STATS_MAX_DECISIONS.get(env_name)
-  run = lambda c, nudge=0.0: random_policy_stats(c, STATS_EPISODES, batch=STATS_EPISODES,
-                                                 max_decisions=cap, action_nudge=nudge)
+  from envs.fidelity import (ACTION_NUDGE, SHORT_STATS_EPISODES, short_random_policy_stats,
+                             spread_check)
+  run = lambda c, nudge=0.0: short_random_policy_stats(c, env_name, nudge)
   exact_c = compiled(env_name, "mdp")
   exact, nudged = run(exact_c), run(exact_c, ACTION_NUDGE)
-  warp = run(compiled(env_name, "mdp", backend="warp", max_worlds=STATS_EPISODES))
+  warp = run(compiled(env_name, "mdp", backend="warp", max_worlds=SHORT_STATS_EPISODES))
   check = spread_check(warp, exact, nudged)
   summary = " ".join(f"{k}: warp−exact {v['fast_minus_exact']:+.4g}, nudged−exact "
                      f"{v['nudged_minus_exact']:+.4g}, bound {v['bound']:.3g};"

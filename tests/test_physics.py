@@ -14,8 +14,8 @@ import pytest
 from conftest import ENV_NAMES, X64, compiled
 import envs
 from envs import physics
-from envs.fidelity import (one_decision_errors, parity_tolerance, random_policy_stats,
-                           spread_check)
+from envs.fidelity import (ACTION_NUDGE, one_decision_errors, parity_tolerance,
+                           short_random_policy_stats, spread_check)
 
 # -- tests -----------------------------------------------------------------------------------------
 
@@ -76,27 +76,16 @@ def test_one_decision_parity(env_name, profile):
   assert err["terminal_ok"], f"{profile}: terminal flags differ from Gymnasium's"
 
 
-# Small-batch version of the study's statistics check: 120 fixed episodes per env, run 120 at a
-# time (the batch shape the parity tests compiled, so no extra compilation). Ant's random
-# episodes run up to 1000 decisions, so here they are cut at 50 (the statistics of 2.5 s episodes;
-# experiments/physics_study.py runs the long ones).
-STATS_EPISODES = 120
-STATS_MAX_DECISIONS = {"ant": 50}
-
-
-ACTION_NUDGE = 1e-4  # about the float32 one-decision error we accept (test_parity: 2e-4)
-
-
-def _stats(c, env_name, nudge=0.0):
-  return random_policy_stats(c, STATS_EPISODES, batch=STATS_EPISODES,
-                             max_decisions=STATS_MAX_DECISIONS.get(env_name), action_nudge=nudge)
+# The statistics check below is the short version of the study's (envs.fidelity: 120 episodes,
+# Ant's cut at 50 decisions).
 
 
 @functools.lru_cache(maxsize=None)
 def _exact_and_nudged(env_name):
   """Random-policy statistics of ``exact`` and of ``exact`` under the action nudge (computed once)."""
   exact_c = compiled(env_name, "mdp")
-  return _stats(exact_c, env_name), _stats(exact_c, env_name, ACTION_NUDGE)
+  return (short_random_policy_stats(exact_c, env_name),
+          short_random_policy_stats(exact_c, env_name, ACTION_NUDGE))
 
 
 def _check_within_exact_spread(env_name, other, label):
@@ -116,7 +105,8 @@ def _check_within_exact_spread(env_name, other, label):
 def test_fast_keeps_random_policy_statistics_within_the_exact_spread(env_name):
   """Random-policy episode statistics of fast differ from exact's by no more than exact's own
   differ from a nudged exact's (spread_check), on the same 120 episodes."""
-  _check_within_exact_spread(env_name, _stats(compiled(env_name, "mdp", physics="fast"), env_name),
+  fast = compiled(env_name, "mdp", physics="fast")
+  _check_within_exact_spread(env_name, short_random_policy_stats(fast, env_name),
                              "fast")
 
 
@@ -132,4 +122,4 @@ def test_closed_form_line_search_keeps_parity_and_the_exact_statistics(env_name)
   assert err["obs_err"] < obs_tol, f"observation differs by {err['obs_err']:.3g}"
   assert err["reward_err"] < rew_tol, f"reward differs by {err['reward_err']:.3g}"
   assert err["terminal_ok"], "terminal flags differ from Gymnasium's"
-  _check_within_exact_spread(env_name, _stats(c, env_name), "closed_form")
+  _check_within_exact_spread(env_name, short_random_policy_stats(c, env_name), "closed_form")
