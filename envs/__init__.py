@@ -36,6 +36,7 @@ from envs.state import EnvState, EpisodeStats
 from envs.walker2d import Walker2d
 
 TASKS = {task.name: task for task in (Hopper, Walker2d, Ant)}
+ENV_NAMES = tuple(TASKS)
 
 
 def default_config(name: str) -> EnvConfig:
@@ -78,5 +79,5 @@ def make(name: str, mode: str = "constrained", decisions_per_episode: float | No
   return CTCEnv(TASKS[name](config.physics, config.backend, config.max_worlds), config)
 
 
-__all__ = ["CTCEnv", "EnvConfig", "EnvState", "EpisodeStats", "MODES", "TASKS", "make",
+__all__ = ["CTCEnv", "ENV_NAMES", "EnvConfig", "EnvState", "EpisodeStats", "MODES", "TASKS", "make",
            "make_config", "default_config"]

@@ -193,7 +193,7 @@ def print_tables(rows, summary, device):
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-  envs: tuple[Literal["hopper", "walker2d", "ant"], ...] = ("hopper", "walker2d", "ant")
+  envs: tuple[Literal[envs.ENV_NAMES], ...] = envs.ENV_NAMES
   physics: Optional[tuple[str, ...]] = None
   """Physics profiles; None: every profile the env has."""
   backends: tuple[Literal[BACKENDS], ...] = ("jax",)

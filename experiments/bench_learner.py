@@ -47,7 +47,7 @@ from ctc_jax.train import make_update  # noqa: E402
 
 @dataclasses.dataclass
 class Args:
-  env: Literal["hopper", "walker2d", "ant"] = "hopper"
+  env: Literal[envs.ENV_NAMES] = "hopper"
   batch_size: int = 256
   updates_per_step: int = 16
   """G: SGD steps per timed call."""

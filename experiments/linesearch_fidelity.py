@@ -41,7 +41,7 @@ from envs.fidelity import (ACTION_NUDGE, SHORT_STATS_EPISODES, Batched,  # noqa:
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-  envs: tuple[Literal["hopper", "walker2d", "ant"], ...] = ("hopper", "walker2d", "ant")
+  envs: tuple[Literal[envs.ENV_NAMES], ...] = envs.ENV_NAMES
   physics: str = "fast"
   """Physics profile checked (``envs.physics``); the reference is always ``exact``."""
   linesearch: tuple[Literal[LINESEARCH_LOOPS], ...] = ("scan", "closed_form")
