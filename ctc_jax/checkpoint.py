@@ -35,12 +35,14 @@ FORMAT = 3
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
 
 RESUMABLE_FIELDS = frozenset({
-    # The budget and the chunking only decide how far and in which slices the host runs the
-    # same sequence of iterations (keys live in the state), and evaluation never touches the
-    # train state: none of them shapes the state or changes what an iteration computes. The line
-    # search's loop only decides when MJX stops a converged search (the same result either way),
-    # and the env chunk how many envs one vmapped step takes (the same result to float32
-    # round-off).
+    # None of these shapes the state. The budget only decides how far the host runs the same
+    # sequence of iterations (keys live in the state), and evaluation never touches the train
+    # state. The chunk length decides where records and checkpoints fall, and it is also the
+    # window of the chunk guards (train_budget_guard chunk / chunk_pooled), so changing it on
+    # resume changes the guard from then on. The line search's loop only decides when MJX stops a
+    # converged search (the same result, except closed_form, which takes the exact minimiser where
+    # the loops stop near it: close, not bitwise equal), and the env chunk how many envs one vmapped step takes (the same result to
+    # float32 round-off). So a resume that changes none of them continues bit-for-bit.
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
     "env_config.linesearch", "train.env_chunk",
 })
@@ -222,24 +224,45 @@ class Checkpointer:
   def restore_newest_readable(self, target, warn=None):
     """(state, step) of the newest checkpoint that restores. A newer one that cannot be read
     (torn or corrupt files) is skipped with one line to ``warn``; a config or layout refusal is
-    raised at once (every checkpoint of a run shares them). CheckpointError if none restores."""
+    raised at once (every checkpoint of a run shares them). CheckpointError if none restores.
+
+    Once an older one restores, the unreadable newer ones are moved aside (``set_aside``): left in
+    place, the resumed run would reach their step again, find it saved, skip the save, and the
+    next resume would fall back past everything trained since."""
     warn = warn or (lambda line: print(line, file=sys.stderr, flush=True))
     steps = sorted(self.manager.all_steps(), reverse=True)
     if not steps:
       raise CheckpointError(f"no checkpoint found in {self.directory}")
-    failures = []
+    failures, unreadable = [], []
     for step in steps:
       try:
-        return self.restore(target, step), step
+        restored = self.restore(target, step)
       except CheckpointError:
         raise
       except Exception as e:  # noqa: BLE001 - orbax/tensorstore raise many types for bad data
         reason = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"[:200]
         failures.append(f"{step} ({reason})")
+        unreadable.append(step)
         warn(f"checkpoint {self.directory / str(step)} cannot be restored ({reason}); "
              f"trying an older one" if step != steps[-1] else
              f"checkpoint {self.directory / str(step)} cannot be restored ({reason})")
+        continue
+      for bad in unreadable:
+        warn(f"moved the unreadable checkpoint {bad} to {self.set_aside(bad)}")
+      return restored, step
     raise CheckpointError(f"no checkpoint in {self.directory} can be restored: " + "; ".join(failures))
+
+  def set_aside(self, step: int) -> pathlib.Path:
+    """Moves checkpoint ``step`` out of the run's checkpoints, to ``<directory>.unreadable/``
+    (kept, not deleted), so that step can be saved again; returns where it went."""
+    aside = self.directory.with_name(self.directory.name + ".unreadable")
+    aside.mkdir(exist_ok=True)
+    dest, n = aside / str(step), 1
+    while dest.exists():
+      dest, n = aside / f"{step}.{n}", n + 1
+    (self.directory / str(step)).rename(dest)
+    self.manager.reload()
+    return dest
 
   def _step(self, step: Optional[int]) -> int:
     step = self.latest_step() if step is None else step

@@ -217,10 +217,20 @@ def test_a_corrupt_newest_checkpoint_falls_back_to_the_newest_that_restores(trai
   lines = []
   with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
     restored, step = ckpt.restore_newest_readable(state0, warn=lines.append)
-  assert step == 80 and int(restored.env_steps) == 80
+    assert step == 80 and int(restored.env_steps) == 80
+    np.testing.assert_array_equal(restored.learner.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"],
+                                  state1.learner.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"])
+    assert len(lines) == 2 and "160 cannot be restored" in lines[0] and "trying an older one" in lines[0]
+    aside = tmp_path.with_name(tmp_path.name + ".unreadable") / "160"
+    assert f"moved the unreadable checkpoint 160 to {aside}" == lines[1] and (aside / "state").is_dir()
+    # The resumed run reaches step 160 again: its save is written, not skipped as already there.
+    assert ckpt.all_steps() == [80]
+    ckpt.save(state2, wait=True)
+  with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
+    restored, step = ckpt.restore_newest_readable(state0, warn=lines.append)
+  assert step == 160 and len(lines) == 2
   np.testing.assert_array_equal(restored.learner.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"],
-                                state1.learner.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"])
-  assert len(lines) == 1 and "160 cannot be restored" in lines[0] and "trying an older one" in lines[0]
+                                state2.learner.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"])
 
 
 def test_resume_is_refused_clearly_when_no_checkpoint_restores(trained, tmp_path):
