@@ -20,7 +20,11 @@ def init(size: int) -> NormalizerState:
 
 
 def update(state: NormalizerState, batch: jax.Array) -> NormalizerState:
-  """Merges a (batch, size) array of observations into the running statistics."""
+  """Merges a (batch, size) array of observations into the running statistics.
+
+  A feature whose merged mean or variance is not finite keeps its statistics: one observation
+  past float32's range when squared (a state diverging while still finite, which the envs' blow-up
+  check does not catch) would otherwise set its variance to inf for the rest of the run."""
   batch = batch.astype(jnp.float32)
   n = jnp.asarray(batch.shape[0], jnp.float32)
   batch_mean = batch.mean(axis=0)
@@ -28,8 +32,10 @@ def update(state: NormalizerState, batch: jax.Array) -> NormalizerState:
   total = state.count + n
   delta = batch_mean - state.mean
   mean = state.mean + delta * (n / total)
-  m2 = state.var * state.count + batch_var * n + delta**2 * (state.count * n / total)
-  return NormalizerState(mean=mean, var=m2 / total, count=total)
+  var = (state.var * state.count + batch_var * n + delta**2 * (state.count * n / total)) / total
+  finite = jnp.isfinite(mean) & jnp.isfinite(var)
+  return NormalizerState(mean=jnp.where(finite, mean, state.mean), var=jnp.where(finite, var, state.var),
+                         count=total)
 
 
 def normalize(state: NormalizerState, obs: jax.Array, clip: float = 10.0) -> jax.Array:

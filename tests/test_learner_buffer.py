@@ -89,3 +89,13 @@ def test_normalizer_matches_numpy_mean_and_variance():
     state = obs_norm.update(state, chunk)
   np.testing.assert_allclose(state.mean, np.mean(data, 0), rtol=1e-4)
   np.testing.assert_allclose(state.var, np.var(data, 0), rtol=1e-3)
+
+
+def test_normalizer_keeps_a_feature_whose_statistics_would_overflow():
+  state = obs_norm.init(2)
+  state = obs_norm.update(state, jnp.array([[0.0, 1e20]] + [[1.0, 1.0]] * 7))  # 1e20**2 is inf in float32
+  assert np.all(np.isfinite(state.var)) and float(state.var[1]) == 1.0 and float(state.mean[1]) == 0.0
+  np.testing.assert_allclose(state.mean[0], 7 / 8, rtol=1e-4)  # the other feature is merged as usual
+  for _ in range(3):
+    state = obs_norm.update(state, jnp.array([[0.0, 2.0], [2.0, 4.0]]))
+  assert np.all(np.isfinite(state.var)) and float(state.mean[1]) > 1.0  # and it keeps learning
