@@ -86,16 +86,17 @@ def pooled_guard(env_config, action: jax.Array, credit: jax.Array,
 
 def training_guard(config: TrainConfig, env_config, action: jax.Array, episode, chunk_credit: jax.Array,
                    sampling: np.ndarray):
-  """The guard on training decisions, by ``train_budget_guard``: ``episode`` keeps the episode's
-  credit ≥ 0; ``chunk`` also the env's credit since the chunk began (``chunk_credit``);
-  ``chunk_pooled`` the chunk's credit pooled over the ``sampling`` envs alone (``pooled_guard``).
-  Returns (action, lengthened)."""
+  """The guard on the decisions of the ``sampling`` envs (the others act with the deployed policy),
+  by ``train_budget_guard``: ``episode`` keeps the episode's credit ≥ 0; ``chunk`` also the env's
+  credit since the chunk began (``chunk_credit``); ``chunk_pooled`` the chunk's credit pooled over
+  the sampling envs (``pooled_guard``). Returns (action, lengthened)."""
   if config.train_budget_guard == "chunk_pooled":
     return pooled_guard(env_config, action, chunk_credit[0], sampling)
   credit = time_credit(env_config, episode)
   if config.train_budget_guard == "chunk":
     credit = jnp.minimum(credit, chunk_credit)
-  return budget_guard(env_config, action, credit)
+  guarded, lengthened = budget_guard(env_config, action, credit)
+  return jnp.where(sampling[:, None], guarded, action), lengthened & sampling
 
 
 def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: jax.Array, episode):

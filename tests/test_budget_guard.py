@@ -11,7 +11,7 @@ import pytest
 
 from ctc_jax import TrainConfig, make_evaluate, make_train
 from ctc_jax.config import train_config_fields
-from ctc_jax.deployed import budget_guard, pooled_guard, time_credit
+from ctc_jax.deployed import budget_guard, pooled_guard, time_credit, training_guard
 from ctc_jax.evaluate import make_evaluation_steps
 from envs.config import EnvConfig
 from envs.probe import PROBE_CONFIG, TrackingProbe
@@ -192,3 +192,18 @@ def test_pooled_guard_raises_only_the_shortest_decisions_and_only_as_far_as_need
     floor = after[raised].max()
     np.testing.assert_allclose(after[raised], floor, rtol=1e-4)
     assert np.all(before[raised] < floor) and np.all(before[sampling & ~raised] >= floor * (1 - 1e-4))
+
+
+@pytest.mark.parametrize("guard", ["episode", "chunk"])
+def test_per_env_training_guards_leave_the_deterministic_envs_alone(guard):
+  """The deterministic envs act with the deployed policy (its own guard): the training guard
+  lengthens only the sampling envs' decisions."""
+  cfg = EnvConfig(mode="constrained", **PROBE_CONFIG).validate()
+  sampling = np.array([True, True, False, False])
+  shortest = jnp.stack([jnp.zeros(4), -jnp.ones(4)], axis=1)  # every env asks for δ_min
+  episode = EpisodeStats(decisions=jnp.full((4,), 10, jnp.int32), seconds=jnp.zeros(4), ret=jnp.zeros(4))
+  out, lengthened = training_guard(dataclasses.replace(TINY, train_budget_guard=guard), cfg, shortest,
+                                   episode, jnp.zeros(4), sampling)
+  np.testing.assert_array_equal(np.asarray(lengthened), sampling)
+  np.testing.assert_array_equal(np.asarray(out)[~sampling], np.asarray(shortest)[~sampling])
+  assert np.all(np.asarray(out)[sampling, 1] > -1.0)
