@@ -41,7 +41,8 @@ class TrainConfig:
   (README, Throughput). The same physics up to float32 round-off, which a chaotic system then
   amplifies, as any change of batch size does."""
   total_env_steps: int = 1_000_000
-  """Budget of decisions (summed over environments) for ``train``."""
+  """Budget of decisions (summed over environments) for ``train``: whole iterations of ``num_envs``
+  decisions, so a remainder below ``num_envs`` is not run; the last chunk may be shorter."""
   iterations_per_chunk: int = 1000
   """Iterations run by one ``train_chunk`` call (the host logs/checkpoints between chunks)."""
   batch_size: int = 256
@@ -93,7 +94,7 @@ class TrainConfig:
   (the earlier default; its step shrinks with λ, so it freezes once λ has decayed)."""
   dual_lr: float = 3e-3
   """``pid``: integral gain K_i, λ's change per gradient step per unit relative violation
-  (1 − n·δ̄/Δ); ``log_adam``: Adam learning rate of log λ (the earlier default was 3e-3)."""
+  e = 1 + m − n·δ̄/Δ, m = ``dual_margin``; ``log_adam``: Adam learning rate of log λ (the earlier default was 3e-3)."""
   dual_kp: float = 10.0
   """``pid``: proportional gain K_p on the relative violation (0: plain projected descent)."""
   dual_kd: float = 0.0
@@ -173,8 +174,8 @@ class TrainConfig:
 
   @property
   def iterations(self) -> int:
-    """Iterations in the whole budget (rounded down to whole chunks)."""
-    return self.num_chunks * self.iterations_per_chunk
+    """Iterations in the whole budget (rounded down to whole iterations)."""
+    return self.total_env_steps // self.num_envs
 
   @property
   def prefill_iterations(self) -> int:
@@ -184,7 +185,8 @@ class TrainConfig:
 
   @property
   def num_chunks(self) -> int:
-    return self.total_env_steps // (self.num_envs * self.iterations_per_chunk)
+    """Chunks in the budget, the last one shorter where ``iterations_per_chunk`` does not divide it."""
+    return -(-self.iterations // self.iterations_per_chunk)
 
   @property
   def buffer_slots(self) -> int:
@@ -258,10 +260,20 @@ class TrainConfig:
                        f"{self.deterministic_envs}")
     if self.dual_window < 1:
       raise ValueError(f"dual_window must be >= 1, got {self.dual_window}")
-    if not self.init_alpha > 0:
-      raise ValueError(f"init_alpha must be > 0 (it is stored as a log), got {self.init_alpha}")
-    if not (self.init_lambda > 0 if self.dual_update == "log_adam" else self.init_lambda >= 0):
-      raise ValueError(f"init_lambda must be >= 0 (> 0 with dual_update=log_adam), got {self.init_lambda}")
+    for name in ("actor_lr", "critic_lr", "alpha_lr"):  # 0 freezes that part
+      if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+    for name in ("init_alpha", "reward_scale"):
+      if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)}")
+    if not (math.isfinite(self.init_lambda) and
+            (self.init_lambda > 0 if self.dual_update == "log_adam" else self.init_lambda >= 0)):
+      raise ValueError(f"init_lambda must be a finite number >= 0 (> 0 with dual_update=log_adam), "
+                       f"got {self.init_lambda}")
+    if self.target_entropy is not None and not math.isfinite(self.target_entropy):
+      raise ValueError(f"target_entropy must be a finite number (or None: the default), got {self.target_entropy}")
+    if not 0 < self.episode_ema_rate <= 1:
+      raise ValueError(f"episode_ema_rate must be in (0, 1], got {self.episode_ema_rate}")
     for name in ("dual_lr", "dual_kp", "dual_kd", "dual_margin", "dual_kp_slack"):
       if getattr(self, name) is None:
         continue

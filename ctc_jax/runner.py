@@ -280,6 +280,8 @@ def run(setup: Setup) -> int:
         if setup.eval_every_chunks and not interrupts.requested \
             and runner.last_eval.get("env_steps") != env_steps:
           runner.run_eval(state, env_steps, interrupts, bar)
+      if not setup.eval_every_chunks:
+        runner.save_policy(state)  # with evaluations, the policy of the last one is there
       saved = runner.ckpt.save(state, wait=True)
       runner.logger.log("event", env_steps, {
           "event": "interrupted" if interrupts.requested else

@@ -36,13 +36,20 @@ class _Trainer:
   def __init__(self, config: TrainConfig, env, placement: Placement | None = None):
     self.placement = placement or Placement()
     self.config = config.validate(self.placement.num_devices)
-    if config.num_chunks < 1:
-      raise ValueError(f"total_env_steps={config.total_env_steps} is less than one chunk "
-                       f"(num_envs*iterations_per_chunk={config.num_envs * config.iterations_per_chunk})")
+    if config.iterations < 1:
+      raise ValueError(f"total_env_steps={config.total_env_steps} is less than one iteration "
+                       f"(num_envs={config.num_envs} decisions)")
     self.env = env
     self.env_config = env.config
     self.mode = env.config.mode
     self.constrained = self.config.lambda_on(env.config)
+    held = (1 + config.dual_margin) * env.config.target_decision_dt
+    if self.constrained and held > env.config.decision_dt_max * (1 + 1e-9):
+      raise ValueError(
+          f"the dual holds (1 + dual_margin)*target_decision_dt = {held:g} s, longer than the longest "
+          f"decision frame_skip*sim_dt_max = {env.config.decision_dt_max:g} s: its error could never "
+          f"reach 0; lower target_decision_dt to at most "
+          f"{env.config.decision_dt_max / (1 + config.dual_margin):g} s or dual_margin")
     self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden,
                                             config.fused_critics)
     self.opt = Optimisers.of(config)
@@ -179,11 +186,13 @@ class _Trainer:
     return metrics
 
   def train(self, key: jax.Array):
-    """The whole budget: ``num_chunks`` chunks; metrics stacked over chunks. The prefill phase is
-    known from the (unbatched) chunk index, so under ``vmap`` no gradient step runs during it."""
-    ipc = self.config.iterations_per_chunk
-    return jax.lax.scan(lambda ts, index: self.train_chunk(ts, ipc, index * ipc), self.init(key),
-                        jnp.arange(self.config.num_chunks, dtype=jnp.int32))
+    """The whole budget: ``num_chunks`` chunks (the last may be shorter); metrics stacked over
+    chunks. The prefill phase is known from the (unbatched) chunk index, so under ``vmap`` no
+    gradient step runs during it."""
+    ipc, total = self.config.iterations_per_chunk, self.config.iterations
+    return jax.lax.scan(
+        lambda ts, index: self.train_chunk(ts, jnp.minimum(ipc, total - index * ipc), index * ipc),
+        self.init(key), jnp.arange(self.config.num_chunks, dtype=jnp.int32))
 
 
 def make_train(config: TrainConfig, env, devices=None) -> tuple[Callable, Callable, Callable]:

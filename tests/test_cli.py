@@ -134,12 +134,17 @@ def cli():
     (["--target-decision-dt", "0.01", "--decisions-per-episode", "800"], "not both"),
     (["--decisions-per-episode", "100"], "target_decision_dt=0.08 s cannot be reached"),
     (["--num-envs", "6", "--batch-size", "0"], "batch_size must be >= 1"),
-    (["--total-env-steps", "1000"], "less than one chunk"),
+    (["--total-env-steps", "10"], "less than one iteration"),
+    (["--total-env-steps", "1000"], "learning_starts=10000 is not below the budget of 960 env steps"),
+    (["--actor-lr", "nan"], "actor_lr must be a finite number >= 0"),
+    (["--episode-ema-rate", "5"], "episode_ema_rate must be in (0, 1]"),
+    (["--target-decision-dt", "0.025"], "= 0.027 s, longer than the longest decision"),
     (["--eval-every-env-steps", "0"], "eval_every_env_steps must be >= 1"),
     (["--env", "ant", "--physics", "nope"], "unknown physics profile 'nope'"),
     (["--chunk-seconds", "-1"], "chunk_seconds must be a finite number >= 0"),
     (["--dual-margin", "-0.1"], "dual_margin must be a finite number >= 0"),
-], ids=["dt-and-budget", "unreachable-budget", "zero-batch", "budget-below-a-chunk",
+], ids=["dt-and-budget", "unreachable-budget", "zero-batch", "budget-below-an-iteration",
+        "no-gradient-step", "nan-learning-rate", "ema-rate-above-1", "target-beyond-margin",
         "zero-eval-interval", "unknown-physics", "negative-chunk-seconds", "negative-margin"])
 def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, capsys):
   assert cli.main([*argv, "--log-dir", str(tmp_path)]) == 2

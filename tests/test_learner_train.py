@@ -86,6 +86,13 @@ def test_train_chunk_is_deterministic_given_the_state():
     np.testing.assert_array_equal(x, y)
 
 
+def test_train_runs_a_last_chunk_shorter_than_the_others():
+  config = dataclasses.replace(TINY, total_env_steps=4 * (20 + 7))
+  state, metrics = jax.jit(make_train(config, TrackingProbe("constrained"))[2])(jax.random.PRNGKey(0))
+  assert config.num_chunks == 2 and metrics["critic_loss"].shape == (2,)
+  assert int(state.env_steps) == 4 * 27 and list(np.asarray(metrics["env_steps"])) == [80, 108]
+
+
 def test_vmap_over_two_seeds_gives_two_different_finite_runs():
   _, _, train = make_train(TINY, TrackingProbe("constrained"))
   state, metrics = jax.jit(jax.vmap(train))(jax.random.split(jax.random.PRNGKey(2), 2))
@@ -256,8 +263,8 @@ def test_env_chunk_resolves_per_platform_and_bad_chunks_are_refused():
 
 
 def test_invalid_sizes_raise_before_compiling():
-  with pytest.raises(ValueError, match="less than one chunk"):
-    make_train(dataclasses.replace(TINY, total_env_steps=10), TrackingProbe())
+  with pytest.raises(ValueError, match="less than one iteration"):
+    make_train(dataclasses.replace(TINY, total_env_steps=3), TrackingProbe())
   with pytest.raises(ValueError, match="dual_estimator"):
     make_train(dataclasses.replace(TINY, dual_estimator="host"), TrackingProbe())
 

@@ -22,12 +22,13 @@ TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=
                    critic_hidden=(16, 16), eval_envs=4)
 
 
-def _setup(run_dir, config=TINY, num_seeds=1, max_seconds=None) -> Setup:
+def _setup(run_dir, config=TINY, num_seeds=1, max_seconds=None, eval_every_chunks=1) -> Setup:
   env = TrackingProbe("constrained")
   init, train_chunk, _ = make_train(config, env)
   return Setup(args=Args(train=config, progress=False, chunk_seconds=0.0), env=env, config=config,
                run_dir=run_dir, resuming=False, steps_per_chunk=config.num_envs * config.iterations_per_chunk,
-               eval_every_chunks=1, make_fns=(init, train_chunk, make_evaluation_steps(config, env)),
+               eval_every_chunks=eval_every_chunks,
+               make_fns=(init, train_chunk, make_evaluation_steps(config, env)),
                num_seeds=num_seeds, max_seconds=max_seconds)
 
 
@@ -59,6 +60,21 @@ def test_each_seed_of_a_vmapped_run_is_logged_and_matches_its_own_run(two_seeds)
   raw = flax.serialization.msgpack_restore((two_seeds / "both" / POLICY_FILE).read_bytes())
   leaves = jax.tree_util.tree_leaves(raw["actor_params"])
   assert leaves and all(np.shape(x)[0] == 2 for x in leaves)
+
+
+def test_a_budget_of_part_of_a_chunk_runs_to_the_budget(tmp_path):
+  """2 chunks of 20 iterations and 7 more: the last chunk runs the 7, is logged, evaluated, saved."""
+  config = dataclasses.replace(TINY, total_env_steps=4 * (2 * 20 + 7) + 3)  # the 3 is not a whole iteration
+  assert (config.num_chunks, config.iterations) == (3, 47)
+  assert run(_setup(tmp_path / "evaluated", config)) == 0
+  metrics = read_metrics(tmp_path / "evaluated", kinds=("train", "eval", "event"))
+  assert [r["env_steps"] for r in metrics["train"]] == [80, 160, 188]
+  assert [r["env_steps"] for r in metrics["eval"]] == [0, 80, 160, 188]
+  assert metrics["event"][-1]["event"] == "finished" and metrics["event"][-1]["checkpoint_step"] == 188
+  # without evaluations the deployed policy is still written, once, at the end
+  assert run(_setup(tmp_path / "unevaluated", config, eval_every_chunks=0)) == 0
+  assert read_metrics(tmp_path / "unevaluated", kinds=("eval",))["eval"] == []
+  assert (tmp_path / "unevaluated" / POLICY_FILE).exists()
 
 
 def test_a_wall_budget_stops_after_the_chunk_that_crosses_it_evaluated_and_saved(tmp_path):
