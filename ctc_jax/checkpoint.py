@@ -41,8 +41,9 @@ RESUMABLE_FIELDS = frozenset({
     # window of the chunk guards (train_budget_guard chunk / chunk_pooled), so changing it on
     # resume changes the guard from then on. The line search's loop only decides when MJX stops a
     # converged search (the same result, except closed_form, which takes the exact minimiser where
-    # the loops stop near it: close, not bitwise equal), and the env chunk how many envs one vmapped step takes (the same result to
-    # float32 round-off). So a resume that changes none of them continues bit-for-bit.
+    # the loops stop near it: close, not bitwise equal), and the env chunk how many envs one
+    # vmapped step takes (the same result to float32 round-off). So a resume that changes none of
+    # them continues bit-for-bit.
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
     "env_config.linesearch", "train.env_chunk",
 })

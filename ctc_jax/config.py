@@ -94,7 +94,8 @@ class TrainConfig:
   (the earlier default; its step shrinks with λ, so it freezes once λ has decayed)."""
   dual_lr: float = 3e-3
   """``pid``: integral gain K_i, λ's change per gradient step per unit relative violation
-  e = 1 + m − n·δ̄/Δ, m = ``dual_margin``; ``log_adam``: Adam learning rate of log λ (the earlier default was 3e-3)."""
+  e = 1 + m − n·δ̄/Δ, m = ``dual_margin``; ``log_adam``: Adam learning rate of log λ (the earlier
+  default was 3e-3)."""
   dual_kp: float = 10.0
   """``pid``: proportional gain K_p on the relative violation (0: plain projected descent)."""
   dual_kd: float = 0.0
@@ -271,7 +272,8 @@ class TrainConfig:
       raise ValueError(f"init_lambda must be a finite number >= 0 (> 0 with dual_update=log_adam), "
                        f"got {self.init_lambda}")
     if self.target_entropy is not None and not math.isfinite(self.target_entropy):
-      raise ValueError(f"target_entropy must be a finite number (or None: the default), got {self.target_entropy}")
+      raise ValueError(f"target_entropy must be a finite number (or None: the default), "
+                       f"got {self.target_entropy}")
     if not 0 < self.episode_ema_rate <= 1:
       raise ValueError(f"episode_ema_rate must be in (0, 1], got {self.episode_ema_rate}")
     for name in ("dual_lr", "dual_kp", "dual_kd", "dual_margin", "dual_kp_slack"):
