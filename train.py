@@ -161,6 +161,12 @@ def parse_args(argv: list[str]) -> Args:
                                     resume=resume)
     except (OSError, KeyError, TypeError, json.JSONDecodeError) as e:
       raise ValueError(f"cannot resume {resume}: no readable {CONFIG_FILE} ({e})") from None
+    # Δ and a decision budget are two spellings of one option: the one given replaces the stored
+    # one (and the checkpoint then refuses a changed Δ, naming it).
+    for given, stored in (("--target-decision-dt", "decisions_per_episode"),
+                          ("--decisions-per-episode", "target_decision_dt")):
+      if _option(argv, given) is not None:
+        default = dataclasses.replace(default, **{stored: None})
   return tyro.cli(Args, args=argv, default=default, description=__doc__)
 
 

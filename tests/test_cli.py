@@ -153,6 +153,15 @@ def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, ca
   assert list(tmp_path.iterdir()) == []
 
 
+def test_on_resume_a_given_target_replaces_the_stored_decision_budget(cli, tmp_path):
+  (tmp_path / "config.json").write_text(json.dumps({"args": {"env": "walker2d", "decisions_per_episode": 500,
+                                                             "train": {}}}))
+  args = cli.parse_args(["--resume", str(tmp_path), "--target-decision-dt", "0.01"])
+  assert (args.target_decision_dt, args.decisions_per_episode) == (0.01, None)
+  args = cli.parse_args(["--resume", str(tmp_path)])
+  assert (args.target_decision_dt, args.decisions_per_episode) == (None, 500)
+
+
 def test_decisions_per_episode_sets_the_target_decision_time(cli):
   args = cli.parse_args(["--env", "walker2d", "--decisions-per-episode", "500",
                          "--episode-seconds", "4"])
