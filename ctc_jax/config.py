@@ -269,7 +269,7 @@ class TrainConfig:
         raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)}")
     if not (math.isfinite(self.init_lambda) and
             (self.init_lambda > 0 if self.dual_update == "log_adam" else self.init_lambda >= 0)):
-      raise ValueError(f"init_lambda must be a finite number >= 0 (> 0 with dual_update=log_adam), "
+      raise ValueError(f"init_lambda must be >= 0 (> 0 with dual_update=log_adam) and finite, "
                        f"got {self.init_lambda}")
     if self.target_entropy is not None and not math.isfinite(self.target_entropy):
       raise ValueError(f"target_entropy must be a finite number (or None: the default), "

@@ -84,6 +84,7 @@ def test_negative_or_bad_dual_settings_are_refused():
                           (dict(dual_lr=-1.0), "dual_lr must be a finite number >= 0"),
                           (dict(init_lambda=-0.1), "init_lambda must be >= 0"),
                           (dict(dual_update="log_adam", init_lambda=0.0), "init_lambda must be >= 0"),
+                          (dict(init_lambda=float("inf")), "init_lambda must be >= 0"),
                           (dict(dual_window=0), "dual_window must be >= 1"),
                           (dict(dual_margin=-0.1), "dual_margin must be a finite number >= 0"),
                           (dict(dual_kp_slack=-1.0), "dual_kp_slack must be a finite number >= 0")):
