@@ -261,9 +261,6 @@ class TrainConfig:
                        f"{self.deterministic_envs}")
     if self.dual_window < 1:
       raise ValueError(f"dual_window must be >= 1, got {self.dual_window}")
-    for name in ("actor_lr", "critic_lr", "alpha_lr"):  # 0 freezes that part
-      if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-        raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
     for name in ("init_alpha", "reward_scale"):
       if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
         raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)}")
@@ -276,7 +273,8 @@ class TrainConfig:
                        f"got {self.target_entropy}")
     if not 0 < self.episode_ema_rate <= 1:
       raise ValueError(f"episode_ema_rate must be in (0, 1], got {self.episode_ema_rate}")
-    for name in ("dual_lr", "dual_kp", "dual_kd", "dual_margin", "dual_kp_slack"):
+    for name in ("actor_lr", "critic_lr", "alpha_lr",  # a learning rate of 0 freezes that part
+                 "dual_lr", "dual_kp", "dual_kd", "dual_margin", "dual_kp_slack"):
       if getattr(self, name) is None:
         continue
       if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):

@@ -17,9 +17,9 @@ TAG=${TAG:-gpu_${CARD:-unknown}_${SUFFIX:-paper}}; TRAIN_S=${TRAIN_S:-500}; MINU
 MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}
 # The learner of the committed 1M runs (sequential updates, two critic MLPs, one gather per step),
 # pinned so the modes still to run match them whatever TrainConfig's defaults become.
+read -r -a LEARNER <<< "${LEARNER:---replay-gather per_step --no-fused-critics --update-order sequential --no-flat-optimisers}"
 # The budget, 998 400 = 50 whole chunks of 78 x 256, is what the committed runs trained when
 # the budget was rounded down to whole chunks; a budget of 1M now also runs a last short chunk.
-read -r -a LEARNER <<< "${LEARNER:---replay-gather per_step --no-fused-critics --update-order sequential --no-flat-optimisers}"
 COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics fast --total-env-steps 998400
         --iterations-per-chunk 78 --updates-per-step 32 --eval-every "$EVAL" --tag "$TAG" --log-dir /tmp/runs
         "${LEARNER[@]}")
