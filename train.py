@@ -225,9 +225,9 @@ def prepare(args: Args) -> Setup:
                   **warp_sizes(args), **env_overrides(args))
   config = args.train.validate(jax.device_count())
   init, train_chunk, _ = make_train(config, env)
-  if config.learning_starts >= config.iterations * config.num_envs:
+  if config.learning_starts >= config.trained_env_steps:
     raise ValueError(f"learning_starts={config.learning_starts} is not below the budget of "
-                     f"{config.iterations * config.num_envs} env steps: no gradient step would run")
+                     f"{config.trained_env_steps} env steps: no gradient step would run")
   evaluation = make_evaluation_steps(config, env)
 
   run_dir = _run_dir(args)

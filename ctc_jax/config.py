@@ -179,6 +179,11 @@ class TrainConfig:
     return self.total_env_steps // self.num_envs
 
   @property
+  def trained_env_steps(self) -> int:
+    """Env steps the budget trains: ``total_env_steps`` rounded down to whole iterations."""
+    return self.iterations * self.num_envs
+
+  @property
   def prefill_iterations(self) -> int:
     """Iterations before the first gradient step: updates start in the iteration whose
     collection brings the env steps to ``learning_starts``."""

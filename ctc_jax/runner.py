@@ -258,7 +258,7 @@ def run(setup: Setup) -> int:
   """Trains to the budget (or a Ctrl-C); returns the exit code."""
   runner = Runner(setup)
   cfg = setup.config
-  total = cfg.iterations * cfg.num_envs
+  total = cfg.trained_env_steps
   try:
     with Interrupts() as interrupts:
       state = runner.initial_state()
