@@ -50,46 +50,69 @@ def env_name(request):
   return request.param
 
 
-# The float64 run (test_float64.py) starts as soon as the tests are collected, in its own process
-# at the lowest CPU priority: its compiles then fill the cores the suite leaves idle, instead of
-# adding their minutes at the end. The test that waits for it runs last.
-FLOAT64_MODULES = ("test_parity.py", "test_mjx_contact.py")
-_float64: dict = {}
+# Side runs: modules run by their own pytest process, started as soon as the suite is collected
+# and at the lowest CPU priority. MJX compiles use little more than one core, so the side runs'
+# compiles fill the core the suite leaves idle instead of adding their minutes at the end. Each has
+# a test in test_side_runs.py that waits for it, sorted last.
+#   float64: jax's x64 flag cannot be mixed safely inside one process, so these modules run again
+#     with JAX_ENABLE_X64=1 (in this process they run in float32).
+#   float32: self-contained modules (they share no compiled program with the rest of the suite),
+#     moved out of this process while their waiting test is collected; run alone, they run here.
+SIDE_RUNS = {
+    "float64": {"modules": ("test_parity.py", "test_mjx_contact.py"), "env": {"JAX_ENABLE_X64": "1"},
+                "moved": False, "waiter": "test_parity_and_contact_frames_hold_in_float64"},
+    "float32": {"modules": ("test_mjx_linesearch.py", "test_notebook.py"), "env": {},
+                "moved": True, "waiter": "test_line_search_and_notebook_pass_in_their_own_process"},
+}
+_side: dict = {}
 
 
-def _start_float64() -> None:
+def _start_side_run(name: str) -> None:
+  run = SIDE_RUNS[name]
   log = tempfile.TemporaryFile("w+")
-  _float64["log"] = log
-  _float64["proc"] = subprocess.Popen(
-      [sys.executable, "-m", "pytest", *FLOAT64_MODULES, "-q", "-p", "no:cacheprovider"],
-      env={**os.environ, "JAX_ENABLE_X64": "1"}, stdout=log, stderr=subprocess.STDOUT,
+  proc = subprocess.Popen(
+      [sys.executable, "-m", "pytest", *run["modules"], "-q", "-p", "no:cacheprovider"],
+      env={**os.environ, **run["env"]}, stdout=log, stderr=subprocess.STDOUT,
       cwd=os.path.dirname(os.path.abspath(__file__)), preexec_fn=lambda: os.nice(19))
+  _side[name] = (proc, log)
 
 
-def float64_result() -> tuple[int, str]:
-  """(exit code, output) of the float64 run, started now if collection did not start it."""
-  if "proc" not in _float64:
-    _start_float64()
-  code = _float64["proc"].wait()
-  _float64["log"].seek(0)
-  return code, _float64["log"].read()
+def side_run_result(name: str) -> tuple[int, str]:
+  """(exit code, output) of side run ``name``, started now if collection did not start it."""
+  if name not in _side:
+    _start_side_run(name)
+  proc, log = _side[name]
+  code = proc.wait()
+  log.seek(0)
+  return code, log.read()
 
 
-def _is_float64_test(item) -> bool:
-  return item.name == "test_parity_and_contact_frames_hold_in_float64"
+def _waiters() -> dict[str, str]:
+  return {run["waiter"]: name for name, run in SIDE_RUNS.items()}
 
 
 def pytest_collection_modifyitems(session, config, items):
-  items.sort(key=_is_float64_test)  # stable: the others keep their order
+  waiters = _waiters()
+  collected = {waiters[item.name] for item in items if item.name in waiters}
+  if not X64:  # a float64 session skips the waiting tests, so it keeps every module
+    moved = {m for name in collected if SIDE_RUNS[name]["moved"] for m in SIDE_RUNS[name]["modules"]}
+    gone = [item for item in items if item.path.name in moved]
+    if gone:
+      config.hook.pytest_deselected(items=gone)
+      items[:] = [item for item in items if item.path.name not in moved]
+  items.sort(key=lambda item: item.name in waiters)  # stable: the others keep their order
 
 
 def pytest_collection_finish(session):
-  if not (X64 or session.config.option.collectonly) and any(_is_float64_test(item) for item in session.items):
-    _start_float64()
+  if X64 or session.config.option.collectonly:
+    return
+  waiters = _waiters()
+  for name in dict.fromkeys(waiters[item.name] for item in session.items if item.name in waiters):
+    _start_side_run(name)
 
 
 def pytest_sessionfinish(session):
-  proc = _float64.get("proc")
-  if proc is not None and proc.poll() is None:  # the suite stopped before the test waited for it
-    proc.kill()
-    proc.wait()
+  for proc, _ in _side.values():
+    if proc.poll() is None:  # the suite stopped before the test waited for it
+      proc.kill()
+      proc.wait()

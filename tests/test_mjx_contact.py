@@ -1,7 +1,7 @@
 """envs.mjx_contact: MJX plane–capsule contact frames equal C MuJoCo's, so Ant's steps match C.
 
 Float64 only (1e-12 tolerances): the float32 suite runs this module in its own float64 process
-(tests/test_float64.py), since jax's x64 flag cannot be flipped safely inside one process.
+(tests/test_side_runs.py), since jax's x64 flag cannot be flipped safely inside one process.
 """
 
 import jax
@@ -9,7 +9,7 @@ import pytest
 
 from conftest import X64
 
-pytestmark = pytest.mark.skipif(not X64, reason="float64 only; run by test_float64.py")
+pytestmark = pytest.mark.skipif(not X64, reason="float64 only; run by test_side_runs.py")
 
 import importlib.util  # noqa: E402
 import os  # noqa: E402
