@@ -91,6 +91,7 @@ def _waiters() -> dict[str, str]:
   return {run["waiter"]: name for name, run in SIDE_RUNS.items()}
 
 
+@pytest.hookimpl(trylast=True)  # after -k / -m: a deselected waiting test keeps its modules here
 def pytest_collection_modifyitems(session, config, items):
   waiters = _waiters()
   collected = {waiters[item.name] for item in items if item.name in waiters}
