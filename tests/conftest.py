@@ -64,6 +64,7 @@ SIDE_RUNS = {
     "float32": {"modules": ("test_mjx_linesearch.py", "test_notebook.py"), "env": {},
                 "moved": True, "waiter": "test_line_search_and_notebook_pass_in_their_own_process"},
 }
+_WAITERS = {run["waiter"]: name for name, run in SIDE_RUNS.items()}  # waiting test -> side run
 _side: dict = {}
 
 
@@ -87,28 +88,22 @@ def side_run_result(name: str) -> tuple[int, str]:
   return code, log.read()
 
 
-def _waiters() -> dict[str, str]:
-  return {run["waiter"]: name for name, run in SIDE_RUNS.items()}
-
-
 @pytest.hookimpl(trylast=True)  # after -k / -m: a deselected waiting test keeps its modules here
 def pytest_collection_modifyitems(session, config, items):
-  waiters = _waiters()
-  collected = {waiters[item.name] for item in items if item.name in waiters}
+  collected = {_WAITERS[item.name] for item in items if item.name in _WAITERS}
   if not X64:  # a float64 session skips the waiting tests, so it keeps every module
     moved = {m for name in collected if SIDE_RUNS[name]["moved"] for m in SIDE_RUNS[name]["modules"]}
     gone = [item for item in items if item.path.name in moved]
     if gone:
       config.hook.pytest_deselected(items=gone)
       items[:] = [item for item in items if item.path.name not in moved]
-  items.sort(key=lambda item: item.name in waiters)  # stable: the others keep their order
+  items.sort(key=lambda item: item.name in _WAITERS)  # stable: the others keep their order
 
 
 def pytest_collection_finish(session):
   if X64 or session.config.option.collectonly:
     return
-  waiters = _waiters()
-  for name in dict.fromkeys(waiters[item.name] for item in session.items if item.name in waiters):
+  for name in dict.fromkeys(_WAITERS[item.name] for item in session.items if item.name in _WAITERS):
     _start_side_run(name)
 
 

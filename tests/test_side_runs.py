@@ -6,12 +6,13 @@ import pytest
 from conftest import X64, side_run_result
 
 
-def _passed(name: str, skips_allowed: bool = False) -> None:
+def _passed(name: str) -> None:
   code, output = side_run_result(name)
   assert code == 0, output[-9000:]
   summary = output.strip().splitlines()[-1]
-  assert "passed" in summary and "failed" not in summary and "error" not in summary, output[-9000:]
-  assert skips_allowed or "skipped" not in summary, output[-9000:]
+  assert "passed" in summary, output[-9000:]
+  for bad in ("failed", "error", "skipped"):
+    assert bad not in summary, output[-9000:]
 
 
 @pytest.mark.skipif(X64, reason="already running in float64")
