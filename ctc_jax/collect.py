@@ -97,8 +97,10 @@ class Collector:
     return buffer.replace(data=self.placement.split(buffer.data, axis=1),
                           ptr=self.placement.split(buffer.ptr), count=self.placement.split(buffer.count))
 
-  def collect(self, ts: TrainState, key: jax.Array):
-    """One decision from every environment; inserts the finite transitions (nonfinite masked)."""
+  def collect(self, ts: TrainState, key: jax.Array, chunk_length=None):
+    """One decision from every environment; inserts the finite transitions (nonfinite masked).
+    ``chunk_length``: the iterations of a chunk, where a per-chunk guard's credit starts again
+    (default ``iterations_per_chunk``; a traced int32 keeps the program the same for any length)."""
     cfg, env_config = self.config, self.env_config
     key_policy, key_random = jax.random.split(key)
     obs = ts.env_state.obs
@@ -113,10 +115,11 @@ class Collector:
     # the dual sees the behaviour policy's own δ, before the training guard lengthens any
     intended_dt = env_config.decision_dt(action)
     lengthened = jnp.zeros(intended_dt.shape, bool)
-    chunk_credit = ts.chunk_credit  # only per chunk is the program tied to where chunks end
+    chunk_credit = ts.chunk_credit
     per_chunk = cfg.train_budget_guard in ("chunk", "chunk_pooled")
     if per_chunk:
-      chunk_credit = jnp.where(ts.iteration % cfg.iterations_per_chunk == 0, 0.0, chunk_credit)
+      length = cfg.iterations_per_chunk if chunk_length is None else chunk_length
+      chunk_credit = jnp.where(ts.iteration % length == 0, 0.0, chunk_credit)
     if self.train_guard:
       action, lengthened = training_guard(cfg, env_config, action, ts.env_state.episode, chunk_credit,
                                           ~self.deterministic)

@@ -95,9 +95,9 @@ class Runner:
     init, train_chunk, evaluation = setup.make_fns
     self.traces = 0
 
-    def counted_chunk(state, num_iterations, first_iteration):
+    def counted_chunk(state, num_iterations, first_iteration, chunk_length):
       self.traces += 1  # runs only while tracing: counts compilations of train_chunk
-      return train_chunk(state, num_iterations, first_iteration)
+      return train_chunk(state, num_iterations, first_iteration, chunk_length)
 
     n = setup.num_seeds
     self.seeds = [self.config.seed + i for i in range(n)]
@@ -107,11 +107,12 @@ class Runner:
     self.init_key = jnp.stack(keys) if n > 1 else keys[0]
     self.eval_key = jnp.stack(eval_keys) if n > 1 else eval_keys[0]
     self.init = jax.jit(many(init))
-    self.chunk = jax.jit(many(counted_chunk, (0, None, None)))
+    self.chunk = jax.jit(many(counted_chunk, (0, None, None, None)))
     self.evaluation = evaluation
     self.eval_start, self.eval_finish = jax.jit(many(evaluation.start)), jax.jit(many(evaluation.finish))
     self.eval_advance = jax.jit(many(evaluation.advance, (0, 0, None)))
     self.eval_done = jax.jit(lambda carry: jnp.all(many(evaluation.done)(carry)))
+    self.chunk_length = jnp.int32(self.config.iterations_per_chunk)  # an argument: not in the program
     self.chunk_pacer = Pacer(setup.args.chunk_seconds, self.config.iterations_per_chunk)
     self.eval_pacer = Pacer(setup.args.chunk_seconds, evaluation.limit, first=16)
     self.ckpt = checkpoint.Checkpointer(setup.run_dir / "checkpoints",
@@ -150,7 +151,7 @@ class Runner:
   def compile(self, state) -> float:
     """Compiles the chunk (and the evaluation) ahead of the first call; returns the seconds."""
     start = time.perf_counter()
-    self.chunk = self.chunk.lower(state, jnp.int32(1), jnp.int32(0)).compile()
+    self.chunk = self.chunk.lower(state, jnp.int32(1), jnp.int32(0), self.chunk_length).compile()
     if self.setup.eval_every_chunks:
       carry = self.eval_start(self.eval_key)
       self.eval_advance = self.eval_advance.lower(deployed_policy(state), carry, jnp.int32(1)).compile()
@@ -208,7 +209,8 @@ class Runner:
     parts, seconds, loop_start = [], 0.0, time.perf_counter()
     while iteration < cfg.iterations and not interrupts.requested:
       n = self.chunk_pacer.size(self._boundary(iteration) - iteration)
-      (state, metrics), elapsed = timed(self.chunk, state, jnp.int32(n), jnp.int32(iteration))
+      (state, metrics), elapsed = timed(self.chunk, state, jnp.int32(n), jnp.int32(iteration),
+                                        self.chunk_length)
       metrics = jax.device_get(metrics)
       self.chunk_pacer.observe(n, elapsed)
       if iteration < cfg.prefill_iterations <= iteration + n:

@@ -128,9 +128,9 @@ class _Trainer:
 
   # -- loops ------------------------------------------------------------------------------------
 
-  def iteration(self, ts: TrainState, learn=None):
+  def iteration(self, ts: TrainState, learn=None, chunk_length=None):
     key, key_collect, key_update = jax.random.split(ts.key, 3)
-    ts, collect_metrics = self.collector.collect(ts.replace(key=key), key_collect)
+    ts, collect_metrics = self.collector.collect(ts.replace(key=key), key_collect, chunk_length)
     ts, update_metrics = self.update(ts, key_update, learn)
     pooled = self.collector.pooled_decision_dt(ts)
     return ts.replace(iteration=ts.iteration + 1), {
@@ -141,30 +141,33 @@ class _Trainer:
     shapes = jax.eval_shape(self.iteration, ts)[1]
     return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-  def _iterations(self, ts: TrainState, sums, count, first_iteration=None):
+  def _iterations(self, ts: TrainState, sums, count, first_iteration=None, chunk_length=None):
     """``count`` iterations (a traced int32 is fine), adding their metrics to ``sums``.
     ``first_iteration``: the index of the first of them, known to the caller and unbatched under
     ``vmap`` (None: read from the state, batched)."""
     def body(carry):
       i, ts, sums = carry
       learn = None if first_iteration is None else first_iteration + i >= self.config.prefill_iterations
-      ts, metrics = self.iteration(ts, learn)
+      ts, metrics = self.iteration(ts, learn, chunk_length)
       return i + 1, ts, jax.tree.map(jnp.add, sums, metrics)
 
     count = jnp.asarray(count, jnp.int32)
     _, ts, sums = jax.lax.while_loop(lambda c: c[0] < count, body, (jnp.zeros((), jnp.int32), ts, sums))
     return ts, sums
 
-  def train_chunk(self, ts: TrainState, num_iterations=None, first_iteration=None):
+  def train_chunk(self, ts: TrainState, num_iterations=None, first_iteration=None, chunk_length=None):
     """``num_iterations`` iterations (default ``iterations_per_chunk``); returns the state and the
     chunk's metrics. ``num_iterations`` may be a traced int32 (a jit argument): the host then picks
     each chunk's length without recompiling. ``first_iteration`` (= ``state.iteration``, passed
     by a host that knows it; unbatched under ``vmap(train_chunk, in_axes=(0, None, None))``)
     decides prefill per iteration without reading the batched state, so during prefill no
     gradient step is computed and thrown away. The iterations, hence the trained state, do not
-    depend on where chunks end or on whether ``first_iteration`` is given."""
+    depend on where chunks end or on whether ``first_iteration`` is given. ``chunk_length``
+    (default ``iterations_per_chunk``; unbatched like ``first_iteration``) is where a per-chunk
+    guard's credit starts again: given as a traced int32, one compiled program serves every chunk
+    length, so a resume with another ``--iterations-per-chunk`` finds it in the compilation cache."""
     count = self.config.iterations_per_chunk if num_iterations is None else num_iterations
-    ts, sums = self._iterations(ts, self._zero_sums(ts), count, first_iteration)
+    ts, sums = self._iterations(ts, self._zero_sums(ts), count, first_iteration, chunk_length)
     return ts, self._chunk_metrics(ts, sums, jnp.maximum(jnp.asarray(count), 1).astype(jnp.float32))
 
   def _chunk_metrics(self, ts: TrainState, sums, iterations) -> dict[str, jax.Array]:
@@ -199,8 +202,8 @@ def make_train(config: TrainConfig, env, devices=None) -> tuple[Callable, Callab
   """(init, train_chunk, train) for ``env`` (its ``config.mode`` picks mdp / ctc / constrained;
   ``TrainConfig.constrained`` can turn λ on or off whatever the mode).
 
-  ``init(key) -> TrainState``; ``train_chunk(state, num_iterations=None, first_iteration=None)
-  -> (state, metrics)``;
+  ``init(key) -> TrainState``; ``train_chunk(state, num_iterations=None, first_iteration=None,
+  chunk_length=None) -> (state, metrics)``;
   ``train(key) -> (state, metrics stacked over chunks)``. All pure and unjitted: wrap them in
   ``jax.jit`` (and ``jax.vmap`` over keys for several seeds). With more than one device visible
   (or ``devices`` given), the env batch, replay columns and gradient batches are split over them;

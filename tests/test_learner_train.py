@@ -75,6 +75,29 @@ def test_a_chunk_split_over_calls_of_any_length_is_the_chunk_in_one_call():
   for name, value in expected.items():
     np.testing.assert_allclose(merged[name], value, rtol=2e-5, atol=1e-7, err_msg=name)
 
+def test_a_traced_chunk_length_makes_one_program_for_every_chunk_length():
+  """The per-chunk guard's credit starts again every chunk: with the chunk length passed as an
+  argument (as train.py does), configs that differ only in it lower to the same program (so the
+  persistent cache serves a resume with another --iterations-per-chunk), and the run is that
+  config's run; the length is not ignored (another one gives another credit)."""
+  long_chunks, short_chunks = TINY, dataclasses.replace(TINY, iterations_per_chunk=10)
+  assert long_chunks.train_budget_guard == "chunk_pooled"
+  (init, told, _), (_, default, _) = (make_train(cfg, TrackingProbe("constrained"))
+                                      for cfg in (long_chunks, short_chunks))
+  told, default = jax.jit(told), jax.jit(default)
+  state = init(jax.random.PRNGKey(5))
+  lowered = [fn.lower(state, jnp.int32(1), jnp.int32(0), jnp.int32(10)).as_text() for fn in (told, default)]
+  assert lowered[0] == lowered[1]
+  a = b = c = state
+  for start in (0, 10):
+    a, _ = told(a, jnp.int32(10), jnp.int32(start), jnp.int32(10))
+    b, _ = default(b, jnp.int32(10), jnp.int32(start))
+    c, _ = told(c, jnp.int32(10), jnp.int32(start), jnp.int32(20))
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+    np.testing.assert_array_equal(x, y)
+  assert not np.array_equal(a.chunk_credit, c.chunk_credit)
+
+
 
 def test_train_chunk_is_deterministic_given_the_state():
   init, train_chunk, _ = make_train(TINY, TrackingProbe("constrained"))
