@@ -16,6 +16,7 @@ import dataclasses
 import datetime
 import json
 import math
+import os
 import pathlib
 import sys
 from typing import Any, Literal, Optional
@@ -104,6 +105,11 @@ class Args:
   every default, and options given here override them (if compatible with the checkpoint)."""
   progress: bool = True
   """Show a progress bar (stderr)."""
+  compile_cache: Optional[str] = None
+  """Directory of jax's persistent compilation cache: a run whose programs were compiled before
+  (same options and shapes, jax and device) loads them instead of compiling them again. None:
+  jax's own setting where one is made ($JAX_COMPILATION_CACHE_DIR), else ~/.cache/ctc-jax/jax;
+  "none": no cache (as before this option)."""
   preset: Optional[str] = None
   """Named defaults for a scale (``cpu``: Hopper in about 5 minutes on a 2-core CPU); options given
   beside it override the preset's values."""
@@ -198,6 +204,17 @@ def _run_dir(args: Args) -> pathlib.Path:
   return pathlib.Path(args.log_dir) / name
 
 
+DEFAULT_COMPILE_CACHE = "~/.cache/ctc-jax/jax"
+
+
+def compile_cache_dir(args: Args, configured: Optional[str]) -> Optional[str]:
+  """The persistent compilation cache a run uses, or None for none: ``--compile-cache``, else the
+  directory jax is ``configured`` with (its environment variable, or a caller's setting), else
+  the default."""
+  path = args.compile_cache or configured or DEFAULT_COMPILE_CACHE
+  return None if path.lower() == "none" else os.path.expanduser(path)
+
+
 def prepare(args: Args) -> Setup:
   """Builds and validates env, config and run directory (a ``ctc_jax.runner.Setup``); raises
   ValueError on bad input."""
@@ -258,7 +275,11 @@ def prepare(args: Args) -> Setup:
 def main(argv: Optional[list[str]] = None) -> int:
   argv = sys.argv[1:] if argv is None else argv
   try:
-    setup = prepare(parse_args(argv))
+    args = parse_args(argv)
+    # before anything compiles: jax decides at its first compile whether a cache is used
+    jax.config.update("jax_compilation_cache_dir",
+                      compile_cache_dir(args, jax.config.jax_compilation_cache_dir))
+    setup = prepare(args)
   except ValueError as e:
     print(f"train.py: error: {e}", file=sys.stderr)
     return 2

@@ -31,14 +31,18 @@ REFERENCE_CHUNKS = 6
 TIMING = ("time", "chunk_seconds", "steps_per_second", "chunk_calls", "eval_wall_seconds", "process_seconds")
 
 
-def _env() -> dict:
-  return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": _CACHE,
-          "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5",
-          "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1"}
+def _env(suite_cache: bool = True) -> dict:
+  """The suite's compilation cache, or (``suite_cache=False``) none set: train.py's own option."""
+  env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": _CACHE,
+         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5",
+         "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1"}
+  if not suite_cache:
+    del env["JAX_COMPILATION_CACHE_DIR"]
+  return env
 
 
-def _start(*args: str) -> subprocess.Popen:
-  return subprocess.Popen([sys.executable, "train.py", *args], cwd=ROOT, env=_env(),
+def _start(*args: str, suite_cache: bool = True) -> subprocess.Popen:
+  return subprocess.Popen([sys.executable, "train.py", *args], cwd=ROOT, env=_env(suite_cache),
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -60,13 +64,16 @@ def runs(tmp_path_factory):
   """One finished tiny run per env: {env: (CompletedProcess-like, run_dir)}.
 
   Hopper evaluates every chunk; walker2d and ant skip evaluation (--eval-every 0), which spares
-  them a second compile of their env step.
+  them a second compile of their env step. Walker2d, whose programs no other test compiles, runs
+  with no cache in its environment and its own --compile-cache.
   """
   log_dir = tmp_path_factory.mktemp("runs")
   plans = {"hopper": ["--total-env-steps", str(REFERENCE_CHUNKS * CHUNK)],
-           "walker2d": ["--total-env-steps", str(3 * CHUNK), "--eval-every", "0"],
+           "walker2d": ["--total-env-steps", str(3 * CHUNK), "--eval-every", "0",
+                        "--compile-cache", str(log_dir / "walker2d_cache")],
            "ant": ["--total-env-steps", str(3 * CHUNK), "--eval-every", "0"]}
-  procs = {env: _start("--env", env, *TINY, *extra, "--log-dir", str(log_dir), "--run-name", env)
+  procs = {env: _start("--env", env, *TINY, *extra, "--log-dir", str(log_dir), "--run-name", env,
+                       suite_cache=env != "walker2d")
            for env, extra in plans.items()}
   results = {}
   for env, proc in procs.items():
@@ -102,6 +109,17 @@ def test_cli_run_writes_config_metrics_checkpoint_and_curves(runs, env):
     assert all(r["eval_finished"] == 1.0 and r["eval_decisions"] > 0 for r in evals)
   else:
     assert evals == []
+  if env == "walker2d":  # --compile-cache: the train chunk's program is stored there
+    assert [p for p in (run_dir.parent / "walker2d_cache").iterdir() if p.name.startswith("jit_counted_chunk")]
+
+
+def test_compile_cache_is_the_option_else_jax_setting_else_the_default(cli):
+  args = cli.parse_args([])
+  assert cli.compile_cache_dir(args, None) == os.path.expanduser("~/.cache/ctc-jax/jax")
+  assert cli.compile_cache_dir(args, "/jax/own") == "/jax/own"
+  given = cli.parse_args(["--compile-cache", "/given"])
+  assert cli.compile_cache_dir(given, "/jax/own") == "/given"
+  assert cli.compile_cache_dir(cli.parse_args(["--compile-cache", "none"]), "/jax/own") is None
 
 
 @pytest.mark.parametrize("argv,message", [
@@ -338,5 +356,5 @@ def test_help_documents_the_options():
   for flag in ("--mode", "--seed", "--total-env-steps", "--target-decision-dt",
                "--decisions-per-episode", "--sim-dt-min", "--sim-dt-max", "--actor-lr",
                "--batch-size", "--updates-per-step", "--buffer-size", "--eval-every",
-               "--log-dir", "--checkpoint-every", "--resume"):
+               "--log-dir", "--checkpoint-every", "--resume", "--compile-cache"):
     assert flag in result.stdout, flag
