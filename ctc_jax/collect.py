@@ -91,7 +91,9 @@ class Collector:
     self.train_guard = train_guard
     # static: which envs act with the deployed policy (the last ``deterministic_envs``)
     self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
-    self.step = placed_step(config, env, config.num_envs, placement)
+    # jitted (XLA inlines it): the iteration is traced twice, for the loop's zero sums and for
+    # its body, and the second trace of the physics, the slowest to trace, is then a cache hit
+    self.step = jax.jit(placed_step(config, env, config.num_envs, placement))
 
   def place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
     return buffer.replace(data=self.placement.split(buffer.data, axis=1),

@@ -75,6 +75,19 @@ def test_a_chunk_split_over_calls_of_any_length_is_the_chunk_in_one_call():
   for name, value in expected.items():
     np.testing.assert_allclose(merged[name], value, rtol=2e-5, atol=1e-7, err_msg=name)
 
+def test_a_chunk_traces_the_physics_once():
+  """The loop's zero sums and its body each trace an iteration; the env step is jitted, so the
+  physics (for MJX the slowest part to trace: 5.5 of Hopper's 15.6 s per chunk on the 2-core CPU)
+  is traced once per chunk program."""
+  env = TrackingProbe("constrained")
+  traces, step = [], env.step
+  env.step = lambda env_state, action: (traces.append(1), step(env_state, action))[1]
+  init, train_chunk, _ = make_train(TINY, env)
+  state = jax.eval_shape(init, jax.random.PRNGKey(0))
+  jax.jit(train_chunk).trace(state, jnp.int32(1), jnp.int32(0), jnp.int32(20))
+  assert len(traces) == 1
+
+
 def test_a_traced_chunk_length_makes_one_program_for_every_chunk_length():
   """The per-chunk guard's credit starts again every chunk: with the chunk length passed as an
   argument (as train.py does), configs that differ only in it lower to the same program (so the
