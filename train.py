@@ -215,6 +215,17 @@ def compile_cache_dir(args: Args, configured: Optional[str]) -> Optional[str]:
   return None if path.lower() == "none" else os.path.expanduser(path)
 
 
+def _check_writable(cache: str) -> None:
+  """Refuses a compilation cache that cannot be written (jax would only warn at every program)."""
+  try:
+    os.makedirs(cache, exist_ok=True)
+  except OSError as e:
+    raise ValueError(f"compile_cache: cannot create {cache} ({e.strerror}); "
+                     "pass --compile-cache none to run without one") from None
+  if not os.access(cache, os.W_OK):
+    raise ValueError(f"compile_cache: {cache} is not writable; pass --compile-cache none to run without one")
+
+
 def prepare(args: Args) -> Setup:
   """Builds and validates env, config and run directory (a ``ctc_jax.runner.Setup``); raises
   ValueError on bad input."""
@@ -276,9 +287,11 @@ def main(argv: Optional[list[str]] = None) -> int:
   argv = sys.argv[1:] if argv is None else argv
   try:
     args = parse_args(argv)
+    cache = compile_cache_dir(args, jax.config.jax_compilation_cache_dir)
+    if cache is not None:
+      _check_writable(cache)
     # before anything compiles: jax decides at its first compile whether a cache is used
-    jax.config.update("jax_compilation_cache_dir",
-                      compile_cache_dir(args, jax.config.jax_compilation_cache_dir))
+    jax.config.update("jax_compilation_cache_dir", cache)
     setup = prepare(args)
   except ValueError as e:
     print(f"train.py: error: {e}", file=sys.stderr)

@@ -161,9 +161,11 @@ def cli():
     (["--env", "ant", "--physics", "nope"], "unknown physics profile 'nope'"),
     (["--chunk-seconds", "-1"], "chunk_seconds must be a finite number >= 0"),
     (["--dual-margin", "-0.1"], "dual_margin must be a finite number >= 0"),
+    (["--compile-cache", "/proc/no-cache-here"], "compile_cache: cannot create /proc/no-cache-here"),
 ], ids=["dt-and-budget", "unreachable-budget", "zero-batch", "budget-below-an-iteration",
         "no-gradient-step", "nan-learning-rate", "ema-rate-above-1", "target-beyond-margin",
-        "zero-eval-interval", "unknown-physics", "negative-chunk-seconds", "negative-margin"])
+        "zero-eval-interval", "unknown-physics", "negative-chunk-seconds", "negative-margin",
+        "unwritable-compile-cache"])
 def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, capsys):
   assert cli.main([*argv, "--log-dir", str(tmp_path)]) == 2
   err = capsys.readouterr().err
