@@ -277,6 +277,7 @@ def run(setup: Setup) -> int:
                 dynamic_ncols=True, disable=not setup.args.progress, smoothing=0.3) as bar:
         if setup.eval_every_chunks and not setup.resuming:
           runner.run_eval(state, start_step, interrupts, bar)  # the untrained policy: the curve's start
+          bar.unpause()  # the bar's rate and ETA start with training, not with this evaluation
         state = runner.loop(state, interrupts, bar)
         env_steps = _first(state.env_steps)
         if setup.eval_every_chunks and not interrupts.requested \

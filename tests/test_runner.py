@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import flax.serialization
 import jax
@@ -85,3 +86,29 @@ def test_a_wall_budget_stops_after_the_chunk_that_crosses_it_evaluated_and_saved
   assert metrics["event"][-1]["event"] == "time budget reached"
   assert metrics["event"][-1]["checkpoint_step"] == 80
   assert (tmp_path / POLICY_FILE).exists()
+
+
+def test_the_bar_rate_starts_with_training_not_with_the_first_evaluation(tmp_path, monkeypatch):
+  """The untrained policy's evaluation runs before any training step. Ant's took 75 s on the 2-core
+  CPU and, counted in the bar's first rate, showed 12.6 steps/s and an ETA of 22 h while the first
+  chunks ran at about 170 decisions/s."""
+  from ctc_jax import runner as runner_module
+  pause, rates, evaluate = 1.0, [], runner_module.Runner.run_eval
+
+  def slow_first_eval(self, state, env_steps, *a):
+    evaluate(self, state, env_steps, *a)
+    if env_steps == 0:
+      time.sleep(pause)
+
+  class Bar(runner_module.tqdm):
+    def update(self, n=1):
+      super().update(n)
+      rates.append(self.format_dict["rate"])
+
+  monkeypatch.setattr(runner_module.Runner, "run_eval", slow_first_eval)
+  monkeypatch.setattr(runner_module, "tqdm", Bar)
+  setup = _setup(tmp_path)
+  setup.args = dataclasses.replace(setup.args, progress=True)
+  assert run(setup) == 0
+  first = next(r for r in rates if r is not None)
+  assert first > 2 * TINY.num_envs * TINY.iterations_per_chunk / pause  # one chunk's steps over far less than the pause
