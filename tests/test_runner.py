@@ -101,6 +101,9 @@ def test_the_bar_rate_starts_with_training_not_with_the_first_evaluation(tmp_pat
       time.sleep(pause)
 
   class Bar(runner_module.tqdm):
+    def __init__(self, *args, **kwargs):
+      super().__init__(*args, **kwargs, mininterval=0)  # a rate at every update, however fast
+
     def update(self, n=1):
       super().update(n)
       rates.append(self.format_dict["rate"])
