@@ -13,6 +13,7 @@ import math
 import pathlib
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Optional
 
 import flax.serialization
@@ -149,14 +150,18 @@ class Runner:
     return state
 
   def compile(self, state) -> float:
-    """Compiles the chunk (and the evaluation) ahead of the first call; returns the seconds."""
+    """Compiles the chunk and the evaluation ahead of the first call; returns the seconds. XLA
+    compiles outside the GIL, so the chunk compiles while the evaluation is traced and compiled."""
     start = time.perf_counter()
-    self.chunk = self.chunk.lower(state, jnp.int32(1), jnp.int32(0), self.chunk_length).compile()
-    if self.setup.eval_every_chunks:
-      carry = self.eval_start(self.eval_key)
-      self.eval_advance = self.eval_advance.lower(deployed_policy(state), carry, jnp.int32(1)).compile()
-      jax.block_until_ready(self.eval_finish(carry))
-      self.eval_done(carry)
+    with ThreadPoolExecutor(2) as pool:
+      chunk = pool.submit(self.chunk.lower(state, jnp.int32(1), jnp.int32(0), self.chunk_length).compile)
+      if self.setup.eval_every_chunks:
+        carry = self.eval_start(self.eval_key)
+        advance = pool.submit(self.eval_advance.lower(deployed_policy(state), carry, jnp.int32(1)).compile)
+        jax.block_until_ready(self.eval_finish(carry))
+        self.eval_done(carry)
+        self.eval_advance = advance.result()
+      self.chunk = chunk.result()
     return time.perf_counter() - start
 
   def run_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
