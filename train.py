@@ -90,6 +90,10 @@ class Args:
   sized from the measured time per iteration, and evaluations in segments sized the same way, so
   progress shows and Ctrl-C acts within about this long. Results do not depend on it. 0: one call
   per chunk, one per evaluation."""
+  eval_interleaved: bool = True
+  """Run an evaluation's segments between the training calls that follow it, so training goes on,
+  and shows, while the policy of a chunk's end is evaluated (the same record; a checkpoint and the
+  run's end wait for it). --no-eval-interleaved: training waits for each evaluation (as before)."""
   eval_every_env_steps: Optional[int] = None
   """Evaluate every this many env steps instead of --eval-every (rounded up to whole chunks)."""
   checkpoint_every: int = 5

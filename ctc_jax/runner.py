@@ -46,6 +46,17 @@ class Setup:
   max_seconds: Optional[float] = None  # wall-clock budget of the training loop (compile excluded)
 
 
+@dataclasses.dataclass
+class _Evaluation:
+  """An evaluation in progress: the step and deployed policy it evaluates, its carry, the
+  decisions done and the seconds its calls have taken."""
+  env_steps: int
+  policy: Any
+  carry: Any
+  done: int = 0
+  seconds: float = 0.0
+
+
 POLICY_FILE = "policy.msgpack"
 """The deployed policy (``{"normalizer", "actor_params"}``, seeds stacked on a leading axis when
 there are several), rewritten after every evaluation."""
@@ -123,6 +134,7 @@ class Runner:
     self.logger = RunLogger(setup.run_dir, resolved(setup), resume_step=self.resume_step)
     self.last_eval: dict[str, float] = {}
     self.last_record: dict[str, float] = {}
+    self.pending: Optional[_Evaluation] = None  # the evaluation in progress
     self.out_of_time = False
 
   def log(self, kind: str, env_steps: int, metrics: dict) -> dict:
@@ -135,9 +147,10 @@ class Runner:
     fold = lambda key: jax.random.fold_in(key, env_steps)
     return jax.vmap(fold)(self.eval_key) if len(self.seeds) > 1 else fold(self.eval_key)
 
-  def save_policy(self, state) -> None:
-    write_atomic(self.setup.run_dir / POLICY_FILE,
-                 flax.serialization.to_bytes(jax.device_get(deployed_policy(state))))
+  def save_policy(self, state=None, policy=None) -> None:
+    """Writes the deployed policy of ``state`` (or ``policy`` itself) to ``POLICY_FILE``."""
+    policy = deployed_policy(state) if policy is None else policy
+    write_atomic(self.setup.run_dir / POLICY_FILE, flax.serialization.to_bytes(jax.device_get(policy)))
 
   def initial_state(self):
     state = self.init(self.init_key)
@@ -164,39 +177,64 @@ class Runner:
       self.chunk = chunk.result()
     return time.perf_counter() - start
 
-  def run_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
-    """One evaluation in paced segments (shown on the bar); abandoned if Ctrl-C comes."""
-    start, limit = time.perf_counter(), self.evaluation.limit
-    policy, carry = deployed_policy(state), self.eval_start(self._eval_key(env_steps))
-    while True:
-      n = self.eval_pacer.size(limit)
-      carry, segment_seconds = timed(self.eval_advance, policy, carry, jnp.int32(n))
-      finished = bool(self.eval_done(carry))
-      self.eval_pacer.observe(n, segment_seconds)
-      bar.set_postfix_str(f"evaluating: {int(np.max(carry[0]))}/{limit} decisions", refresh=True)
-      if finished:
-        break
-      if interrupts.requested:
-        self.logger.log("event", env_steps, {"event": "evaluation abandoned (interrupt)",
-                                             "eval_decisions_done": int(np.max(carry[0]))})
-        return
-    metrics = jax.device_get(self.eval_finish(carry))
-    seconds = time.perf_counter() - start
-    self.last_eval = self.log("eval", env_steps, {**metrics, "eval_wall_seconds": seconds})
-    self.save_policy(state)
+  def start_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
+    """Begins the evaluation of ``state``'s policy (after finishing the one in progress). With
+    ``--eval-interleaved`` (the default) its segments then run between training calls
+    (``advance_eval``), so training progress shows from the first call; else it runs to its end."""
+    self.finish_eval(interrupts, bar)
+    start = time.perf_counter()
+    self.pending = _Evaluation(env_steps, deployed_policy(state), self.eval_start(self._eval_key(env_steps)))
+    self.pending.seconds = time.perf_counter() - start
+    if not self.setup.args.eval_interleaved:
+      self.finish_eval(interrupts, bar)
+
+  def advance_eval(self, interrupts: Interrupts, bar) -> None:
+    """One paced segment of the evaluation in progress, if any; logs it (and saves its policy)
+    once every episode has ended. Abandoned, and logged so, if Ctrl-C has come."""
+    ev = self.pending
+    if ev is None:
+      return
+    if interrupts.requested:
+      self.logger.log("event", ev.env_steps, {"event": "evaluation abandoned (interrupt)",
+                                              "eval_decisions_done": ev.done})
+      self.pending = None
+      return
+    n = self.eval_pacer.size(self.evaluation.limit)
+    ev.carry, segment_seconds = timed(self.eval_advance, ev.policy, ev.carry, jnp.int32(n))
+    start = time.perf_counter()
+    finished = bool(self.eval_done(ev.carry))
+    ev.done = int(np.max(ev.carry[0]))
+    self.eval_pacer.observe(n, segment_seconds)
+    metrics = jax.device_get(self.eval_finish(ev.carry)) if finished else None
+    ev.seconds += segment_seconds + time.perf_counter() - start
+    if finished:
+      self.last_eval = self.log("eval", ev.env_steps, {**metrics, "eval_wall_seconds": ev.seconds})
+      self.pending = None
+      self.save_policy(policy=ev.policy)
     self._show(bar)
+
+  def finish_eval(self, interrupts: Interrupts, bar) -> None:
+    """Runs the evaluation in progress to its end (or abandons it on Ctrl-C)."""
+    while self.pending is not None:
+      self.advance_eval(interrupts, bar)
+
+  def run_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
+    """One whole evaluation of ``state``'s policy in paced segments (shown on the bar)."""
+    self.start_eval(state, env_steps, interrupts, bar)
+    self.finish_eval(interrupts, bar)
 
   def _show(self, bar, record: Optional[dict] = None) -> None:
     """The bar's postfix: the last evaluation and the last call's (or chunk's) training metrics."""
     if record is not None:
       self.last_record = {k: _mean(v) for k, v in record.items()}
     record = self.last_record
-    bar.set_postfix_str(
-        f"eval_ret={_fmt(self.last_eval.get('eval_return'), '.1f')} "
-        f"({_fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "
-        f"ret={_fmt(record.get('episode_return'), '.1f')} "
-        f"dt={_fmt(record.get('decision_dt'), '.4f')}s λ={_fmt(record.get('lam'), '.3g')}",
-        refresh=True)
+    text = (f"eval_ret={_fmt(self.last_eval.get('eval_return'), '.1f')} "
+            f"({_fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "
+            f"ret={_fmt(record.get('episode_return'), '.1f')} "
+            f"dt={_fmt(record.get('decision_dt'), '.4f')}s λ={_fmt(record.get('lam'), '.3g')}")
+    if self.pending is not None:
+      text += f" | evaluating step {self.pending.env_steps}: {self.pending.done}/{self.evaluation.limit} decisions"
+    bar.set_postfix_str(text, refresh=True)
 
   def _boundary(self, iteration: int) -> int:
     """The next iteration a call must stop at: the end of the chunk, or the first gradient step."""
@@ -225,6 +263,7 @@ class Runner:
       seconds += elapsed
       bar.update(n * cfg.num_envs)
       self._show(bar, metrics)
+      self.advance_eval(interrupts, bar)
       chunk_end = iteration % cfg.iterations_per_chunk == 0
       if not (chunk_end or interrupts.requested or iteration >= cfg.iterations):
         continue
@@ -241,8 +280,9 @@ class Runner:
         self.out_of_time = iteration < cfg.iterations
       chunk_index = iteration // cfg.iterations_per_chunk
       if setup.eval_every_chunks and chunk_index % setup.eval_every_chunks == 0:
-        self.run_eval(state, record["env_steps"], interrupts, bar)
+        self.start_eval(state, record["env_steps"], interrupts, bar)
       if setup.args.checkpoint_every and chunk_index % setup.args.checkpoint_every == 0:
+        self.finish_eval(interrupts, bar)  # a checkpoint follows every evaluation of its steps
         self.ckpt.save(state)
       if self.out_of_time:
         break
@@ -281,9 +321,10 @@ def run(setup: Setup) -> int:
       with tqdm(total=total, initial=min(start_step, total), unit="step", unit_scale=True,
                 dynamic_ncols=True, disable=not setup.args.progress, smoothing=0.3) as bar:
         if setup.eval_every_chunks and not setup.resuming:
-          runner.run_eval(state, start_step, interrupts, bar)  # the untrained policy: the curve's start
-          bar.unpause()  # the bar's rate and ETA start with training, not with this evaluation
+          runner.start_eval(state, start_step, interrupts, bar)  # the untrained policy: the curve's start
+          bar.unpause()  # the bar's rate and ETA start with training, not with a blocking evaluation
         state = runner.loop(state, interrupts, bar)
+        runner.finish_eval(interrupts, bar)
         env_steps = _first(state.env_steps)
         if setup.eval_every_chunks and not interrupts.requested \
             and runner.last_eval.get("env_steps") != env_steps:

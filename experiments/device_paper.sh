@@ -18,11 +18,13 @@ MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}
 # The learner of the committed 1M runs (sequential updates, two critic MLPs, one gather per step),
 # pinned so the modes still to run match them whatever TrainConfig's defaults become.
 read -r -a LEARNER <<< "${LEARNER:---replay-gather per_step --no-fused-critics --update-order sequential --no-flat-optimisers}"
+# Training waits for each evaluation, as in the committed runs, so the process clocks of the
+# time-to-return table compare (interleaved evaluations log the same records at other times).
 # The budget, 998 400 = 50 whole chunks of 78 x 256, is what the committed runs trained when
 # the budget was rounded down to whole chunks; a budget of 1M now also runs a last short chunk.
 COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics fast --total-env-steps 998400
         --iterations-per-chunk 78 --updates-per-step 32 --eval-every "$EVAL" --tag "$TAG" --log-dir /tmp/runs
-        "${LEARNER[@]}")
+        --no-eval-interleaved "${LEARNER[@]}")
 mkdir -p /tmp/res "$OUT/logs"
 nvidia-smi -L > "$OUT/logs/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3

@@ -89,11 +89,11 @@ def test_a_wall_budget_stops_after_the_chunk_that_crosses_it_evaluated_and_saved
 
 
 def test_the_bar_rate_starts_with_training_not_with_the_first_evaluation(tmp_path, monkeypatch):
-  """The untrained policy's evaluation runs before any training step. Ant's took 75 s on the 2-core
-  CPU and, counted in the bar's first rate, showed 12.6 steps/s and an ETA of 22 h while the first
-  chunks ran at about 170 decisions/s."""
+  """The untrained policy's evaluation, where training waits for it (--no-eval-interleaved), runs
+  before any training step. Ant's took 75 s on the 2-core CPU and, counted in the bar's first
+  rate, showed 12.6 steps/s and an ETA of 22 h while the first chunks ran at about 170 decisions/s."""
   from ctc_jax import runner as runner_module
-  pause, rates, evaluate = 1.0, [], runner_module.Runner.run_eval
+  pause, rates, evaluate = 1.0, [], runner_module.Runner.start_eval
 
   def slow_first_eval(self, state, env_steps, *a):
     evaluate(self, state, env_steps, *a)
@@ -108,10 +108,84 @@ def test_the_bar_rate_starts_with_training_not_with_the_first_evaluation(tmp_pat
       super().update(n)
       rates.append(self.format_dict["rate"])
 
-  monkeypatch.setattr(runner_module.Runner, "run_eval", slow_first_eval)
+  monkeypatch.setattr(runner_module.Runner, "start_eval", slow_first_eval)
   monkeypatch.setattr(runner_module, "tqdm", Bar)
   setup = _setup(tmp_path)
-  setup.args = dataclasses.replace(setup.args, progress=True)
+  setup.args = dataclasses.replace(setup.args, progress=True, eval_interleaved=False)
   assert run(setup) == 0
   first = next(r for r in rates if r is not None)
   assert first > 2 * TINY.num_envs * TINY.iterations_per_chunk / pause  # one chunk's steps over far less than the pause
+
+
+class _TwoPerCall:
+  """A Pacer whose calls run 2 units (iterations, or evaluation decisions) each, whatever they take."""
+
+  def __init__(self, target_seconds, max_units, first=4, growth=4.0):
+    pass
+
+  def size(self, remaining):
+    return min(2, remaining)
+
+  def observe(self, units, seconds):
+    pass
+
+  def restart(self):
+    pass
+
+
+def _first_updates_see(run_dir, monkeypatch, interleaved: bool):
+  """Runs TINY in calls of 2 iterations and evaluation segments of 2 decisions (the probe's
+  evaluation takes 21 of them); returns, per bar update, whether an evaluation was logged by then."""
+  from ctc_jax import runner as runner_module
+  seen = []
+
+  class Bar(runner_module.tqdm):
+    def update(self, n=1):
+      super().update(n)
+      seen.append('"kind": "eval"' in (run_dir / "metrics.jsonl").read_text())
+
+  monkeypatch.setattr(runner_module, "Pacer", _TwoPerCall)
+  monkeypatch.setattr(runner_module, "tqdm", Bar)
+  setup = _setup(run_dir)
+  setup.args = dataclasses.replace(setup.args, progress=True, eval_interleaved=interleaved)
+  assert run(setup) == 0
+  return seen
+
+
+def _untimed(records):
+  return [{k: v for k, v in r.items() if k not in ("time", "eval_wall_seconds", "chunk_seconds",
+                                                    "steps_per_second", "process_seconds")}
+          for r in records]
+
+
+def test_training_shows_progress_while_the_first_evaluation_runs_and_logs_the_same(tmp_path, monkeypatch):
+  """Interleaved (the default), the first training call comes before the untrained policy's
+  evaluation has ended; waiting for it, after. Both log the same chunks and evaluations."""
+  interleaved = _first_updates_see(tmp_path / "interleaved", monkeypatch, True)
+  blocking = _first_updates_see(tmp_path / "blocking", monkeypatch, False)
+  assert interleaved[0] is False and blocking[0] is True
+  mine, theirs = read_metrics(tmp_path / "interleaved"), read_metrics(tmp_path / "blocking")
+  for kind in ("train", "eval"):
+    assert [r["env_steps"] for r in mine[kind]] == [r["env_steps"] for r in theirs[kind]]
+    assert _untimed(mine[kind]) == _untimed(theirs[kind])
+  assert [r["env_steps"] for r in mine["eval"]] == [0, 80, 160, 240]
+
+
+def test_a_checkpoint_is_written_after_the_evaluations_of_its_steps_are_logged(tmp_path, monkeypatch):
+  """An interleaved evaluation never trails a checkpoint, so a resumed run misses none of them."""
+  from ctc_jax import checkpoint, runner as runner_module
+  saves, save = [], checkpoint.Checkpointer.save
+
+  def recording_save(self, state, *a, **kw):
+    logged = {r["env_steps"] for r in read_metrics(tmp_path, kinds=("eval",))["eval"]}
+    saves.append((int(np.asarray(state.env_steps)), logged))
+    return save(self, state, *a, **kw)
+
+  monkeypatch.setattr(runner_module, "Pacer", _TwoPerCall)
+  monkeypatch.setattr(checkpoint.Checkpointer, "save", recording_save)
+  setup = _setup(tmp_path)
+  setup.args = dataclasses.replace(setup.args, checkpoint_every=1)
+  assert run(setup) == 0
+  assert [step for step, _ in saves] == [80, 160, 240, 240]  # every chunk, and the end
+  for step, logged in saves:
+    assert set(range(0, step + 1, 80)) <= logged, (step, logged)
