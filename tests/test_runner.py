@@ -189,3 +189,30 @@ def test_a_checkpoint_is_written_after_the_evaluations_of_its_steps_are_logged(t
   assert [step for step, _ in saves] == [80, 160, 240, 240]  # every chunk, and the end
   for step, logged in saves:
     assert set(range(0, step + 1, 80)) <= logged, (step, logged)
+
+
+def test_ctrl_c_abandons_the_evaluation_in_progress_and_saves_the_training_done(tmp_path, monkeypatch):
+  """SIGINT at the first training call, while the untrained policy's evaluation is interleaved:
+  the evaluation is abandoned and logged so, the 2 iterations done are logged and saved, exit 130."""
+  import os
+  import signal
+  from ctc_jax import runner as runner_module
+
+  class Bar(runner_module.tqdm):
+    def update(self, n=1):
+      super().update(n)
+      if self.n == n:
+        os.kill(os.getpid(), signal.SIGINT)
+
+  monkeypatch.setattr(runner_module, "Pacer", _TwoPerCall)
+  monkeypatch.setattr(runner_module, "tqdm", Bar)
+  setup = _setup(tmp_path)
+  setup.args = dataclasses.replace(setup.args, progress=True)
+  assert run(setup) == 130
+  metrics = read_metrics(tmp_path, kinds=("train", "eval", "event"))
+  assert metrics["eval"] == []
+  abandoned = [r for r in metrics["event"] if r["event"] == "evaluation abandoned (interrupt)"]
+  assert [(r["env_steps"], r["eval_decisions_done"]) for r in abandoned] == [(0, 0)]
+  assert [r["env_steps"] for r in metrics["train"]] == [2 * TINY.num_envs]
+  assert metrics["event"][-1]["event"] == "interrupted"
+  assert metrics["event"][-1]["checkpoint_step"] == 2 * TINY.num_envs
