@@ -44,6 +44,7 @@ class Setup:
   make_fns: tuple  # (init, train_chunk, EvaluationSteps), unjitted
   num_seeds: int = 1
   max_seconds: Optional[float] = None  # wall-clock budget of the training loop (compile excluded)
+  donate_state: bool = True  # each chunk call updates the train state in place (False: copies it, replay included)
 
 
 @dataclasses.dataclass
@@ -119,7 +120,10 @@ class Runner:
     self.init_key = jnp.stack(keys) if n > 1 else keys[0]
     self.eval_key = jnp.stack(eval_keys) if n > 1 else eval_keys[0]
     self.init = jax.jit(many(init))
-    self.chunk = jax.jit(many(counted_chunk, (0, None, None, None)))
+    # Donated, the replay is written in place; else every call first copies it (888 MB for Ant's
+    # 1M transitions: 0.6-0.8 s per call on the 2-core CPU). What outlives a call is copied.
+    self.chunk = jax.jit(many(counted_chunk, (0, None, None, None)),
+                         donate_argnums=(0,) if setup.donate_state else ())
     self.evaluation = evaluation
     self.eval_start, self.eval_finish = jax.jit(many(evaluation.start)), jax.jit(many(evaluation.finish))
     self.eval_advance = jax.jit(many(evaluation.advance, (0, 0, None)))
@@ -183,7 +187,8 @@ class Runner:
     (``advance_eval``), so training progress shows from the first call; else it runs to its end."""
     self.finish_eval(interrupts, bar)
     start = time.perf_counter()
-    self.pending = _Evaluation(env_steps, deployed_policy(state), self.eval_start(self._eval_key(env_steps)))
+    policy = jax.tree.map(jnp.copy, deployed_policy(state))  # the next chunk call may take state's buffers
+    self.pending = _Evaluation(env_steps, policy, self.eval_start(self._eval_key(env_steps)))
     self.pending.seconds = time.perf_counter() - start
     if not self.setup.args.eval_interleaved:
       self.finish_eval(interrupts, bar)
@@ -283,7 +288,7 @@ class Runner:
         self.start_eval(state, record["env_steps"], interrupts, bar)
       if setup.args.checkpoint_every and chunk_index % setup.args.checkpoint_every == 0:
         self.finish_eval(interrupts, bar)  # a checkpoint follows every evaluation of its steps
-        self.ckpt.save(state)
+        self.ckpt.save(jax.tree.map(jnp.copy, state) if setup.donate_state else state)  # saved in the background
       if self.out_of_time:
         break
     return state

@@ -180,7 +180,7 @@ BRAX_MAPPING = [
     "Devices: one device for both (max_devices_per_host=1: Brax pmaps over 1 device; ours "
     "make_train(..., devices=[jax.devices()[0]])).",
     "Donation: Brax donates its state to the pmapped epoch; ours is jitted with donate_argnums=0 "
-    "(--no-donate to turn it off; train.py does not donate).",
+    "(--no-donate to turn it off; train.py donates its chunk's state too).",
     "Actions: Brax samples its policy from the first step; ours samples uniformly during collect-only "
     "(the policy forward is computed anyway: jnp.where picks) and from the policy during training.",
     "Timing: Brax's per-epoch training/sps (wall time of the pmapped epoch incl. block_until_ready, "

@@ -216,3 +216,18 @@ def test_ctrl_c_abandons_the_evaluation_in_progress_and_saves_the_training_done(
   assert [r["env_steps"] for r in metrics["train"]] == [2 * TINY.num_envs]
   assert metrics["event"][-1]["event"] == "interrupted"
   assert metrics["event"][-1]["checkpoint_step"] == 2 * TINY.num_envs
+
+
+def test_donating_the_train_state_to_each_call_changes_no_logged_number(tmp_path):
+  """The default donates the state (the replay is updated in place) and copies what outlives a
+  call (the evaluated policy, a checkpoint in the background): the records of a run that copies
+  the state at every call instead, checkpointing every chunk, are the same."""
+  records = {}
+  for donate in (True, False):
+    setup = dataclasses.replace(_setup(tmp_path / str(donate)), donate_state=donate)
+    setup.args = dataclasses.replace(setup.args, checkpoint_every=1)
+    assert run(setup) == 0
+    records[donate] = read_metrics(tmp_path / str(donate))
+  for kind in ("train", "eval"):
+    assert len(records[True][kind]) == 3 + (kind == "eval")
+    assert _untimed(records[True][kind]) == _untimed(records[False][kind])
