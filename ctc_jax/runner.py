@@ -151,6 +151,11 @@ class Runner:
     fold = lambda key: jax.random.fold_in(key, env_steps)
     return jax.vmap(fold)(self.eval_key) if len(self.seeds) > 1 else fold(self.eval_key)
 
+  def _kept(self, tree):
+    """``tree`` (arrays of the train state) as it must be to outlive the next chunk call: a copy
+    when that call takes the state's buffers (``donate_state``)."""
+    return jax.tree.map(jnp.copy, tree) if self.setup.donate_state else tree
+
   def save_policy(self, state=None, policy=None) -> None:
     """Writes the deployed policy of ``state`` (or ``policy`` itself) to ``POLICY_FILE``."""
     policy = deployed_policy(state) if policy is None else policy
@@ -187,8 +192,8 @@ class Runner:
     (``advance_eval``), so training progress shows from the first call; else it runs to its end."""
     self.finish_eval(interrupts, bar)
     start = time.perf_counter()
-    policy = jax.tree.map(jnp.copy, deployed_policy(state))  # the next chunk call may take state's buffers
-    self.pending = _Evaluation(env_steps, policy, self.eval_start(self._eval_key(env_steps)))
+    self.pending = _Evaluation(env_steps, self._kept(deployed_policy(state)),
+                               self.eval_start(self._eval_key(env_steps)))
     self.pending.seconds = time.perf_counter() - start
     if not self.setup.args.eval_interleaved:
       self.finish_eval(interrupts, bar)
@@ -288,7 +293,7 @@ class Runner:
         self.start_eval(state, record["env_steps"], interrupts, bar)
       if setup.args.checkpoint_every and chunk_index % setup.args.checkpoint_every == 0:
         self.finish_eval(interrupts, bar)  # a checkpoint follows every evaluation of its steps
-        self.ckpt.save(jax.tree.map(jnp.copy, state) if setup.donate_state else state)  # saved in the background
+        self.ckpt.save(self._kept(state))  # written in the background, while the next calls run
       if self.out_of_time:
         break
     return state

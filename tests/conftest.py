@@ -25,6 +25,15 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 
 ENV_NAMES = ("hopper", "walker2d", "ant")
 
+# Record fields that vary from run to run: wall-clock seconds, and (TIMING) how the host split
+# chunks into calls. Runs that must agree are compared without them.
+WALL_CLOCK = ("time", "chunk_seconds", "steps_per_second", "eval_wall_seconds", "process_seconds")
+TIMING = WALL_CLOCK + ("chunk_calls",)
+
+
+def untimed(records: list[dict], fields: tuple[str, ...] = TIMING) -> list[dict]:
+  return [{k: v for k, v in r.items() if k not in fields} for r in records]
+
 # The learner of the tiny command-line runs (train.py in test_cli, experiments/train_modes.py in
 # test_experiments): one hopper config, so the runs compile its chunk and evaluation once.
 TINY_CLI_LEARNER = ["--num-envs", "4", "--iterations-per-chunk", "25", "--batch-size", "16",

@@ -20,7 +20,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import _CACHE, TINY_CLI_LEARNER
+from conftest import _CACHE, TINY_CLI_LEARNER, untimed
 from ctc_jax.logger import read_metrics
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -28,9 +28,6 @@ CHUNK = 4 * 25  # env steps per chunk of TINY
 TINY = [*TINY_CLI_LEARNER, "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress",
         "--chunk-seconds", "0"]
 REFERENCE_CHUNKS = 6
-TIMING = ("time", "chunk_seconds", "steps_per_second", "chunk_calls", "eval_wall_seconds", "process_seconds")
-
-
 def _env(suite_cache: bool = True) -> dict:
   """The suite's compilation cache, or (``suite_cache=False``) none set: train.py's own option."""
   env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": _CACHE,
@@ -53,10 +50,6 @@ def _run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 
 def _lines(run_dir: pathlib.Path) -> list[dict]:
   return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-
-
-def _untimed(records: list[dict]) -> list[dict]:
-  return [{k: v for k, v in r.items() if k not in TIMING} for r in records]
 
 
 @pytest.fixture(scope="module")
@@ -288,7 +281,7 @@ def test_resume_continues_bit_for_bit_from_the_saved_step(runs, interrupted):
   # Interrupted + resumed = uninterrupted, in every logged number of every chunk.
   reference, resumed = read_metrics(runs["hopper"][1]), read_metrics(run_dir)
   assert len(resumed["train"]) == REFERENCE_CHUNKS
-  assert _untimed(resumed["train"]) == _untimed(reference["train"])
+  assert untimed(resumed["train"]) == untimed(reference["train"])
 
 
 def test_paced_calls_log_the_same_chunks_as_one_call_per_chunk(runs, tmp_path):
@@ -301,7 +294,7 @@ def test_paced_calls_log_the_same_chunks_as_one_call_per_chunk(runs, tmp_path):
   assert max(r["chunk_calls"] for r in paced["train"]) > 1
   for kind in ("train", "eval"):
     assert [r["env_steps"] for r in paced[kind]] == [r["env_steps"] for r in reference[kind]]
-    for got, want in zip(_untimed(paced[kind]), _untimed(reference[kind])):
+    for got, want in zip(untimed(paced[kind]), untimed(reference[kind])):
       for name, value in want.items():
         if isinstance(value, float):
           np.testing.assert_allclose(got[name], value, rtol=1e-4, atol=1e-6, err_msg=name)

@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import pytest
 
+from conftest import WALL_CLOCK, untimed
 from ctc_jax import TrainConfig
 from ctc_jax.evaluate import make_evaluation_steps
 from ctc_jax.logger import read_metrics
@@ -152,12 +153,6 @@ def _first_updates_see(run_dir, monkeypatch, interleaved: bool):
   return seen
 
 
-def _untimed(records):
-  return [{k: v for k, v in r.items() if k not in ("time", "eval_wall_seconds", "chunk_seconds",
-                                                    "steps_per_second", "process_seconds")}
-          for r in records]
-
-
 def test_training_shows_progress_while_the_first_evaluation_runs_and_logs_the_same(tmp_path, monkeypatch):
   """Interleaved (the default), the first training call comes before the untrained policy's
   evaluation has ended; waiting for it, after. Both log the same chunks and evaluations."""
@@ -167,7 +162,7 @@ def test_training_shows_progress_while_the_first_evaluation_runs_and_logs_the_sa
   mine, theirs = read_metrics(tmp_path / "interleaved"), read_metrics(tmp_path / "blocking")
   for kind in ("train", "eval"):
     assert [r["env_steps"] for r in mine[kind]] == [r["env_steps"] for r in theirs[kind]]
-    assert _untimed(mine[kind]) == _untimed(theirs[kind])
+    assert untimed(mine[kind], WALL_CLOCK) == untimed(theirs[kind], WALL_CLOCK)
   assert [r["env_steps"] for r in mine["eval"]] == [0, 80, 160, 240]
 
 
@@ -230,4 +225,4 @@ def test_donating_the_train_state_to_each_call_changes_no_logged_number(tmp_path
     records[donate] = read_metrics(tmp_path / str(donate))
   for kind in ("train", "eval"):
     assert len(records[True][kind]) == 3 + (kind == "eval")
-    assert _untimed(records[True][kind]) == _untimed(records[False][kind])
+    assert untimed(records[True][kind], WALL_CLOCK) == untimed(records[False][kind], WALL_CLOCK)
