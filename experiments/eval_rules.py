@@ -28,7 +28,8 @@ from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
 from ctc_jax.config import EVAL_TIME_ACTIONS, train_config_fields  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.logger import CONFIG_FILE, write_json  # noqa: E402
+from ctc_jax.runner import POLICY_FILE  # noqa: E402
 from train import TIME_OPTIONS  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -55,6 +56,22 @@ def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict
   run = json.loads((results / f"run_{env}_{tag}.json").read_text())
   train = train_config_fields(run["train_config"])
   return run, train, load_policy(results / f"policy_{env}_{mode}_{tag}.msgpack")
+
+
+def load_run_dir(run_dir: pathlib.Path) -> tuple[dict, dict, dict]:
+  """A ``train.py`` run directory as ``load_run`` gives a committed run: a record (its config.json,
+  with ``device`` the card it trained on), its TrainConfig fields and its deployed policy (seeds
+  stacked, one seed on an axis of its own). ValueError where it holds no policy yet."""
+  run = json.loads((run_dir / CONFIG_FILE).read_text())
+  path = run_dir / POLICY_FILE
+  if not path.exists():
+    raise ValueError(f"{run_dir} has no {POLICY_FILE} yet (written after each evaluation, or at the "
+                     "end of a run with --eval-every 0)")
+  policy = load_policy(path)
+  if run["derived"].get("num_seeds", 1) == 1:
+    policy = jax.tree.map(lambda x: np.asarray(x)[None], policy)
+  run["device"] = f"{run['derived']['backend']}:{run['derived']['device_kind']}"
+  return run, train_config_fields(run["train"]), policy
 
 
 def run_env(run: dict, env: str, mode: str, physics: str | None = None, **backend):

@@ -15,7 +15,10 @@ interval, and two verdicts against ±``margin`` × the training simulator's mean
 difference's lower bound lies above −margin; fails if its upper bound lies below).
 
     python experiments/policy_transfer.py --env hopper --tag gpu_ept0 --episodes 16
-Writes results/policy_transfer_<env>_<tag>.json.
+Writes results/policy_transfer_<env>_<tag>.json. The same check of a run of yours:
+
+    python experiments/policy_transfer.py --run-dir runs/hopper-constrained-s0-... --episodes 16
+writes RUN_DIR/policy_transfer.json.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.networks import make_networks  # noqa: E402
 from envs import reference  # noqa: E402
 from envs.state import EpisodeStats  # noqa: E402
-from eval_rules import load_run, run_env  # noqa: E402
+from eval_rules import load_run, load_run_dir, run_env  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
@@ -67,6 +70,10 @@ class Args:
   episode_seed: int = 0
   """Which episodes: 0 gives the committed runs' episodes; another value gives episodes disjoint from
   them (a fresh, confirmatory sample), in MJX and in Gymnasium alike."""
+  run_dir: pathlib.Path | None = None
+  """A ``train.py`` run directory: its deployed policy (``policy.msgpack``, the last evaluation's)
+  in the env, mode and physics it trained with, instead of a committed run (--env, --tag and
+  --mode are then read from it); the JSON goes to RUN_DIR/policy_transfer.json unless --out."""
   merge: bool = False
   """Keep the simulators already in the JSON at --out that are not run now (e.g. MJX on a GPU,
   then Gymnasium on a CPU), and compare them all."""
@@ -245,7 +252,15 @@ def compare(out: dict, margin: float) -> None:
 
 
 def main(args: Args) -> dict:
-  run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
+  if args.run_dir is not None:
+    try:
+      run, train, policy = load_run_dir(args.run_dir)
+    except (OSError, ValueError) as e:
+      raise SystemExit(f"policy_transfer.py: error: {e}") from None
+    args = dataclasses.replace(args, env=run["env"], mode=run["args"]["mode"], tag=args.run_dir.name,
+                               out=args.out or str(args.run_dir / "policy_transfer.json"))
+  else:
+    run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
   sim_envs = {}
   for sim in args.simulators:  # a bad name (or warp without warp-lang) fails before anything runs
     try:

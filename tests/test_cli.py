@@ -106,6 +106,25 @@ def test_cli_run_writes_config_metrics_checkpoint_and_curves(runs, env):
     assert [p for p in (run_dir.parent / "walker2d_cache").iterdir() if p.name.startswith("jit_counted_chunk")]
 
 
+def test_policy_transfer_checks_the_policy_of_a_run_directory(runs, tmp_path):
+  """experiments/policy_transfer.py --run-dir: the run's deployed policy in Gymnasium, with the
+  env, mode, physics and card read from the run; a run with no policy yet is refused."""
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import policy_transfer
+  _, run_dir = runs["hopper"]
+  out = policy_transfer.main(policy_transfer.Args(run_dir=run_dir, simulators=("gymnasium",), episodes=2))
+  assert (out["env"], out["mode"], out["tag"]) == ("hopper", "constrained", run_dir.name)
+  assert (out["trained_with"], out["trained_on"]) == ("exact", "cpu:cpu")
+  gym = out["simulators"]["gymnasium"]
+  assert np.shape(gym["eval_return"]) == (1, 2) and np.all(np.isfinite(gym["eval_return"]))
+  target = json.loads((run_dir / "config.json").read_text())["env_config"]["target_decision_dt"]
+  assert min(gym["eval_decision_dt"][0]) >= 0.999 * target  # the deployed action's budget guard
+  assert json.loads((run_dir / "policy_transfer.json").read_text())["simulators"].keys() == {"gymnasium"}
+  (tmp_path / "config.json").write_text((run_dir / "config.json").read_text())
+  with pytest.raises(SystemExit, match="has no policy.msgpack yet"):
+    policy_transfer.main(policy_transfer.Args(run_dir=tmp_path, simulators=("gymnasium",)))
+
+
 def test_compile_cache_is_the_option_else_jax_setting_else_the_default(cli):
   args = cli.parse_args([])
   assert cli.compile_cache_dir(args, None) == os.path.expanduser("~/.cache/ctc-jax/jax")
