@@ -7,14 +7,21 @@ records, for every decision, the δ the policy chose, and the state it chose it 
   Fig. 3: δ, torso height and foot contact against physical time (first seed);
   Fig. 5: δ against torso height and against vertical velocity (all seeds).
 
-    python experiments/fig3_fig5.py --tag gpu
-Writes results/fig3_<tag>.png, results/fig5_<tag>.png and results/fig3_fig5_<tag>.csv.
+    python experiments/fig3_fig5.py --tag gpu [--episodes 32]
+Writes results/fig3_<tag>.png, results/fig5_<tag>.png and results/fig3_fig5_<tag>.csv (the first
+episode of each seed) and, with --episodes K, results/fig3_fig5_stats_<tag>.json from K further
+episodes per seed: per seed and episode, the mean δ in contact and in flight; per seed, over its
+episodes, the difference contact − flight with a two-sided Wilcoxon signed-rank test (the episodes
+of one policy are independent; the decisions within an episode are not, so an episode is the
+unit); over seeds, a two-sided sign test on the seeds' mean differences (3 seeds cannot reach
+p < 0.05: a claim about what training gives needs more seeds than a claim about one policy).
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import os
 import sys
 
@@ -23,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import tyro
+from scipy import stats
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
@@ -61,12 +69,65 @@ def rollout(env, hidden, normalizer, actor_params, key):
   return records
 
 
+def contact_stats(sim_dt, contact, alive) -> dict:
+  """Per (seed, episode): mean δ in contact and in flight (NaN where an episode has none) and the
+  decisions of each; per seed, the paired difference over its episodes with a Wilcoxon test; over
+  seeds, a two-sided sign test on the per-seed mean differences."""
+  sim_dt, contact, alive = (np.asarray(x) for x in (sim_dt, contact, alive))
+  on, off = alive & contact, alive & ~contact
+  mean = lambda m: np.where(m.sum(-1) > 0, (sim_dt * m).sum(-1) / np.maximum(m.sum(-1), 1), np.nan)
+  in_contact, in_flight = mean(on), mean(off)
+  per_seed = []
+  for s in range(sim_dt.shape[0]):
+    d = (in_contact[s] - in_flight[s])[np.isfinite(in_contact[s] - in_flight[s])]
+    p = float(stats.wilcoxon(d).pvalue) if len(d) >= 6 and np.any(d != 0) else float("nan")
+    per_seed.append({"seed": s, "episodes_with_both": int(len(d)),
+                     "mean_contact_ms": float(1e3 * np.nanmean(in_contact[s])),
+                     "mean_flight_ms": float(1e3 * np.nanmean(in_flight[s])),
+                     "difference_ms": float(1e3 * d.mean()) if len(d) else float("nan"),
+                     "difference_sd_ms": float(1e3 * d.std(ddof=1)) if len(d) > 1 else float("nan"),
+                     "longer_in_contact": int((d > 0).sum()), "wilcoxon_p": p})
+  diffs = [r["difference_ms"] for r in per_seed if np.isfinite(r["difference_ms"])]
+  positive = sum(x > 0 for x in diffs)
+  sign_p = float(stats.binomtest(positive, len(diffs)).pvalue) if diffs else float("nan")
+  return {"per_episode": {"contact_ms": np.round(1e3 * in_contact, 4).tolist(),
+                          "flight_ms": np.round(1e3 * in_flight, 4).tolist(),
+                          "contact_decisions": on.sum(-1).tolist(), "flight_decisions": off.sum(-1).tolist()},
+          "per_seed": per_seed,
+          "over_seeds": {"seeds": len(diffs), "longer_in_contact": int(positive), "sign_test_p": sign_p}}
+
+
+def write_stats(rec, tag: str, path: str, frame_skip: int, horizon: float) -> None:
+  out = {"tag": tag, "episodes": int(rec["alive"].shape[1]), "physics": "exact",
+         "action": "tanh(mean), no budget guard", "device": jax.devices()[0].device_kind,
+         **contact_stats(rec["sim_dt"], rec["contact"], rec["alive"])}
+  ends = np.where(rec["alive"], rec["time"] + frame_skip * rec["sim_dt"], 0.0).max(-1)  # (seeds, episodes)
+  out["per_episode"]["seconds"] = np.round(ends, 4).tolist()
+  for r, seconds in zip(out["per_seed"], ends):
+    r["mean_episode_seconds"] = float(seconds.mean())
+    r["episodes_to_the_horizon"] = int((seconds >= horizon - 1e-3).sum())
+  with open(path, "w") as f:
+    json.dump(out, f, indent=1)
+  for r in out["per_seed"]:
+    print(f"seed {r['seed']}: contact {r['mean_contact_ms']:.2f} ms, flight {r['mean_flight_ms']:.2f} ms, "
+          f"difference {r['difference_ms']:+.2f} ± {r['difference_sd_ms']:.2f} ms over "
+          f"{r['episodes_with_both']} episodes ({r['longer_in_contact']} longer in contact), "
+          f"Wilcoxon p = {r['wilcoxon_p']:.2g}; episodes last {r['mean_episode_seconds']:.2f} s, "
+          f"{r['episodes_to_the_horizon']} to the horizon", flush=True)
+  o = out["over_seeds"]
+  print(f"over seeds: {o['longer_in_contact']} of {o['seeds']} longer in contact, sign test p = "
+        f"{o['sign_test_p']:.2g}; {path}", flush=True)
+
+
 @dataclasses.dataclass(frozen=True)
 class Args:
   tag: str = "gpu"
   """Which run: results/policy_hopper_constrained_<tag>.msgpack."""
   hidden: tuple[int, ...] = (256, 256)
   """Hidden layer sizes of the saved actor."""
+  episodes: int = 0
+  """Further deterministic episodes per seed for the statistics, other than the figures' (0: none,
+  as before)."""
 
 
 def main(argv=None):
@@ -76,9 +137,18 @@ def main(argv=None):
     sys.exit(f"{path} is missing; run experiments/train_modes.py --env hopper --tag {a.tag}")
   env = envs.make("hopper", mode="constrained")
   normalizer, actor_params = load_policies(path)
+  if a.episodes < 0:
+    sys.exit(f"episodes must be >= 0, got {a.episodes}")
   seeds = int(np.asarray(normalizer.count).shape[0])
-  run = jax.jit(jax.vmap(lambda n, p, k: rollout(env, tuple(a.hidden), n, p, k)))
-  rec = jax.device_get(run(normalizer, actor_params, jax.random.split(jax.random.PRNGKey(7), seeds)))
+  one = lambda n, p, k: rollout(env, tuple(a.hidden), n, p, k)
+  keys = jax.random.split(jax.random.PRNGKey(7), seeds)
+  rec = jax.device_get(jax.jit(jax.vmap(one))(normalizer, actor_params, keys))
+  if a.episodes:
+    further = jax.vmap(lambda k: jax.vmap(lambda e: jax.random.fold_in(k, e))(jnp.arange(1, a.episodes + 1)))(keys)
+    many = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, None, 0))))
+    write_stats(jax.device_get(many(normalizer, actor_params, further)), a.tag,
+                os.path.join(RESULTS, f"fig3_fig5_stats_{a.tag}.json"), env.config.frame_skip,
+                env.config.episode_seconds)
 
   out_csv = os.path.join(RESULTS, f"fig3_fig5_{a.tag}.csv")
   with open(out_csv, "w", newline="") as f:

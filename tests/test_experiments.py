@@ -362,3 +362,25 @@ def test_solver_iterations_groups_callbacks_per_batched_solve():
   events.newton(3)  # a partial group: the order is not what the parser expects
   with pytest.raises(RuntimeError, match="unexpected callback order"):
     si.solves(events, batch=2)
+
+
+def test_fig3_fig5_statistics_take_an_episode_as_the_unit():
+  """Per episode the mean δ in contact and in flight (NaN where it has none); per seed a Wilcoxon
+  test over its episodes; over seeds a sign test."""
+  import fig3_fig5
+  rng = np.random.default_rng(0)
+  seeds, episodes, decisions = 2, 8, 6
+  contact = np.tile([True, True, False, False, True, False], (seeds, episodes, 1))
+  sim_dt = np.where(contact, 0.002, 0.001) + 1e-5 * rng.random((seeds, episodes, decisions))
+  sim_dt[1] = np.where(contact[1], 0.001, 0.002)  # seed 1 the other way round
+  alive = np.ones_like(contact)
+  alive[1, 0, 2:] = False  # seed 1, episode 0: only contact decisions while alive
+  out = fig3_fig5.contact_stats(sim_dt, contact, alive)
+  assert np.isnan(out["per_episode"]["flight_ms"][1][0])
+  assert out["per_episode"]["contact_decisions"][0][0] == 3 and out["per_episode"]["flight_decisions"][1][0] == 0
+  first, second = out["per_seed"]
+  assert first["episodes_with_both"] == 8 and second["episodes_with_both"] == 7
+  assert first["longer_in_contact"] == 8 and first["wilcoxon_p"] == pytest.approx(2 / 2 ** 8)
+  assert first["difference_ms"] == pytest.approx(1.0, abs=1e-2)
+  assert second["difference_ms"] == pytest.approx(-1.0) and second["longer_in_contact"] == 0
+  assert out["over_seeds"] == {"seeds": 2, "longer_in_contact": 1, "sign_test_p": 1.0}
