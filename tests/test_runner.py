@@ -64,6 +64,20 @@ def test_each_seed_of_a_vmapped_run_is_logged_and_matches_its_own_run(two_seeds)
   assert leaves and all(np.shape(x)[0] == 2 for x in leaves)
 
 
+def test_a_run_directory_loads_as_a_committed_run_with_a_seed_axis(two_seeds):
+  """experiments/eval_rules.load_run_dir (policy_transfer.py --run-dir): the policy of a one-seed
+  run gets a seed axis of length 1, a vmapped run's keeps its own; the TrainConfig is the run's."""
+  import pathlib
+  import sys
+  sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
+  from eval_rules import load_run_dir
+  for name, seeds, seed in (("both", 2, 0), ("second", 1, 1)):
+    run, train, policy = load_run_dir(two_seeds / name)
+    assert TrainConfig(**train) == dataclasses.replace(TINY, seed=seed)
+    assert run["device"] == "cpu:cpu" and run["derived"]["num_seeds"] == seeds
+    assert {np.shape(x)[0] for x in jax.tree_util.tree_leaves(policy)} == {seeds}
+
+
 def test_a_budget_of_part_of_a_chunk_runs_to_the_budget(tmp_path):
   """2 chunks of 20 iterations and 7 more: the last chunk runs the 7, is logged, evaluated, saved."""
   config = dataclasses.replace(TINY, total_env_steps=4 * (2 * 20 + 7) + 3)  # the 3 is not a whole iteration
