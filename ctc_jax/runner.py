@@ -28,6 +28,7 @@ from ctc_jax.evaluate import deployed_policy
 from ctc_jax.logger import RunLogger, write_atomic
 from ctc_jax.pacing import Interrupts, Pacer, merge_chunk_metrics, process_seconds, timed
 from ctc_jax.plot import plot_run
+from ctc_jax.saved import POLICY_FILE
 from ctc_jax.sharding import Placement
 
 
@@ -56,11 +57,6 @@ class _Evaluation:
   carry: Any
   done: int = 0
   seconds: float = 0.0
-
-
-POLICY_FILE = "policy.msgpack"
-"""The deployed policy (``{"normalizer", "actor_params"}``, seeds stacked on a leading axis when
-there are several), rewritten after every evaluation."""
 
 
 def resolved(setup: Setup) -> dict[str, Any]:

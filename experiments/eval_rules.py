@@ -17,7 +17,6 @@ import os
 import pathlib
 import sys
 
-import flax.serialization
 import jax
 import numpy as np
 import tyro
@@ -25,11 +24,11 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
-from ctc_jax import normalizer as obs_norm  # noqa: E402
+from ctc_jax import saved  # noqa: E402
 from ctc_jax.config import EVAL_TIME_ACTIONS, train_config_fields  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
-from ctc_jax.logger import CONFIG_FILE, write_json  # noqa: E402
-from ctc_jax.runner import POLICY_FILE  # noqa: E402
+from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.saved import load_policy  # noqa: E402
 from train import TIME_OPTIONS  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -45,11 +44,6 @@ class Args:
   results: pathlib.Path = RESULTS
 
 
-def load_policy(path: pathlib.Path) -> dict:
-  raw = flax.serialization.msgpack_restore(path.read_bytes())
-  return {"normalizer": obs_norm.NormalizerState(**raw["normalizer"]), "actor_params": raw["actor_params"]}
-
-
 def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict, dict, dict]:
   """A ``train_modes.py`` run: its record, its TrainConfig fields (keyword arguments) and its
   saved policy (seeds stacked)."""
@@ -59,19 +53,12 @@ def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict
 
 
 def load_run_dir(run_dir: pathlib.Path) -> tuple[dict, dict, dict]:
-  """A ``train.py`` run directory as ``load_run`` gives a committed run: a record (its config.json,
-  with ``device`` the card it trained on), its TrainConfig fields and its deployed policy (seeds
-  stacked, one seed on an axis of its own). ValueError where it holds no policy yet."""
-  run = json.loads((run_dir / CONFIG_FILE).read_text())
-  path = run_dir / POLICY_FILE
-  if not path.exists():
-    raise ValueError(f"{run_dir} has no {POLICY_FILE} yet (written after each evaluation, or at the "
-                     "end of a run with --eval-every 0)")
-  policy = load_policy(path)
-  if run["derived"].get("num_seeds", 1) == 1:
-    policy = jax.tree.map(lambda x: np.asarray(x)[None], policy)
-  run["device"] = f"{run['derived']['backend']}:{run['derived']['device_kind']}"
-  return run, train_config_fields(run["train"]), policy
+  """A ``train.py`` run directory as ``load_run`` gives a committed run: its config.json (with
+  ``device`` the card it trained on), its TrainConfig fields and its deployed policy (seeds
+  stacked; one seed on an axis of length 1). ValueError where it holds no policy yet."""
+  run = saved.load(run_dir)
+  record = {**run.record, "device": f"{run.record['derived']['backend']}:{run.record['derived']['device_kind']}"}
+  return record, dataclasses.asdict(run.config), run.policy
 
 
 def run_env(run: dict, env: str, mode: str, physics: str | None = None, **backend):

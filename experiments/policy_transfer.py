@@ -39,11 +39,9 @@ from scipy import stats
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from ctc_jax import TrainConfig  # noqa: E402
-from ctc_jax import normalizer as obs_norm  # noqa: E402
-from ctc_jax.deployed import deployed_action  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
-from ctc_jax.networks import make_networks  # noqa: E402
+from ctc_jax.saved import policy_action  # noqa: E402
 from envs import reference  # noqa: E402
 from envs.state import EpisodeStats  # noqa: E402
 from eval_rules import load_run, load_run_dir, run_env  # noqa: E402
@@ -181,15 +179,11 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
                  episode_seed: int = 0) -> dict:
   """The same in Gymnasium's env, the policy run on the host one decision at a time with the
   deployed action of the MJX evaluation (time rule, and the budget guard where it is on)."""
-  networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
   env_config = env.config
 
   @jax.jit
   def act(seed_policy, obs, episode):
-    if config.normalize_observations:
-      obs = obs_norm.normalize(seed_policy["normalizer"], obs)
-    mean, log_std = networks.actor_apply(seed_policy["actor_params"], obs)
-    action, _, _ = deployed_action(config, env_config, mean, log_std, episode)
+    action = policy_action(config, env, seed_policy, obs, episode)
     if env_config.learns_dt:
       return action[: env.action_size - 1], env_config.sim_dt_from_action(env_config.time_action(action))
     return action, jnp.asarray(env_config.sim_dt_ori, jnp.float32)

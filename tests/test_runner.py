@@ -64,18 +64,26 @@ def test_each_seed_of_a_vmapped_run_is_logged_and_matches_its_own_run(two_seeds)
   assert leaves and all(np.shape(x)[0] == 2 for x in leaves)
 
 
-def test_a_run_directory_loads_as_a_committed_run_with_a_seed_axis(two_seeds):
-  """experiments/eval_rules.load_run_dir (policy_transfer.py --run-dir): the policy of a one-seed
-  run gets a seed axis of length 1, a vmapped run's keeps its own; the TrainConfig is the run's."""
-  import pathlib
-  import sys
-  sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
-  from eval_rules import load_run_dir
+def test_a_run_directory_loads_with_its_config_and_a_seed_axis_and_acts(two_seeds):
+  """ctc_jax.saved.load: the policy of a one-seed run gets a seed axis of length 1, a vmapped
+  run's keeps its own; the TrainConfig is the run's; each seed's deployed action is its own."""
+  from ctc_jax import saved
+  from envs.state import EpisodeStats
+  env = TrackingProbe("constrained")
+  obs, episode = np.linspace(-1.0, 1.0, env.observation_size, dtype=np.float32), EpisodeStats.zeros()
+  actions = {}
   for name, seeds, seed in (("both", 2, 0), ("second", 1, 1)):
-    run, train, policy = load_run_dir(two_seeds / name)
-    assert TrainConfig(**train) == dataclasses.replace(TINY, seed=seed)
-    assert run["device"] == "cpu:cpu" and run["derived"]["num_seeds"] == seeds
-    assert {np.shape(x)[0] for x in jax.tree_util.tree_leaves(policy)} == {seeds}
+    run = saved.load(two_seeds / name, env=env)
+    assert run.config == dataclasses.replace(TINY, seed=seed) and run.num_seeds == seeds
+    assert {np.shape(x)[0] for x in jax.tree_util.tree_leaves(run.policy)} == {seeds}
+    actions[name] = [np.asarray(jax.jit(run.act, static_argnums=2)(obs, episode, i)) for i in range(seeds)]
+  assert actions["both"][0].shape == (env.action_size,) and np.all(np.abs(actions["both"][0]) <= 1)
+  assert not np.allclose(actions["both"][0], actions["both"][1])  # two seeds, two policies
+  np.testing.assert_allclose(actions["both"][1], actions["second"][0], rtol=1e-3, atol=1e-5)  # seed 1 alone
+  with pytest.raises(ValueError, match="seed index 2 out of range: the run has 2 seed"):
+    run = saved.load(two_seeds / "both", env=env).seed_policy(2)
+  with pytest.raises(ValueError, match="is not a train.py run directory"):
+    saved.load(two_seeds, env=env)
 
 
 def test_a_budget_of_part_of_a_chunk_runs_to_the_budget(tmp_path):

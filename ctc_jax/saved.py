@@ -1,0 +1,92 @@
+"""A ``train.py`` run directory, loaded for use: its env, its TrainConfig and the deployed policy
+(``policy.msgpack``, rewritten after each evaluation), and the action that policy takes.
+
+    run = saved.load("runs/hopper-constrained-s0-...")
+    act = jax.jit(run.act)                       # seed 0; run.act(obs, episode, seed=i) for seed i
+    state = run.env.reset(key)
+    state = run.env.step(state, act(state.obs, state.episode))
+
+``act`` is the action of the run's evaluations: normalised observation, tanh-mean torques, the
+time rule (``eval_time_action``) and, in the constrained mode, the budget guard, which reads the
+episode's running totals (``EpisodeStats``: an ``EnvState.episode``, or kept by the caller when the
+env is another simulator's).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+from typing import Any
+
+import flax.serialization
+import jax
+import numpy as np
+
+import envs
+from ctc_jax import normalizer as obs_norm
+from ctc_jax.config import TrainConfig, train_config_fields
+from ctc_jax.deployed import deployed_action
+from ctc_jax.logger import CONFIG_FILE
+from ctc_jax.networks import make_networks
+
+POLICY_FILE = "policy.msgpack"
+"""The deployed policy (``{"normalizer", "actor_params"}``, seeds stacked on a leading axis when
+there are several), rewritten after every evaluation."""
+
+
+def load_policy(path: str | pathlib.Path) -> dict:
+  """``{"normalizer": NormalizerState, "actor_params": ...}`` from a saved policy file."""
+  raw = flax.serialization.msgpack_restore(pathlib.Path(path).read_bytes())
+  return {"normalizer": obs_norm.NormalizerState(**raw["normalizer"]), "actor_params": raw["actor_params"]}
+
+
+def policy_action(config: TrainConfig, env, policy: dict, obs: jax.Array, episode) -> jax.Array:
+  """The deployed action of one seed's ``policy`` at ``obs`` (the env's full action: torques, then
+  the time action in the CTC modes)."""
+  if config.normalize_observations:
+    obs = obs_norm.normalize(policy["normalizer"], obs)
+  networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
+  mean, log_std = networks.actor_apply(policy["actor_params"], obs)
+  action, _, _ = deployed_action(config, env.config, mean, log_std, episode)
+  return action
+
+
+@dataclasses.dataclass(frozen=True)
+class SavedRun:
+  run_dir: pathlib.Path
+  record: dict[str, Any]  # config.json
+  env: Any  # the env the run trained in (envs.make with its EnvConfig)
+  config: TrainConfig
+  policy: dict  # seeds stacked on a leading axis (one seed: length 1)
+
+  @property
+  def num_seeds(self) -> int:
+    return int(np.shape(self.policy["normalizer"].count)[0])
+
+  def seed_policy(self, seed: int = 0) -> dict:
+    if not 0 <= seed < self.num_seeds:
+      raise ValueError(f"seed index {seed} out of range: the run has {self.num_seeds} seed(s)")
+    return jax.tree.map(lambda x: x[seed], self.policy)
+
+  def act(self, obs: jax.Array, episode, seed: int = 0) -> jax.Array:
+    """The deployed action of seed index ``seed`` (``policy_action``)."""
+    return policy_action(self.config, self.env, self.seed_policy(seed), obs, episode)
+
+
+def load(run_dir: str | pathlib.Path, env=None) -> SavedRun:
+  """The run in ``run_dir``, acting in ``env`` (default: the run's own, ``envs.make`` with the
+  EnvConfig of its config.json); ValueError where it is not a run or holds no policy yet."""
+  run_dir = pathlib.Path(run_dir)
+  if not (run_dir / CONFIG_FILE).exists():
+    raise ValueError(f"{run_dir} is not a train.py run directory (no {CONFIG_FILE})")
+  record = json.loads((run_dir / CONFIG_FILE).read_text())
+  path = run_dir / POLICY_FILE
+  if not path.exists():
+    raise ValueError(f"{run_dir} has no {POLICY_FILE} yet (written after each evaluation, or at the "
+                     "end of a run with --eval-every 0)")
+  policy = load_policy(path)
+  if record["derived"].get("num_seeds", 1) == 1:
+    policy = jax.tree.map(lambda x: np.asarray(x)[None], policy)
+  env = envs.make(record["env"], **record["env_config"]) if env is None else env
+  return SavedRun(run_dir, record, env, TrainConfig(**train_config_fields(record["train"])), policy)
