@@ -41,6 +41,12 @@ def load_policy(path: str | pathlib.Path) -> dict:
   return {"normalizer": obs_norm.NormalizerState(**raw["normalizer"]), "actor_params": raw["actor_params"]}
 
 
+def with_seed_axis(policy, num_seeds: int):
+  """``policy`` with seeds on a leading axis: a one-seed run's gets one of length 1 (a vmapped
+  run saves its seeds stacked already)."""
+  return jax.tree.map(lambda x: np.asarray(x)[None], policy) if num_seeds == 1 else policy
+
+
 def policy_action(config: TrainConfig, env, policy: dict, obs: jax.Array, episode) -> jax.Array:
   """The deployed action of one seed's ``policy`` at ``obs`` (the env's full action: torques, then
   the time action in the CTC modes)."""
@@ -85,8 +91,6 @@ def load(run_dir: str | pathlib.Path, env=None) -> SavedRun:
   if not path.exists():
     raise ValueError(f"{run_dir} has no {POLICY_FILE} yet (written after each evaluation, or at the "
                      "end of a run with --eval-every 0)")
-  policy = load_policy(path)
-  if record["derived"].get("num_seeds", 1) == 1:
-    policy = jax.tree.map(lambda x: np.asarray(x)[None], policy)
+  policy = with_seed_axis(load_policy(path), record["derived"].get("num_seeds", 1))
   env = envs.make(record["env"], **record["env_config"]) if env is None else env
   return SavedRun(run_dir, record, env, TrainConfig(**train_config_fields(record["train"])), policy)

@@ -25,7 +25,6 @@ import json
 import os
 import sys
 
-import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -36,14 +35,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
 from ctc_jax.networks import deterministic_action, make_networks  # noqa: E402
+from ctc_jax.saved import load_policy  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
-
-
-def load_policies(path: str):
-  """(normalizer, actor_params), each with a leading seed axis."""
-  raw = flax.serialization.msgpack_restore(open(path, "rb").read())
-  return obs_norm.NormalizerState(**raw["normalizer"]), raw["actor_params"]
 
 
 def foot_on_floor(env, data) -> jax.Array:
@@ -136,7 +130,8 @@ def main(argv=None):
   if not os.path.exists(path):
     sys.exit(f"{path} is missing; run experiments/train_modes.py --env hopper --tag {a.tag}")
   env = envs.make("hopper", mode="constrained")
-  normalizer, actor_params = load_policies(path)
+  policy = load_policy(path)  # seeds on a leading axis
+  normalizer, actor_params = policy["normalizer"], policy["actor_params"]
   if a.episodes < 0:
     sys.exit(f"episodes must be >= 0, got {a.episodes}")
   seeds = int(np.asarray(normalizer.count).shape[0])

@@ -35,13 +35,13 @@ from typing import Literal
 
 import flax.serialization
 import jax
-import numpy as np
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import train  # noqa: E402
 from ctc_jax.logger import CONFIG_FILE, read_metrics, write_atomic, write_json  # noqa: E402
-from ctc_jax.runner import POLICY_FILE, run  # noqa: E402
+from ctc_jax.runner import run  # noqa: E402
+from ctc_jax.saved import POLICY_FILE, with_seed_axis  # noqa: E402
 from envs.config import MODES  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -182,8 +182,7 @@ def collect(args: Args) -> None:
     info["modes"][mode] = mode_record(directory, cfg)
     if (directory / POLICY_FILE).exists():
       policy = flax.serialization.msgpack_restore((directory / POLICY_FILE).read_bytes())
-      if args.run.num_seeds == 1:  # the committed policies always have a seed axis
-        policy = jax.tree.map(lambda x: np.asarray(x)[None], policy)
+      policy = with_seed_axis(policy, args.run.num_seeds)  # the committed policies always have one
       write_atomic(args.out / f"policy_{args.run.env}_{mode}_{args.tag}.msgpack",
                    flax.serialization.msgpack_serialize(policy))
   table = io.StringIO(newline="")

@@ -28,6 +28,8 @@ CHUNK = 4 * 25  # env steps per chunk of TINY
 TINY = [*TINY_CLI_LEARNER, "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress",
         "--chunk-seconds", "0"]
 REFERENCE_CHUNKS = 6
+
+
 def _env(suite_cache: bool = True) -> dict:
   """The suite's compilation cache, or (``suite_cache=False``) none set: train.py's own option."""
   env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": _CACHE,
