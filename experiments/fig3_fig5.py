@@ -15,6 +15,10 @@ episodes, the difference contact − flight with a two-sided Wilcoxon signed-ran
 of one policy are independent; the decisions within an episode are not, so an episode is the
 unit); over seeds, a two-sided sign test on the seeds' mean differences (3 seeds cannot reach
 p < 0.05: a claim about what training gives needs more seeds than a claim about one policy).
+The same statistics again over each episode's steady phase (``steady_phase``: the first 0.5 s or 1 s
+and, where the episode fell, as much at its end left out), and per seed the rank correlation of episode
+length with the episode's difference: whether the difference belongs to hopping or to the start
+and the fall.
 """
 
 from __future__ import annotations
@@ -91,26 +95,67 @@ def contact_stats(sim_dt, contact, alive) -> dict:
           "over_seeds": {"seeds": len(diffs), "longer_in_contact": int(positive), "sign_test_p": sign_p}}
 
 
+# The steady phase of an episode: decisions after its first ``window`` seconds (the start from
+# rest) and, where it fell, before its last ``window`` seconds (the fall). Chosen after seeing that
+# the seed whose episodes reach the horizon shows no difference over whole episodes: a post-hoc
+# check of whether the whole-episode difference comes from the start or the fall, at two windows.
+STEADY_WINDOWS = (0.5, 1.0)
+
+
+def steady_phase(time, alive, ends, horizon: float, window: float) -> np.ndarray:
+  """Mask (seeds, episodes, decisions) of ``alive`` decisions in the steady phase; ``ends`` the
+  episodes' lengths in seconds (an episode that reaches ``horizon`` did not fall)."""
+  time, alive, ends = np.asarray(time), np.asarray(alive), np.asarray(ends)
+  fell = ends < horizon - 1e-3
+  before_fall = np.where(fell[..., None], time < ends[..., None] - window, True)
+  return alive & (time >= window) & before_fall
+
+
+def length_correlation(ends, per_episode: dict) -> list[dict]:
+  """Per seed, Spearman's rank correlation of episode length with the episode's contact − flight."""
+  out = []
+  for seconds, c, f in zip(np.asarray(ends), per_episode["contact_ms"], per_episode["flight_ms"]):
+    d = np.asarray(c) - np.asarray(f)
+    ok = np.isfinite(d)
+    r = stats.spearmanr(seconds[ok], d[ok]) if ok.sum() >= 3 else None
+    out.append({"rho": float(r.statistic) if r else float("nan"), "p": float(r.pvalue) if r else float("nan")})
+  return out
+
+
+def _print_stats(out: dict, label: str) -> None:
+  for r in out["per_seed"]:
+    print(f"{label}seed {r['seed']}: contact {r['mean_contact_ms']:.2f} ms, flight {r['mean_flight_ms']:.2f} ms, "
+          f"difference {r['difference_ms']:+.2f} ± {r['difference_sd_ms']:.2f} ms over "
+          f"{r['episodes_with_both']} episodes ({r['longer_in_contact']} longer in contact), "
+          f"Wilcoxon p = {r['wilcoxon_p']:.2g}" + (f"; episodes last {r['mean_episode_seconds']:.2f} s, "
+          f"{r['episodes_to_the_horizon']} to the horizon, Spearman ρ(length, difference) = "
+          f"{r['length_vs_difference']['rho']:+.2f} (p = {r['length_vs_difference']['p']:.2g})"
+          if "mean_episode_seconds" in r else ""), flush=True)
+  o = out["over_seeds"]
+  print(f"{label}over seeds: {o['longer_in_contact']} of {o['seeds']} longer in contact, sign test p = "
+        f"{o['sign_test_p']:.2g}", flush=True)
+
+
 def write_stats(rec, tag: str, path: str, frame_skip: int, horizon: float) -> None:
   out = {"tag": tag, "episodes": int(rec["alive"].shape[1]), "physics": "exact",
          "action": "tanh(mean), no budget guard", "device": jax.devices()[0].device_kind,
          **contact_stats(rec["sim_dt"], rec["contact"], rec["alive"])}
   ends = np.where(rec["alive"], rec["time"] + frame_skip * rec["sim_dt"], 0.0).max(-1)  # (seeds, episodes)
   out["per_episode"]["seconds"] = np.round(ends, 4).tolist()
-  for r, seconds in zip(out["per_seed"], ends):
+  for r, seconds, corr in zip(out["per_seed"], ends, length_correlation(ends, out["per_episode"])):
     r["mean_episode_seconds"] = float(seconds.mean())
     r["episodes_to_the_horizon"] = int((seconds >= horizon - 1e-3).sum())
+    r["length_vs_difference"] = corr
+  out["steady_phase"] = [
+      {"window_seconds": w, "rule": "decisions after the first window and, in an episode that fell, before its last",
+       **contact_stats(rec["sim_dt"], rec["contact"], steady_phase(rec["time"], rec["alive"], ends, horizon, w))}
+      for w in STEADY_WINDOWS]
   with open(path, "w") as f:
     json.dump(out, f, indent=1)
-  for r in out["per_seed"]:
-    print(f"seed {r['seed']}: contact {r['mean_contact_ms']:.2f} ms, flight {r['mean_flight_ms']:.2f} ms, "
-          f"difference {r['difference_ms']:+.2f} ± {r['difference_sd_ms']:.2f} ms over "
-          f"{r['episodes_with_both']} episodes ({r['longer_in_contact']} longer in contact), "
-          f"Wilcoxon p = {r['wilcoxon_p']:.2g}; episodes last {r['mean_episode_seconds']:.2f} s, "
-          f"{r['episodes_to_the_horizon']} to the horizon", flush=True)
-  o = out["over_seeds"]
-  print(f"over seeds: {o['longer_in_contact']} of {o['seeds']} longer in contact, sign test p = "
-        f"{o['sign_test_p']:.2g}; {path}", flush=True)
+  _print_stats(out, "")
+  for phase in out["steady_phase"]:
+    _print_stats(phase, f"steady phase ({phase['window_seconds']:g} s trimmed): ")
+  print(path, flush=True)
 
 
 @dataclasses.dataclass(frozen=True)

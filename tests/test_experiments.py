@@ -384,3 +384,20 @@ def test_fig3_fig5_statistics_take_an_episode_as_the_unit():
   assert first["difference_ms"] == pytest.approx(1.0, abs=1e-2)
   assert second["difference_ms"] == pytest.approx(-1.0) and second["longer_in_contact"] == 0
   assert out["over_seeds"] == {"seeds": 2, "longer_in_contact": 1, "sign_test_p": 1.0}
+
+
+def test_fig3_fig5_steady_phase_leaves_out_the_start_and_a_fall_only():
+  """The steady phase drops each episode's first window and, where the episode fell, its last
+  window; an episode that reached the horizon keeps its end. The length correlation is per seed."""
+  import fig3_fig5
+  dt = 0.25
+  time = np.tile(np.arange(16) * dt, (1, 2, 1))  # 2 episodes of decisions every 0.25 s
+  alive = np.ones_like(time, bool)
+  alive[0, 0, 12:] = False  # episode 0 falls at 3 s; episode 1 reaches the horizon of 4 s
+  ends = np.array([[3.0, 4.0]])
+  steady = fig3_fig5.steady_phase(time, alive, ends, horizon=4.0, window=1.0)
+  assert np.flatnonzero(steady[0, 0]).tolist() == [4, 5, 6, 7]  # 1 s <= t < 3 s - 1 s
+  assert np.flatnonzero(steady[0, 1]).tolist() == list(range(4, 16))  # 1 s <= t, its end kept
+  per_episode = {"contact_ms": [[3.0, 2.0, 1.0, np.nan]], "flight_ms": [[1.0, 1.0, 1.0, 1.0]]}
+  (corr,) = fig3_fig5.length_correlation(np.array([[1.0, 2.0, 3.0, 4.0]]), per_episode)
+  assert corr["rho"] == pytest.approx(-1.0)  # the NaN episode is left out
