@@ -102,11 +102,16 @@ def contact_stats(sim_dt, contact, alive) -> dict:
 STEADY_WINDOWS = (0.5, 1.0)
 
 
+def reached_horizon(ends, horizon: float) -> np.ndarray:
+  """Per episode, whether it lasted to the ``horizon`` (truncated, not fallen)."""
+  return np.asarray(ends) >= horizon - 1e-3
+
+
 def steady_phase(time, alive, ends, horizon: float, window: float) -> np.ndarray:
   """Mask (seeds, episodes, decisions) of ``alive`` decisions in the steady phase; ``ends`` the
   episodes' lengths in seconds (an episode that reaches ``horizon`` did not fall)."""
   time, alive, ends = np.asarray(time), np.asarray(alive), np.asarray(ends)
-  fell = ends < horizon - 1e-3
+  fell = ~reached_horizon(ends, horizon)
   before_fall = np.where(fell[..., None], time < ends[..., None] - window, True)
   return alive & (time >= window) & before_fall
 
@@ -144,7 +149,7 @@ def write_stats(rec, tag: str, path: str, frame_skip: int, horizon: float) -> No
   out["per_episode"]["seconds"] = np.round(ends, 4).tolist()
   for r, seconds, corr in zip(out["per_seed"], ends, length_correlation(ends, out["per_episode"])):
     r["mean_episode_seconds"] = float(seconds.mean())
-    r["episodes_to_the_horizon"] = int((seconds >= horizon - 1e-3).sum())
+    r["episodes_to_the_horizon"] = int(reached_horizon(seconds, horizon).sum())
     r["length_vs_difference"] = corr
   out["steady_phase"] = [
       {"window_seconds": w, "rule": "decisions after the first window and, in an episode that fell, before its last",
@@ -171,14 +176,14 @@ class Args:
 
 def main(argv=None):
   a = tyro.cli(Args, args=argv, description=__doc__)
+  if a.episodes < 0:
+    sys.exit(f"episodes must be >= 0, got {a.episodes}")
   path = os.path.join(RESULTS, f"policy_hopper_constrained_{a.tag}.msgpack")
   if not os.path.exists(path):
     sys.exit(f"{path} is missing; run experiments/train_modes.py --env hopper --tag {a.tag}")
   env = envs.make("hopper", mode="constrained")
   policy = load_policy(path)  # seeds on a leading axis
   normalizer, actor_params = policy["normalizer"], policy["actor_params"]
-  if a.episodes < 0:
-    sys.exit(f"episodes must be >= 0, got {a.episodes}")
   seeds = int(np.asarray(normalizer.count).shape[0])
   one = lambda n, p, k: rollout(env, tuple(a.hidden), n, p, k)
   keys = jax.random.split(jax.random.PRNGKey(7), seeds)
