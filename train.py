@@ -5,20 +5,24 @@
     python train.py --resume runs/hopper-constrained-s0-...  # continue a run bit-for-bit
 
 A run directory holds config.json (the resolved config), metrics.jsonl and TensorBoard scalars,
-orbax checkpoints of the whole train state, and curves.png. Work runs in compiled calls of about
---chunk-seconds each; Ctrl-C finishes the call in flight, saves a checkpoint and exits with code
-130 (a second Ctrl-C aborts at once). Bad options are
-refused with one line and exit code 2 before anything compiles.
+orbax checkpoints of the whole train state, and curves.png. Work runs in compiled calls of
+about --chunk-seconds each; Ctrl-C finishes the call in flight, saves a checkpoint and exits with
+code 130 (a second Ctrl-C aborts at once). Bad options are refused with one line and exit code 2
+before anything compiles.
 """
 
 
+import ast
 import dataclasses
 import datetime
+import inspect
 import json
 import math
 import os
 import pathlib
 import sys
+import textwrap
+import types
 from typing import Any, Literal, Optional
 
 import jax
@@ -120,6 +124,27 @@ class Args:
 
 
 # -- parsing -------------------------------------------------------------------------------------
+
+
+def _flowing_help(cls: type) -> None:
+  """Hand tyro each field's docstring as flowing text (``help`` in the field's metadata, which tyro
+  uses as given). From the docstring itself tyro 1.0 keeps every line break of an indented
+  docstring (it joins lines before removing their indent), so the help column comes out ragged."""
+  try:
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+  except (OSError, TypeError):  # no source to read (a frozen install): tyro's own help stays
+    return
+  for node, doc in zip(body, body[1:]):
+    if (isinstance(node, ast.AnnAssign) and isinstance(doc, ast.Expr)
+        and isinstance(doc.value, ast.Constant) and isinstance(doc.value.value, str)):
+      field = cls.__dataclass_fields__[node.target.id]
+      paragraphs = inspect.cleandoc(doc.value.value).split("\n\n")
+      text = "\n\n".join(" ".join(p.split()) for p in paragraphs).replace("``", "`")
+      field.metadata = types.MappingProxyType({**field.metadata, "help": text})
+
+
+for _cls in (Args, TrainConfig):
+  _flowing_help(_cls)
 
 
 PRESETS: dict[str, dict[str, Any]] = {

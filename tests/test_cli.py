@@ -162,6 +162,26 @@ def cli():
   return module
 
 
+def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
+  """Each option's help is its docstring as flowing text: at a width that holds 160 characters
+  per line, the start of every docstring appears on one line (tyro on its own kept the source's
+  line breaks, so the help column came out ragged)."""
+  monkeypatch.setenv("COLUMNS", "400")
+  with pytest.raises(SystemExit):
+    cli.parse_args(["--help"])
+  out = capsys.readouterr().out
+  checked = 0
+  for cls in (cli.Args, cli.TrainConfig):
+    for field in cli.dataclasses.fields(cls):
+      help_text = field.metadata.get("help")
+      if help_text is None:
+        continue
+      start = " ".join(help_text[:160].split()[:-1])
+      assert start in out, (field.name, start)
+      checked += 1
+  assert checked > 60
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--target-decision-dt", "0.01", "--decisions-per-episode", "800"], "not both"),
     (["--decisions-per-episode", "100"], "target_decision_dt=0.08 s cannot be reached"),
