@@ -12,17 +12,13 @@ before anything compiles.
 """
 
 
-import ast
 import dataclasses
 import datetime
-import inspect
 import json
 import math
 import os
 import pathlib
 import sys
-import textwrap
-import types
 from typing import Any, Literal, Optional
 
 import jax
@@ -33,6 +29,7 @@ from envs import physics as physics_profiles
 from envs.config import BACKENDS, LINESEARCH_LOOPS, MODES
 from ctc_jax import checkpoint
 from ctc_jax.checkpoint import CheckpointError
+from ctc_jax.cli import cli
 from ctc_jax.config import TrainConfig, json_fields, train_config_fields
 from ctc_jax.evaluate import make_evaluation_steps
 from ctc_jax.logger import CONFIG_FILE
@@ -126,27 +123,6 @@ class Args:
 # -- parsing -------------------------------------------------------------------------------------
 
 
-def _flowing_help(cls: type) -> None:
-  """Hand tyro each field's docstring as flowing text (``help`` in the field's metadata, which tyro
-  uses as given). From the docstring itself tyro 1.0 keeps every line break of an indented
-  docstring (it joins lines before removing their indent), so the help column comes out ragged."""
-  try:
-    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
-  except (OSError, TypeError):  # no source to read (a frozen install): tyro's own help stays
-    return
-  for node, doc in zip(body, body[1:]):
-    if (isinstance(node, ast.AnnAssign) and isinstance(doc, ast.Expr)
-        and isinstance(doc.value, ast.Constant) and isinstance(doc.value.value, str)):
-      field = cls.__dataclass_fields__[node.target.id]
-      paragraphs = inspect.cleandoc(doc.value.value).split("\n\n")
-      text = "\n\n".join(" ".join(p.split()) for p in paragraphs).replace("``", "`")
-      field.metadata = types.MappingProxyType({**field.metadata, "help": text})
-
-
-for _cls in (Args, TrainConfig):
-  _flowing_help(_cls)
-
-
 PRESETS: dict[str, dict[str, Any]] = {
     # About 5 minutes of Hopper on a 2-core CPU: small nets, a short budget, frequent evaluation.
     "cpu": {"eval_every": 2, "train": dict(
@@ -202,7 +178,7 @@ def parse_args(argv: list[str]) -> Args:
                           ("--decisions-per-episode", "target_decision_dt")):
       if _option(argv, given) is not None:
         default = dataclasses.replace(default, **{stored: None})
-  return tyro.cli(Args, args=argv, default=default, description=__doc__)
+  return cli(Args, args=argv, default=default, description=__doc__)
 
 
 # -- validation (nothing here compiles) -----------------------------------------------------------

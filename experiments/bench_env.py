@@ -29,13 +29,13 @@ from typing import Literal, Optional
 
 import jax
 import jax.numpy as jnp
-import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs import mjx_linesearch, physics  # noqa: E402
 from envs.config import BACKENDS, LINESEARCH_LOOPS  # noqa: E402
 from mujoco import mjx  # noqa: E402  (after envs, which keeps MJX's "Failed to import warp" lines quiet)
+from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.collect import batched_step  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
 
@@ -215,7 +215,7 @@ class Args:
 
 
 def main(argv=None):
-  args = tyro.cli(Args, args=argv, description=__doc__)
+  args = cli(Args, args=argv, description=__doc__)
   for b in args.batch_sizes:
     if b < 1:
       raise SystemExit(f"bench_env.py: error: batch sizes must be >= 1, got {b}")

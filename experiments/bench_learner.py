@@ -35,12 +35,12 @@ from typing import Literal, Optional
 
 import jax
 import jax.numpy as jnp
-import tyro
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
+from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
 from ctc_jax.train import make_update  # noqa: E402
 
@@ -218,7 +218,7 @@ def build_programs(a: Args, env, which, script: str = "bench_learner.py") -> dic
 
 
 def main(argv=None) -> dict:
-  a = tyro.cli(Args, args=argv, description=__doc__)
+  a = cli(Args, args=argv, description=__doc__)
   env = envs.make(a.env, mode="mdp")
   result = {"args": dataclasses.asdict(a), "device_kind": jax.devices()[0].device_kind,
             "platform": jax.default_backend(), "machine": platform.machine(), "jax": jax.__version__,

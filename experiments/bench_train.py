@@ -58,7 +58,6 @@ import traceback
 from typing import Literal, Optional
 
 import jax
-import tyro
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -68,6 +67,7 @@ import envs  # noqa: E402
 from envs.config import LINESEARCH_LOOPS  # noqa: E402
 import brax_adapter  # noqa: E402
 from bench_timing import LEARNING_STARTS_NEVER, Settings, measure_ceiling, measure_ours  # noqa: E402
+from ctc_jax.cli import cli  # noqa: E402
 MEASUREMENTS = ("ceiling", "ours", "brax")  # "ours" times collect-only and training
 
 
@@ -170,7 +170,7 @@ class Args:
 
 
 def main(argv=None):
-  args = tyro.cli(Args, args=argv, description=__doc__)
+  args = cli(Args, args=argv, description=__doc__)
 
   plat = jax.default_backend()
   small = args.cpu_small or plat == "cpu"

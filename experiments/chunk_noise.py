@@ -29,11 +29,11 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
-import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
+from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.networks import make_networks, sample_tanh_gaussian  # noqa: E402
 from eval_rules import RESULTS, load_run, run_env  # noqa: E402
@@ -119,4 +119,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-  main(tyro.cli(Args))
+  main(cli(Args))

@@ -32,12 +32,12 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
-import tyro
 from scipy import stats
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
+from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.networks import deterministic_action, make_networks  # noqa: E402
 from ctc_jax.saved import load_policy  # noqa: E402
 
@@ -175,7 +175,7 @@ class Args:
 
 
 def main(argv=None):
-  a = tyro.cli(Args, args=argv, description=__doc__)
+  a = cli(Args, args=argv, description=__doc__)
   if a.episodes < 0:
     sys.exit(f"episodes must be >= 0, got {a.episodes}")
   path = os.path.join(RESULTS, f"policy_hopper_constrained_{a.tag}.msgpack")

@@ -34,11 +34,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import tyro
 from scipy import stats
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from ctc_jax import TrainConfig  # noqa: E402
+from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.saved import policy_action  # noqa: E402
@@ -299,4 +299,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-  main(tyro.cli(Args))
+  main(cli(Args))

@@ -33,10 +33,10 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 import numpy as np
-import tyro
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 import envs  # noqa: E402
+from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from envs import mjx_linesearch  # noqa: E402
 from mujoco.mjx._src import solver  # noqa: E402  (after envs: no warp import lines)
@@ -233,4 +233,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-  main(tyro.cli(Args))
+  main(cli(Args))

@@ -39,6 +39,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import train  # noqa: E402
+from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.logger import CONFIG_FILE, read_metrics, write_atomic, write_json  # noqa: E402
 from ctc_jax.runner import run  # noqa: E402
 from ctc_jax.saved import POLICY_FILE, with_seed_axis  # noqa: E402
@@ -86,7 +87,7 @@ def parse(argv=None) -> Args:
   argv = sys.argv[1:] if argv is None else list(argv)
   preset = train._option(argv, "--preset")
   default = Args(run=train._preset_args(preset)) if preset is not None else None
-  args = tyro.cli(Args, args=argv, default=default, description=__doc__)
+  args = cli(Args, args=argv, default=default, description=__doc__)
   if args.run.resume is not None or args.run.run_name is not None:
     raise ValueError("train_modes.py names each mode's run itself: drop --resume / --run-name")
   return args

@@ -7,6 +7,7 @@ metrics must equal it bit-for-bit. The persistent compilation cache is passed on
 interrupted and resumed runs (same shapes as the reference) compile nothing.
 """
 
+import dataclasses
 import importlib.util
 import json
 import math
@@ -19,6 +20,7 @@ import time
 
 import numpy as np
 import pytest
+import tyro
 
 from conftest import _CACHE, TINY_CLI_LEARNER, untimed
 from ctc_jax.logger import read_metrics
@@ -172,7 +174,7 @@ def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
   out = capsys.readouterr().out
   checked = 0
   for cls in (cli.Args, cli.TrainConfig):
-    for field in cli.dataclasses.fields(cls):
+    for field in dataclasses.fields(cls):
       help_text = field.metadata.get("help")
       if help_text is None:
         continue
@@ -180,6 +182,32 @@ def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
       assert start in out, (field.name, start)
       checked += 1
   assert checked > 60
+
+
+@dataclasses.dataclass(frozen=True)
+class _Inner:
+  depth: int = 1
+  """How deep: one
+  line, then ``two``.
+
+  A second paragraph."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Outer:
+  inner: tyro.conf.OmitArgPrefixes[_Inner] = dataclasses.field(default_factory=_Inner)
+  width: float = 2.0
+  """Wide
+  enough."""
+  bare: int = 0
+
+
+def test_flowing_help_joins_lines_keeps_paragraphs_and_reaches_nested_dataclasses():
+  from ctc_jax.cli import flowing_help
+  assert flowing_help(_Outer) is _Outer
+  helps = {f.name: f.metadata.get("help") for c in (_Outer, _Inner) for f in dataclasses.fields(c)}
+  assert helps == {"inner": None, "width": "Wide enough.", "bare": None,
+                   "depth": "How deep: one line, then `two`.\n\nA second paragraph."}
 
 
 @pytest.mark.parametrize("argv,message", [
