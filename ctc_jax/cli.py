@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import functools
 import inspect
 import textwrap
 import types
@@ -18,6 +19,7 @@ import typing
 import tyro
 
 
+@functools.cache  # once per class and process: a class's source does not change
 def flowing_help(cls: type) -> type:
   """``cls`` with every field's docstring, and those of the dataclasses its fields hold, as the
   field's ``help``: paragraphs kept, lines joined, RST's double backticks single. Returns ``cls``."""
