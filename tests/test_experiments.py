@@ -401,3 +401,35 @@ def test_fig3_fig5_steady_phase_leaves_out_the_start_and_a_fall_only():
   per_episode = {"contact_ms": [[3.0, 2.0, 1.0, np.nan]], "flight_ms": [[1.0, 1.0, 1.0, 1.0]]}
   (corr,) = fig3_fig5.length_correlation(np.array([[1.0, 2.0, 3.0, 4.0]]), per_episode)
   assert corr["rho"] == pytest.approx(-1.0)  # the NaN episode is left out
+
+
+def test_gpu_kernels_walks_loops_and_counts_kernels_per_call():
+  """The HLO walker behind experiments/gpu_kernels.py, on a CPU-compiled program of the same form:
+  a scan of known length inside a data-dependent while loop, beside a second scan. The counts are
+  checked against a hand count of the structure, not of XLA's fusion choices."""
+  import gpu_kernels
+
+  def program(x):
+    def inner(c, _):
+      return jax.numpy.sin(c) * 2.0 + jax.numpy.cos(c), None
+    def body(c):
+      c, _ = jax.lax.scan(inner, c, None, length=7)
+      return c * 1.5 + 1.0
+    y = jax.lax.while_loop(lambda c: c.sum() < 1e3, body, x)
+    z, _ = jax.lax.scan(inner, y, None, length=3)
+    return z
+
+  text = jax.jit(program).lower(np.ones((4, 4), np.float32)).compile().as_text()
+  kernels, loops = gpu_kernels.loops_of(text)
+  assert sorted(lp.trip is None for lp in loops) == [False, True]  # the while and the outer scan
+  outer = next(lp for lp in loops if lp.trip is None)
+  scan3 = next(lp for lp in loops if lp.trip is not None)
+  assert scan3.trip == 3 and [lp.trip for lp in outer.loops] == [7] and outer.cond >= 1
+  assert "while" in outer.name
+  per_body = sum(outer.loops[0].body.values())
+  assert per_body >= 1 and sum(scan3.body.values()) >= 1
+  total, waits = gpu_kernels.per_call(kernels, loops, lambda loop: 5)
+  own = sum(outer.body.values())
+  expected = (sum(kernels.values()) + 3 * sum(scan3.body.values())
+              + 5 * (own + 7 * per_body) + 6 * outer.cond)
+  assert (total, waits) == (expected, 6)
