@@ -59,8 +59,8 @@ class Args:
   computed), while (the same steps, ending once the batch has converged; the same result),
   while_active (as while, not waiting for elements whose solver has finished; the same result),
   closed_form (no loop: the exact minimizer along the search, within MJX's line-search tolerance of
-  the others, not bitwise equal) or auto (while_active on a CPU, scan on a GPU or TPU). config.json
-  records the loop run."""
+  the others, not bitwise equal) or auto (while_active on a CPU, closed_form on a GPU or TPU, where
+  it was scan before 2026-12-21). config.json records the loop run."""
   target_decision_dt: Optional[float] = None
   """Target mean decision time Δ = n·δ (s) of the constrained mode; None: the task's Table 3
   value. Give this or --decisions-per-episode, not both."""

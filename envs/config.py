@@ -51,7 +51,8 @@ class EnvConfig:
   whose Newton loop has finished as converged (their results are dropped; the same result);
   ``closed_form``: no loop, the exact minimizer of the cost along the search direction (within the
   zoom search's tolerance of its result, so not bitwise equal). ``auto``: per platform
-  (``mjx_linesearch.AUTO_ON``); ``envs.make`` resolves it."""
+  (``mjx_linesearch.AUTO_ON``: ``while_active`` on a CPU, ``closed_form`` on a GPU or TPU);
+  ``envs.make`` resolves it."""
   max_worlds: int = 1024
   """``warp`` only: the most elements stepped in one ``vmap``. MuJoCo Warp keeps one contact list
   for all worlds, sized by this; a larger batch overflows it, and every element of that decision

@@ -67,8 +67,17 @@ from envs.mjx_version import SUPPORTED_MJX, require_supported
 
 LOOPS = ("scan", "while", "while_active", "closed_form")
 AUTO_ON = {"cpu": "while_active"}
-"""What ``auto`` runs per platform (``jax.default_backend()``); any other: MJX's own ``scan``, until
-a GPU measurement says which is faster there."""
+"""What ``auto`` runs per platform (``jax.default_backend()``); on any other (a GPU, a TPU):
+``AUTO_ON_ACCELERATOR``."""
+AUTO_ON_ACCELERATOR = "closed_form"
+"""``auto`` on a GPU or TPU since 2026-12-21 (MJX's own ``scan`` before; ``--linesearch scan``
+keeps it). Chosen on a prediction, not yet on a GPU timing: the program XLA builds for an H100 has
+about 12 times fewer kernels per ``exact`` decision under it than under ``scan`` and the same
+host waits (experiments/gpu_kernels.py; README, "MJX's line search"), and the GPU step is
+launch-bound. Its fidelity checks pass on all three envs, as ``scan``'s do."""
+MJX_SEARCH_ON = {"cpu": "while_active"}
+"""The loop that gives MJX's own search's states (bitwise) fastest per platform; any other:
+``scan`` (``mjx_search``)."""
 
 _STOCK = solver._while_loop_scan
 _STOCK_SEARCH = solver._linesearch
@@ -80,10 +89,16 @@ _RUNNING = contextvars.ContextVar("mjx_linesearch_running", default=None)
 def resolve(loop: str, platform: str) -> str:
   """``loop`` itself, or for ``auto`` the choice in ``AUTO_ON`` on ``platform``."""
   if loop == "auto":
-    return AUTO_ON.get(platform, "scan")
+    return AUTO_ON.get(platform, AUTO_ON_ACCELERATOR)
   if loop not in LOOPS:
     raise ValueError(f"unknown linesearch loop {loop!r}; expected auto or one of {', '.join(LOOPS)}")
   return loop
+
+
+def mjx_search(platform: str) -> str:
+  """The loop on ``platform`` whose states are MJX's own search's, bit for bit: what a script
+  means by a profile's plain name (policy_transfer.py's ``exact``, against ``exact_closed_form``)."""
+  return MJX_SEARCH_ON.get(platform, "scan")
 
 
 def counted_while_loop(cond_fun, body_fun, init_val, max_iter):

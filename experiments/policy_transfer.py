@@ -42,7 +42,7 @@ from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.saved import policy_action  # noqa: E402
-from envs import reference  # noqa: E402
+from envs import mjx_linesearch, reference  # noqa: E402
 from envs.state import EpisodeStats  # noqa: E402
 from eval_rules import load_run, load_run_dir, run_env  # noqa: E402
 
@@ -57,8 +57,8 @@ class Args:
   episodes: int = 16
   """Episodes per seed and simulator."""
   simulators: tuple[str, ...] = ("exact", "fast", "gymnasium")
-  """MJX physics profiles, ``<profile>_closed_form`` (the profile with MJX's closed-form line
-  search, ``--linesearch closed_form``), ``warp_<profile>`` (the profile on MJX's MuJoCo Warp
+  """MJX physics profiles (under MJX's own line search on every platform), ``<profile>_closed_form``
+  (the profile with the closed-form line search, ``--linesearch closed_form``), ``warp_<profile>`` (the profile on MJX's MuJoCo Warp
   backend, which needs warp-lang), and ``gymnasium`` (C MuJoCo)."""
   margin: float = 0.10
   """Relative margin of the verdict (fraction of the training simulator's mean return)."""
@@ -215,7 +215,9 @@ def simulator_env(run: dict, args: Args, sim: str):
   if sim.endswith("_closed_form"):
     return run_env(run, args.env, args.mode, physics=sim[:-len("_closed_form")],
                    linesearch="closed_form")
-  return run_env(run, args.env, args.mode, physics=sim)
+  # a plain profile name is the profile under MJX's own search, whatever auto picks here
+  return run_env(run, args.env, args.mode, physics=sim,
+                 linesearch=mjx_linesearch.mjx_search(jax.default_backend()))
 
 
 def compare(out: dict, margin: float) -> None:

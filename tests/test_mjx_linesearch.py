@@ -71,7 +71,9 @@ def test_the_while_loop_steps_the_same_physics_as_mjx_scan():
 
 def test_auto_resolves_per_platform_and_unknown_loops_are_refused():
   assert mjx_linesearch.resolve("auto", "cpu") == "while_active"
-  assert mjx_linesearch.resolve("auto", "gpu") == "scan"
+  assert mjx_linesearch.resolve("auto", "gpu") == "closed_form"
+  # MJX's own search (policy_transfer.py's plain profile names) stays bitwise MJX's everywhere
+  assert (mjx_linesearch.mjx_search("cpu"), mjx_linesearch.mjx_search("gpu")) == ("while_active", "scan")
   assert mjx_linesearch.resolve("scan", "cpu") == "scan"
   assert mjx_linesearch.resolve("closed_form", "gpu") == "closed_form"
   assert envs.make_config("hopper").linesearch == mjx_linesearch.resolve("auto", jax.default_backend())
