@@ -113,12 +113,16 @@ def _walk(comps: dict, name: str) -> tuple[collections.Counter, list[Loop]]:
       where = re.search(r'op_name="([^"]*)"', line)
       loops.append(Loop(body, sum(cond.values()), int(trip.group(1)) if trip else None,
                         where.group(1) if where else "", inner))
-    elif op in ("call", "conditional"):
-      for target in re.findall(r"(?:to_apply|true_computation|false_computation)=%?([\w.\-]+)", line) + \
-          [t.lstrip("%") for b in re.findall(r"branch_computations=\{([^}]*)\}", line) for t in b.split(", ")]:
-        sub, inner = _walk(comps, target)
-        kernels.update(sub)
-        loops.extend(inner)
+    elif op == "call":
+      sub, inner = _walk(comps, re.search(r"to_apply=%?([\w.\-]+)", line).group(1))
+      kernels.update(sub)
+      loops.extend(inner)
+    elif op == "conditional":  # one branch runs: counted as the largest (an upper bound)
+      targets = re.findall(r"(?:true_computation|false_computation)=%?([\w.\-]+)", line) + \
+          [t.lstrip("%") for b in re.findall(r"branch_computations=\{([^}]*)\}", line) for t in b.split(", ")]
+      sub, inner = max((_walk(comps, t) for t in targets), key=lambda branch: sum(branch[0].values()))
+      kernels.update(sub)
+      loops.extend(inner)
     elif op not in FREE:
       kind = re.search(r"kind=(\w+)", line) if op == "fusion" else None
       calls = re.search(r"calls=%?([\w.\-]+)", line)
