@@ -27,8 +27,8 @@ machine's drifts hit both alike. Rates are means over the timed calls; ``*_best`
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
+import pathlib
 import platform
 import sys
 from typing import Literal, Optional
@@ -41,6 +41,7 @@ sys.path.insert(0, ROOT)
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
+from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
 from ctc_jax.train import make_update  # noqa: E402
 
@@ -122,13 +123,17 @@ VARIANTS = {"ours": {}, "ours_sequential": SEQUENTIAL,
                                        "update_passes": "separate"}}
 
 
+def learner_config(a: Args, **overrides) -> TrainConfig:
+  """Our learner's settings for ``a``: one iteration of G steps per call, learning from the start."""
+  return TrainConfig(**overrides, num_envs=a.num_envs, batch_size=a.batch_size, updates_per_step=a.updates_per_step,
+                     buffer_size=a.buffer_size, actor_hidden=a.hidden, critic_hidden=a.hidden,
+                     total_env_steps=a.num_envs, iterations_per_chunk=1, learning_starts=0,
+                     seed=a.seed)
+
+
 def ours(a: Args, env, **overrides):
   """(jitted call, carry, gradient steps per call) of our learner."""
-  config = TrainConfig(**overrides, num_envs=a.num_envs, batch_size=a.batch_size, updates_per_step=a.updates_per_step,
-                       buffer_size=a.buffer_size, actor_hidden=a.hidden, critic_hidden=a.hidden,
-                       total_env_steps=a.num_envs, iterations_per_chunk=1, learning_starts=0,
-                       seed=a.seed)
-  init, update = make_update(config, env, devices=[jax.devices()[0]])
+  init, update = make_update(learner_config(a, **overrides), env, devices=[jax.devices()[0]])
   ts = jax.jit(init)(jax.random.PRNGKey(a.seed))  # jitted: the types a call returns
   buffer = ts.buffer
   data = _random_like(jax.random.PRNGKey(a.seed + 1), buffer.data)
@@ -234,8 +239,7 @@ def main(argv=None) -> dict:
     result[f"{name}_over_brax"], result[f"{name}_over_brax_best"] = ratio, best
     print(f"{name} / brax: {ratio:.2f}x (fastest calls {best:.2f}x) on {result['device_kind']}", flush=True)
   if a.out:
-    with open(a.out, "w") as f:
-      json.dump(result, f, indent=1)
+    write_json(pathlib.Path(a.out), result)
   return result
 
 

@@ -38,6 +38,7 @@ import collections
 import dataclasses
 import json
 import os
+import pathlib
 import re
 import sys
 import time
@@ -243,7 +244,6 @@ def learner_row(which: str, a: Args, device) -> dict:
   import jax
   import bench_learner
   import envs
-  from ctc_jax import TrainConfig
   from ctc_jax.train import make_update
   env = envs.make("hopper", mode="mdp")
   b = bench_learner.Args(updates_per_step=a.updates_per_step)
@@ -253,10 +253,7 @@ def learner_row(which: str, a: Args, device) -> dict:
   else:
     if which not in bench_learner.VARIANTS:
       raise SystemExit(f"gpu_kernels.py: error: unknown --learner {which}")
-    config = TrainConfig(**bench_learner.VARIANTS[which], num_envs=b.num_envs, batch_size=b.batch_size,
-                         updates_per_step=b.updates_per_step, buffer_size=b.buffer_size,
-                         actor_hidden=b.hidden, critic_hidden=b.hidden, total_env_steps=b.num_envs,
-                         iterations_per_chunk=1, learning_starts=0)
+    config = bench_learner.learner_config(b, **bench_learner.VARIANTS[which])
     init, update = make_update(config, env, devices=[device])  # platform "gpu": the GPU's learner
     ts = jax.eval_shape(init, jax.random.PRNGKey(0))
     call = jax.jit(lambda ts, key: update(ts, key), donate_argnums=0)
@@ -318,6 +315,7 @@ def _rates(items, option: str, programs) -> dict[str, float]:
 
 def main(argv=None) -> dict:
   from ctc_jax.cli import cli
+  from ctc_jax.logger import write_json
   a = cli(Args, args=argv, description=__doc__)
   earlier = json.load(open(a.counts)) if a.counts else None
   if earlier:
@@ -359,8 +357,7 @@ def main(argv=None) -> dict:
     print(f"{which}: {row['kernels_per_gradient_step']} kernels per gradient step, "
           f"{row['kernels_per_call_outside']} per call outside the loop", flush=True)
   if a.out:
-    with open(a.out, "w") as f:
-      json.dump(result, f, indent=1)
+    write_json(pathlib.Path(a.out), result)
   return result
 
 
