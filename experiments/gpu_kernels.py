@@ -208,12 +208,14 @@ class Args:
   out: Optional[str] = None
 
 
-def env_row(spec: str, a: Args, device) -> dict:
+def env_row(spec: str, newton: tuple[float, str], a: Args, device) -> dict:
+  """One env program's counts; ``newton``: its Newton iterations per batched solve and the loop
+  they were counted under (``newton_per_solve``)."""
   import jax
   import jax.numpy as jnp
   import envs
   name, physics, linesearch = spec.split(":")
-  newton, counted_under = newton_per_solve(name, physics, linesearch, a.batch, a.iterations)  # before compiling
+  newton, counted_under = newton
   env = envs.make(name, mode="ctc", physics=physics, linesearch=linesearch)
   sharding = jax.sharding.SingleDeviceSharding(device)
   keys = jax.random.split(jax.random.PRNGKey(0), a.batch)
@@ -324,18 +326,19 @@ def main(argv=None) -> dict:
   measured, checks = _rates(a.calibrate, "--calibrate", a.envs), _rates(a.check, "--check", a.envs)
   if checks and not measured:
     raise SystemExit("gpu_kernels.py: error: --check needs --calibrate")
-  for spec in a.envs:  # every spec checked before the first compile
+  newton = {}
+  for spec in () if earlier else a.envs:  # every spec checked before the first compile
     parts = spec.split(":")
     if len(parts) != 3 or parts[2] not in ("scan", "closed_form"):
       raise SystemExit(f"gpu_kernels.py: error: --envs {spec!r}: give name:physics:scan or name:physics:closed_form")
-    newton_per_solve(*parts, a.batch, a.iterations)
+    newton[spec] = newton_per_solve(*parts, a.batch, a.iterations)
   device = None if earlier else compile_only_device()
   import jax
   result = {"target": earlier["target"] if earlier else device.device_kind,
             "compiled_with": earlier["compiled_with"] if earlier else f"jax {jax.__version__} (jax-cuda12-plugin's XLA)",
             "args": dataclasses.asdict(a), "envs": [], "learner": earlier["learner"] if earlier else []}
   for spec in a.envs:
-    row = next(r for r in earlier["envs"] if r["program"] == spec) if earlier else env_row(spec, a, device)
+    row = next(r for r in earlier["envs"] if r["program"] == spec) if earlier else env_row(spec, newton[spec], a, device)
     result["envs"].append(row)
     print(f"{spec} at {a.batch}: {row['kernels_per_decision']:.0f} kernels and "
           f"{row['host_waits_per_decision']:.0f} host waits per decision", flush=True)
