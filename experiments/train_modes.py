@@ -112,8 +112,10 @@ def curve_rows(mode: str, records: dict, steps_per_chunk: int, first_seed: int) 
 
 
 def mode_record(directory: pathlib.Path, config) -> dict:
-  """Compile and loop seconds, chunks done and planned, and whether the run stopped early."""
+  """Compile and loop seconds, chunks done and planned, whether the run stopped early, and the
+  device it trained on (modes of one tag can come from different machines)."""
   records = read_metrics(directory, kinds=("train", "event"))
+  derived = json.loads((directory / CONFIG_FILE).read_text())["derived"]
   train_rows = [r for r in records["train"] if r.get("seed", config.seed) == config.seed]
   events = records["event"]
   compiled = [e["compile_seconds"] for e in events if e.get("event") == "compiled"]
@@ -122,7 +124,8 @@ def mode_record(directory: pathlib.Path, config) -> dict:
   return {"compile_seconds": compiled[-1] if compiled else None,
           "train_seconds": sum(r.get("chunk_seconds") or 0.0 for r in train_rows),
           "chunks_done": len(train_rows), "chunks_planned": config.num_chunks,
-          "stopped_early": last != "finished", "ended": last, "run_dir": str(directory)}
+          "stopped_early": last != "finished", "ended": last, "run_dir": str(directory),
+          "device": f"{derived['backend']}:{derived['device_kind']}"}
 
 
 def trained_on(args: Args) -> dict:
