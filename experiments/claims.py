@@ -38,7 +38,10 @@ import envs  # noqa: E402
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-  tag: str = "gpu_h200_paper"
+  tag: tuple[str, ...] = ("gpu_h200_paper",)
+  """Which runs; with several tags each mode comes from the first tag that has it (modes
+  trained in different calls or on different cards), and --name names the JSON."""
+  name: str | None = None
   envs: tuple[str, ...] = ("hopper", "walker2d", "ant")
   window: int = 5
   """Training chunks (up to the common evaluation point) whose episode returns are averaged."""
@@ -86,6 +89,7 @@ def summarise(env: str, data: dict, run: dict, window: int) -> dict:
     dt = cols["decision_dt"][:, chunks // 4:] / envs.default_config(env).target_decision_dt
     record = (run.get("modes") or {}).get(mode, {})
     own = last_common(cols)
+    trained = float(np.nanmin(np.nanmax(cols["env_steps"], 1)))  # the decisions every seed reached
     ev = at_steps(cols, "eval_return", common) if common is not None else np.full(cols["env_steps"].shape[0], np.nan)
     tr = window_mean(cols, common if common is not None else np.inf, window)
     with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -93,24 +97,32 @@ def summarise(env: str, data: dict, run: dict, window: int) -> dict:
       out["modes"][mode] = {
           "decisions_per_seed": float(np.nanmax(cols["env_steps"])), "chunks": chunks,
           "train_seconds": record.get("train_seconds"), "compile_seconds": record.get("compile_seconds"),
-          "ended": record.get("ended"), "eval_at_common": ev.tolist(), "eval_mean": float(np.nanmean(ev)),
+          "ended": record.get("ended"), "device": record.get("device", run.get("device")),
+          **({"tag": record["tag"]} if "tag" in record else {}), "eval_at_common": ev.tolist(), "eval_mean": float(np.nanmean(ev)),
           "eval_sd": float(np.nanstd(ev, ddof=1)), "train_window": tr.tolist(), "train_mean": float(np.nanmean(tr)),
           "train_sd": float(np.nanstd(tr, ddof=1)), "last_eval_decisions": own,
           "eval_at_last": at_steps(cols, "eval_return", own).tolist() if own is not None else None,
           "decision_dt_over_target": [float(np.nanmin(dt)), float(np.nanmax(dt))],
-          "chunks_below_0.97": int(np.sum(dt < TOLERANCE)), "chunks_after_quarter": int(np.sum(np.isfinite(dt)))}
+          "chunks_below_0.97": int(np.sum(dt < TOLERANCE)), "chunks_after_quarter": int(np.sum(np.isfinite(dt))),
+          "trained_decisions": trained}
   if "constrained" in data:
     c = data["constrained"]
     for other in ("mdp", "ctc"):
       if other in data:
         o, at = data[other], last_common(c, data[other])
-        if at is None:
-          continue
-        out["tests"][f"constrained_vs_{other}"] = {
-            "decisions": at,
-            "eval": welch(at_steps(c, "eval_return", at), at_steps(o, "eval_return", at)),
-            "train_window": welch(window_mean(c, at, window), window_mean(o, at, window))}
+        end = min(out["modes"]["constrained"]["trained_decisions"], out["modes"][other]["trained_decisions"])
+        test = {"decisions": at,
+                "eval": welch(at_steps(c, "eval_return", at), at_steps(o, "eval_return", at)),
+                "train_window": welch(window_mean(c, at, window), window_mean(o, at, window))} if at is not None else {}
+        # the training episodes need no evaluation: also compared at the last count both trained to
+        test.update(trained_decisions=end, train_window_end=welch(window_mean(c, end, window), window_mean(o, end, window)),
+                    train_end_means=[float(np.nanmean(window_mean(x, end, window))) for x in (c, o)])
+        out["tests"][f"constrained_vs_{other}"] = test
   return out
+
+
+def _p(p: float) -> str:
+  return f"{p:.2f}" if not p < 0.01 else f"{p:.1g}"
 
 
 def table(env: str, s: dict) -> str:
@@ -118,39 +130,48 @@ def table(env: str, s: dict) -> str:
   heading = f"evaluation at {at:,.0f} decisions per seed (the last all modes have)" if at is not None \
       else "no decision count every mode has evaluated: each mode at its own last evaluation"
   lines = [f"### {env}: {heading}", "",
-           "| mode | decisions per seed | loop (compile) | eval per seed (mean ± s.d.) | training episodes, last chunks (mean ± s.d.) | "
-           "on-policy δ/Δ after the first quarter |", "|---|---|---|---|---|---|"]
+           "| mode | device | decisions per seed | loop (compile) | eval per seed (mean ± s.d.) | training episodes, last "
+           "chunks (mean ± s.d.) | on-policy δ/Δ after the first quarter |", "|---|---|---|---|---|---|---|"]
   for mode, m in s["modes"].items():
     loop = "-" if m["train_seconds"] is None else f"{m['train_seconds']:.0f} s ({m['compile_seconds']:.0f} s)"
     values = m["eval_at_common"] if at is not None else (m["eval_at_last"] or [])
     where = "" if at is not None or m["last_eval_decisions"] is None else f" at {m['last_eval_decisions']:,.0f}"
-    per_seed = " / ".join(f"{x:.0f}" for x in values)
-    lines.append(f"| {mode} | {m['decisions_per_seed']:,.0f} | {loop} | {per_seed} ({np.nanmean(values):.0f} ± "
-                 f"{np.nanstd(values, ddof=1):.0f}){where} | "
+    per_seed = (" / ".join(f"{x:.0f}" for x in values) + f" ({np.nanmean(values):.0f} ± "
+                f"{np.nanstd(values, ddof=1):.0f}){where}") if len(values) else "none after the start"
+    device = (m.get("device") or "?").removeprefix("gpu:").removeprefix("NVIDIA ").split(" ")[0]
+    lines.append(f"| {mode} | {device} | {m['decisions_per_seed']:,.0f} | {loop} | {per_seed} | "
                  f"{m['train_mean']:.0f} ± {m['train_sd']:.0f} | {m['decision_dt_over_target'][0]:.2f}–"
                  f"{m['decision_dt_over_target'][1]:.2f} ({m['chunks_below_0.97']} of {m['chunks_after_quarter']} "
                  f"seed-chunks < 0.97) |")
   for name, test in s["tests"].items():
-    lines.append(f"\n{name} (at {test['decisions']:,.0f} decisions): eval Welch t = {test['eval']['t']:.2f}, "
-                 f"p = {test['eval']['p']:.2f}; training episodes t = {test['train_window']['t']:.2f}, "
-                 f"p = {test['train_window']['p']:.2f}")
+    if "eval" in test:
+      lines.append(f"\n{name} (at {test['decisions']:,.0f} decisions): eval Welch t = {test['eval']['t']:.2f}, "
+                   f"p = {_p(test['eval']['p'])}; training episodes t = {test['train_window']['t']:.2f}, "
+                   f"p = {_p(test['train_window']['p'])}")
+    end = test["train_window_end"]
+    if test.get("decisions") == test["trained_decisions"]:
+      continue  # the line above already compares the training episodes there
+    lines.append(f"\n{name}, training episodes at the end ({test['trained_decisions']:,.0f} decisions, last "
+                 f"chunks): {test['train_end_means'][0]:.0f} against {test['train_end_means'][1]:.0f}, Welch t = "
+                 f"{end['t']:.2f}, p = {_p(end['p'])}")
   return "\n".join(lines)
 
 
 def main(argv=None) -> dict:
   a = tyro.cli(Args, args=argv, description=__doc__)
+  name = curves.output_name(a.tag, a.name, "claims.py")
   results = {}
   for env in a.envs:
-    path = os.path.join(a.results, f"curves_{env}_{a.tag}.csv")
-    if not os.path.exists(path):
+    data, run = curves.load_modes(env, a.tag, a.results)
+    if not data:
       continue
-    results[env] = summarise(env, curves.load(path), curves.run_record(env, a.tag, a.results), a.window)
+    results[env] = summarise(env, data, run, a.window)
     print(table(env, results[env]) + "\n")
   if not results:
-    raise SystemExit(f"claims.py: error: no curves for tag {a.tag!r} under {a.results}")
-  out = os.path.join(a.results, f"claims_{a.tag}.json")
+    raise SystemExit(f"claims.py: error: no curves for tag {' '.join(a.tag)!r} under {a.results}")
+  out = os.path.join(a.results, f"claims_{name}.json")
   with open(out, "w") as f:
-    json.dump({"tag": a.tag, "window": a.window, "results": results}, f, indent=1)
+    json.dump({"tag": name if len(a.tag) == 1 else list(a.tag), "window": a.window, "results": results}, f, indent=1)
   print(f"wrote {out}")
   return results
 

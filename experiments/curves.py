@@ -59,6 +59,52 @@ def run_record(env: str, tag: str, results: str) -> dict:
     return json.load(f)
 
 
+def output_name(tags: tuple[str, ...], name: str | None, script: str) -> str:
+  """What the files a script writes from ``tags`` are named by: the one tag, or ``name`` (needed
+  for several, refused before anything is read when absent)."""
+  if not tags:
+    raise SystemExit(f"{script}: error: --tag needs at least one tag")
+  if len(tags) > 1 and not name:
+    raise SystemExit(f"{script}: error: several tags ({' '.join(tags)}) need --name for the files written")
+  return name or tags[0]
+
+
+def load_modes(env: str, tags: tuple[str, ...], results: str | None = None) -> tuple[dict, dict]:
+  """One env's modes from the curves of several tags (modes trained in different calls or on
+  different cards), each mode from the first tag in ``tags`` that has it: (``load``'s
+  {mode: columns}, a run record whose ``modes`` give each mode's own record plus its ``tag`` and
+  ``device``). One tag gives that tag's curves and record as they are; ({}, {}) where none has curves."""
+  results = RESULTS if results is None else results
+  data, run = {}, {}
+  for tag in tags:
+    path = os.path.join(results, f"curves_{env}_{tag}.csv")
+    if not os.path.exists(path):
+      continue
+    record = run_record(env, tag, results)
+    if len(tags) == 1:
+      return load(path), record
+    run.setdefault("args", record.get("args")); run.setdefault("train_config", record.get("train_config"))
+    for mode, cols in load(path).items():
+      if mode not in data:
+        data[mode] = cols
+        own = (record.get("modes") or {}).get(mode, {})
+        run.setdefault("modes", {})[mode] = {**own, "tag": tag, "device": own.get("device", record.get("device"))}
+  return data, run
+
+
+def scale_modes(env: str, run: dict) -> str:
+  """``scale``'s line for modes from several tags: each mode's device and tag."""
+  a = run.get("args") or {}
+  g = (run.get("train_config") or {}).get("updates_per_step", a.get("updates_per_step"))
+  groups = {}  # (device, tag): modes, so that modes from one run record share one entry
+  for mode, r in (run.get("modes") or {}).items():
+    device = (r.get("device") or "?").removeprefix("gpu:").removeprefix("NVIDIA ").split(" ")[0]
+    groups.setdefault((device, r["tag"]), []).append(mode)
+  where = "; ".join(f"{', '.join(modes)} {device} [{tag}]" for (device, tag), modes in groups.items())
+  return (f"{env}: {where}; {a.get('seeds', '?')} seeds x {a.get('num_envs', '?')} envs, G={g}, "
+          f"physics {a.get('physics', '?')}")
+
+
 def scale(env: str, tag: str) -> str:
   """One line naming the machine and scale of a run, from ``run_<env>_<tag>.json`` ('' if absent)."""
   info = run_record(env, tag, RESULTS)
@@ -102,15 +148,20 @@ def points(ax, x, y, mode):
                 fmt="o", color=color, capsize=3, markersize=5)
 
 
-def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, path: str) -> str:
-  """Two rows (episode return, decisions per episode) by one column per env."""
+def figure(envs_: list[str], tags: tuple[str, ...] | str, x_col: str, x_label: str, title: str, path: str,
+           name: str | None = None) -> str:
+  """Two rows (episode return, decisions per episode) by one column per env; each mode from the
+  first of ``tags`` that has it (``load_modes``)."""
+  tags = (tags,) if isinstance(tags, str) else tuple(tags)
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
   fig, axes = plt.subplots(2, len(envs_), figsize=(max(4.2 * len(envs_), 7.0), 6.5 + 0.2 * len(envs_)), squeeze=False)
   for j, env in enumerate(envs_):
-    data = load(find(env, tag))
+    if len(tags) == 1:
+      find(env, tags[0])
+    data, _ = load_modes(env, tags)
     source = "eval" if all(evaluated_densely(cols) for cols in data.values()) else "episode"
     for mode, cols in data.items():
       band(axes[0, j], cols[x_col], cols[f"{source}_return"], mode)
@@ -126,7 +177,9 @@ def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, pat
     for ax in axes[:, j]:
       ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
   axes[0, 0].legend(fontsize=8)
-  lines = [f"{title} [{tag}]"] + [line for line in (scale(e, tag) for e in envs_) if line]
+  scales = ([scale(e, tags[0]) for e in envs_] if len(tags) == 1
+            else [scale_modes(e, load_modes(e, tags)[1]) for e in envs_])
+  lines = [f"{title} [{name or tags[0]}]"] + [line for line in scales if line]
   fig.suptitle("\n".join(lines), fontsize=9)
   fig.tight_layout()
   fig.savefig(path, dpi=110)
@@ -136,17 +189,21 @@ def figure(envs_: list[str], tag: str, x_col: str, x_label: str, title: str, pat
 
 @dataclasses.dataclass(frozen=True)
 class FigureArgs:
-  tag: str = "gpu"
-  """Which runs: results/curves_<env>_<tag>.csv."""
+  tag: tuple[str, ...] = ("gpu",)
+  """Which runs: results/curves_<env>_<tag>.csv; with several tags each mode comes from the
+  first tag that has it."""
   envs: tuple[str, ...] = ("hopper", "walker2d", "ant")
+  name: str | None = None
+  """The figure's file is <fig>_<name>.png (default: the tag; needed with several tags)."""
 
 
 def cli(name: str, x_col: str, x_label: str, title: str, argv=None) -> str:
   """The command line of fig2.py / fig4.py: draws ``results/<name>_<tag>.png``."""
   a = tyro.cli(FigureArgs, args=argv, description=title)
-  have = [e for e in a.envs if os.path.exists(os.path.join(RESULTS, f"curves_{e}_{a.tag}.csv"))]
+  out = output_name(a.tag, a.name, f"{name}.py")
+  have = [e for e in a.envs if any(os.path.exists(os.path.join(RESULTS, f"curves_{e}_{t}.csv")) for t in a.tag)]
   if not have:
-    sys.exit(f"no curves for tag {a.tag!r}; tags with curves: {tags_available()}")
-  path = figure(have, a.tag, x_col, x_label, title, os.path.join(RESULTS, f"{name}_{a.tag}.png"))
+    sys.exit(f"no curves for tag {' '.join(a.tag)!r}; tags with curves: {tags_available()}")
+  path = figure(have, a.tag, x_col, x_label, title, os.path.join(RESULTS, f"{name}_{out}.png"), out)
   print(path)
   return path

@@ -119,7 +119,10 @@ def table(results: dict) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-  tag: str = "gpu"
+  tag: tuple[str, ...] = ("gpu",)
+  """Which runs; with several tags each mode comes from the first tag that has it, and --name
+  names the JSON."""
+  name: str | None = None
   envs: tuple[str, ...] = tuple(THRESHOLDS)
   threshold: tuple[str, ...] = ()
   """Thresholds to override, as ENV=RETURN[,RETURN...] (e.g. hopper=1000,1500)."""
@@ -139,20 +142,23 @@ def main(argv=None) -> dict:
       thresholds[env] = tuple(float(v) for v in values.split(","))
     except ValueError:
       _error(f"--threshold wants ENV=RETURN[,RETURN...], got {item!r}")
+  written = curves.output_name(a.tag, a.name, "learning_speed.py")
   results = {}
   for env in a.envs:
-    path = os.path.join(a.results, f"curves_{env}_{a.tag}.csv")
-    if os.path.exists(path):
+    data, run = curves.load_modes(env, a.tag, a.results)
+    if data:
       if env not in thresholds:
         _error(f"no threshold for {env}; pass --threshold {env}=RETURN")
-      data = curves.load(path)
-      name, times = clock(data, curves.run_record(env, a.tag, a.results))
+      name, times = clock(data, run)
       results[env] = {"clock": name, "thresholds": {f"{t:.0f}": summarise(data, t, times) for t in thresholds[env]}}
+      devices = {mode: r["device"] for mode, r in (run.get("modes") or {}).items() if r.get("device")}
+      if devices or run.get("device"):
+        results[env]["device"] = devices or run["device"]  # each mode's card where the modes come from several
   if not results:
-    _error(f"no curves for tag {a.tag!r} under {a.results}")
-  out = os.path.join(a.results, f"learning_speed_{a.tag}.json")
+    _error(f"no curves for tag {' '.join(a.tag)!r} under {a.results}")
+  out = os.path.join(a.results, f"learning_speed_{written}.json")
   with open(out, "w") as f:
-    json.dump({"tag": a.tag, "results": results}, f, indent=1)
+    json.dump({"tag": written if len(a.tag) == 1 else list(a.tag), "results": results}, f, indent=1)
   print(table(results))
   print(f"wrote {out}")
   return results

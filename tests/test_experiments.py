@@ -98,6 +98,35 @@ def test_claims_compare_the_modes_at_the_last_decision_count_all_have_evaluated(
   assert out["tests"]["constrained_vs_ctc"]["decisions"] == 300.0
 
 
+def test_claims_join_modes_from_several_tags_and_compare_training_at_the_end(tmp_path):
+  # tag "a" (one card) has mdp and an old ctc; tag "b" (another card) has ctc and constrained and no
+  # evaluation: ctc comes from "a" (the first tag that has it), constrained from "b"
+  def rows(mode, returns, evaluated):
+    return [dict(mode=mode, seed=s, chunk=c, env_steps=100 * (c + 1), wall_seconds=c, decision_dt=0.008,
+                 episode_return=returns[s] + c, eval_return=returns[s] if evaluated and c == 3 else "")
+            for s in range(3) for c in range(4)]
+  _write_curves(tmp_path / "curves_hopper_a.csv", rows("mdp", [10.0, 20.0, 30.0], True) + rows("ctc", [0.0] * 3, True))
+  _write_curves(tmp_path / "curves_hopper_b.csv", rows("ctc", [9.0] * 3, False) + rows("constrained", [40.0, 50.0, 60.0], False))
+  (tmp_path / "run_hopper_a.json").write_text(json.dumps({"device": "gpu:NVIDIA H200", "modes": {"mdp": {}, "ctc": {}}}))
+  (tmp_path / "run_hopper_b.json").write_text(json.dumps(
+      {"device": "gpu:NVIDIA H100", "modes": {"constrained": {"device": "gpu:NVIDIA H100 80GB HBM3"}}}))
+  with pytest.raises(SystemExit, match="need --name"):
+    claims.main(["--tag", "a", "b", "--envs", "hopper", "--results", str(tmp_path)])
+  out = claims.main(["--tag", "a", "b", "--name", "ab", "--envs", "hopper", "--window", "2",
+                     "--results", str(tmp_path)])["hopper"]
+  assert [(m, r["device"], r["tag"]) for m, r in out["modes"].items()] == [
+      ("mdp", "gpu:NVIDIA H200", "a"), ("ctc", "gpu:NVIDIA H200", "a"), ("constrained", "gpu:NVIDIA H100 80GB HBM3", "b")]
+  assert out["modes"]["ctc"]["eval_at_last"] == [0.0] * 3  # a's ctc, not b's
+  assert out["common_eval_decisions"] is None and "eval" not in out["tests"]["constrained_vs_mdp"]
+  test = out["tests"]["constrained_vs_mdp"]  # no common evaluation: the training episodes at 400
+  assert test["trained_decisions"] == 400.0 and test["train_end_means"] == [52.5, 22.5]  # chunks 2 and 3
+  assert test["train_window_end"]["t"] == pytest.approx(30.0 / math.sqrt(100.0 / 3 + 100.0 / 3))
+  assert json.loads((tmp_path / "claims_ab.json").read_text())["tag"] == ["a", "b"]
+  import curves
+  assert curves.scale_modes("hopper", curves.load_modes("hopper", ("a", "b"), str(tmp_path))[1]).startswith(
+      "hopper: mdp, ctc H200 [a]; constrained H100 [b];")
+
+
 def test_learning_speed_refuses_bad_input(tmp_path):
   with pytest.raises(SystemExit):
     learning_speed.main(["--tag", "none", "--results", str(tmp_path)])
