@@ -335,13 +335,15 @@ def run(setup: Setup) -> int:
         if setup.eval_every_chunks and not interrupts.requested \
             and runner.last_eval.get("env_steps") != env_steps:
           runner.run_eval(state, env_steps, interrupts, bar)
-      if not setup.eval_every_chunks:
-        runner.save_policy(state)  # with evaluations, the policy of the last one is there
+      policy_steps = runner.last_eval.get("env_steps")
+      if policy_steps != env_steps:  # the final state has no evaluation (none run, or one cut short)
+        runner.save_policy(state)
+        policy_steps = env_steps
       saved = runner.ckpt.save(state, wait=True)
       runner.logger.log("event", env_steps, {
           "event": "interrupted" if interrupts.requested else
                    "time budget reached" if runner.out_of_time else "finished",
-          "checkpoint_step": saved, "train_chunk_traces": runner.traces})
+          "checkpoint_step": saved, "policy_env_steps": policy_steps, "train_chunk_traces": runner.traces})
   except BaseException as e:  # noqa: BLE001 - record why the run stopped, then re-raise
     try:
       runner.logger.log("event", -1, {"event": "error", "error": f"{type(e).__name__}: {e}"})

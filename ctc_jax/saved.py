@@ -32,7 +32,9 @@ from ctc_jax.networks import make_networks
 
 POLICY_FILE = "policy.msgpack"
 """The deployed policy (``{"normalizer", "actor_params"}``, seeds stacked on a leading axis when
-there are several), rewritten after every evaluation."""
+there are several), rewritten after every evaluation and at the end of a run whose final state
+has none (no evaluations, or the last one cut by Ctrl-C or a timeout); the run's last event names
+its decision count (``policy_env_steps``)."""
 
 
 def load_policy(path: str | pathlib.Path) -> dict:
@@ -89,8 +91,8 @@ def load(run_dir: str | pathlib.Path, env=None) -> SavedRun:
   record = json.loads((run_dir / CONFIG_FILE).read_text())
   path = run_dir / POLICY_FILE
   if not path.exists():
-    raise ValueError(f"{run_dir} has no {POLICY_FILE} yet (written after each evaluation, or at the "
-                     "end of a run with --eval-every 0)")
+    raise ValueError(f"{run_dir} has no {POLICY_FILE} yet (written after each evaluation and at the "
+                     "end of a run)")
   policy = with_seed_axis(load_policy(path), record["derived"].get("num_seeds", 1))
   env = envs.make(record["env"], **record["env_config"]) if env is None else env
   return SavedRun(run_dir, record, env, TrainConfig(**train_config_fields(record["train"])), policy)

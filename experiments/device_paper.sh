@@ -34,7 +34,8 @@ for mode in $MODES; do
       --max-minutes "$MINUTES" --checkpoint-every 0 --out "/tmp/res_$mode" --no-progress \
       > "$OUT/logs/$mode.log" 2>&1
     echo "$mode rc=$?" >> "$OUT/logs/$mode.log"
-    tar -czf "$OUT/$mode.tgz" -C /tmp "res_$mode" $(cd /tmp && ls "runs/$ENV-$TAG-$mode"/*.json* 2>/dev/null) ) &
+    tar -czf "$OUT/$mode.tgz" -C /tmp "res_$mode" $(cd /tmp && ls "runs/$ENV-$TAG-$mode"/*.json* \
+      "runs/$ENV-$TAG-$mode"/policy.msgpack 2>/dev/null) ) &
 done
 wait
 [ "$COLLECT" = 1 ] || exit 0

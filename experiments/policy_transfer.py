@@ -69,7 +69,8 @@ class Args:
   """Which episodes: 0 gives the committed runs' episodes; another value gives episodes disjoint from
   them (a fresh, confirmatory sample), in MJX and in Gymnasium alike."""
   run_dir: pathlib.Path | None = None
-  """A ``train.py`` run directory: its deployed policy (``policy.msgpack``, the last evaluation's)
+  """A ``train.py`` run directory: its deployed policy (``policy.msgpack``: the last evaluation's, or
+  the final state's where that was not evaluated)
   in the env, mode and physics it trained with, instead of a committed run (--env, --tag and
   --mode are then read from it); the JSON goes to RUN_DIR/policy_transfer.json unless --out."""
   merge: bool = False

@@ -7,7 +7,9 @@ the committed files under ``--out`` (default experiments/results/):
 
   curves_<env>_<tag>.csv             one row per (mode, seed, chunk): COLUMNS; ``seed`` is the index
                                      within the run (its PRNG seed: train_config.seed + index)
-  policy_<env>_<mode>_<tag>.msgpack  normaliser + actor of every seed at the last evaluation (Figs. 3, 5)
+  policy_<env>_<mode>_<tag>.msgpack  normaliser + actor of every seed at the last evaluation (Figs. 3, 5),
+                                     or at the run's end where that was not evaluated (the run record's
+                                     policy_env_steps says which)
   run_<env>_<tag>.json               settings, machine, compile and wall times, chunks done per mode
 
 The run directories keep everything as it is logged, so a run that is killed loses nothing it had;
@@ -119,13 +121,15 @@ def mode_record(directory: pathlib.Path, config) -> dict:
   train_rows = [r for r in records["train"] if r.get("seed", config.seed) == config.seed]
   events = records["event"]
   compiled = [e["compile_seconds"] for e in events if e.get("event") == "compiled"]
-  last = next((e["event"] for e in reversed(events) if e.get("event") in
-               ("finished", "interrupted", "time budget reached", "error")), "running")
+  end = next((e for e in reversed(events) if e.get("event") in
+              ("finished", "interrupted", "time budget reached", "error")), {})
+  last = end.get("event", "running")
   return {"compile_seconds": compiled[-1] if compiled else None,
           "train_seconds": sum(r.get("chunk_seconds") or 0.0 for r in train_rows),
           "chunks_done": len(train_rows), "chunks_planned": config.num_chunks,
           "stopped_early": last != "finished", "ended": last, "run_dir": str(directory),
-          "device": f"{derived['backend']}:{derived['device_kind']}"}
+          "device": f"{derived['backend']}:{derived['device_kind']}",
+          **({"policy_env_steps": end["policy_env_steps"]} if "policy_env_steps" in end else {})}
 
 
 def trained_on(args: Args) -> dict:

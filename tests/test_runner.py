@@ -95,10 +95,12 @@ def test_a_budget_of_part_of_a_chunk_runs_to_the_budget(tmp_path):
   assert [r["env_steps"] for r in metrics["train"]] == [80, 160, 188]
   assert [r["env_steps"] for r in metrics["eval"]] == [0, 80, 160, 188]
   assert metrics["event"][-1]["event"] == "finished" and metrics["event"][-1]["checkpoint_step"] == 188
+  assert metrics["event"][-1]["policy_env_steps"] == 188  # the last evaluation's, of the final state
   # without evaluations the deployed policy is still written, once, at the end
   assert run(_setup(tmp_path / "unevaluated", config, eval_every_chunks=0)) == 0
   assert read_metrics(tmp_path / "unevaluated", kinds=("eval",))["eval"] == []
   assert (tmp_path / "unevaluated" / POLICY_FILE).exists()
+  assert read_metrics(tmp_path / "unevaluated", kinds=("event",))["event"][-1]["policy_env_steps"] == 188
 
 
 def test_a_wall_budget_stops_after_the_chunk_that_crosses_it_evaluated_and_saved(tmp_path):
@@ -233,6 +235,10 @@ def test_ctrl_c_abandons_the_evaluation_in_progress_and_saves_the_training_done(
   assert [r["env_steps"] for r in metrics["train"]] == [2 * TINY.num_envs]
   assert metrics["event"][-1]["event"] == "interrupted"
   assert metrics["event"][-1]["checkpoint_step"] == 2 * TINY.num_envs
+  # no evaluation finished, so the policy of the state trained so far is written at the end
+  assert metrics["event"][-1]["policy_env_steps"] == 2 * TINY.num_envs
+  policy = flax.serialization.msgpack_restore((tmp_path / POLICY_FILE).read_bytes())
+  assert float(np.asarray(policy["normalizer"]["count"])) > 1  # it has seen the 2 iterations' states (starts at ~0)
 
 
 def test_donating_the_train_state_to_each_call_changes_no_logged_number(tmp_path):
