@@ -138,8 +138,7 @@ def table(env: str, s: dict) -> str:
     where = "" if at is not None or m["last_eval_decisions"] is None else f" at {m['last_eval_decisions']:,.0f}"
     per_seed = (" / ".join(f"{x:.0f}" for x in values) + f" ({np.nanmean(values):.0f} ± "
                 f"{np.nanstd(values, ddof=1):.0f}){where}") if len(values) else "none after the start"
-    device = (m.get("device") or "?").removeprefix("gpu:").removeprefix("NVIDIA ").split(" ")[0]
-    lines.append(f"| {mode} | {device} | {m['decisions_per_seed']:,.0f} | {loop} | {per_seed} | "
+    lines.append(f"| {mode} | {curves.card(m.get('device'))} | {m['decisions_per_seed']:,.0f} | {loop} | {per_seed} | "
                  f"{m['train_mean']:.0f} ± {m['train_sd']:.0f} | {m['decision_dt_over_target'][0]:.2f}–"
                  f"{m['decision_dt_over_target'][1]:.2f} ({m['chunks_below_0.97']} of {m['chunks_after_quarter']} "
                  f"seed-chunks < 0.97) |")

@@ -92,17 +92,25 @@ def load_modes(env: str, tags: tuple[str, ...], results: str | None = None) -> t
   return data, run
 
 
+def card(device: str | None) -> str:
+  """A device string short enough for a table cell or a title: ``gpu:NVIDIA H100 80GB HBM3`` -> ``H100``."""
+  return (device or "?").removeprefix("gpu:").removeprefix("NVIDIA ").split(" ")[0]
+
+
+def _run_scale(info: dict) -> str:
+  """``N seeds x M envs, G=.., physics ..`` from a run record."""
+  a = info.get("args") or info.get("settings") or {}
+  g = (info.get("train_config") or {}).get("updates_per_step", a.get("updates_per_step"))
+  return f"{a.get('seeds', '?')} seeds x {a.get('num_envs', '?')} envs, G={g}, physics {a.get('physics', '?')}"
+
+
 def scale_modes(env: str, run: dict) -> str:
-  """``scale``'s line for modes from several tags: each mode's device and tag."""
-  a = run.get("args") or {}
-  g = (run.get("train_config") or {}).get("updates_per_step", a.get("updates_per_step"))
+  """``scale``'s line for modes from several tags (``load_modes``' record): each mode's device and tag."""
   groups = {}  # (device, tag): modes, so that modes from one run record share one entry
   for mode, r in (run.get("modes") or {}).items():
-    device = (r.get("device") or "?").removeprefix("gpu:").removeprefix("NVIDIA ").split(" ")[0]
-    groups.setdefault((device, r["tag"]), []).append(mode)
+    groups.setdefault((card(r.get("device")), r["tag"]), []).append(mode)
   where = "; ".join(f"{', '.join(modes)} {device} [{tag}]" for (device, tag), modes in groups.items())
-  return (f"{env}: {where}; {a.get('seeds', '?')} seeds x {a.get('num_envs', '?')} envs, G={g}, "
-          f"physics {a.get('physics', '?')}")
+  return f"{env}: {where}; {_run_scale(run)}"
 
 
 def scale(env: str, tag: str) -> str:
@@ -110,11 +118,8 @@ def scale(env: str, tag: str) -> str:
   info = run_record(env, tag, RESULTS)
   if not info:
     return ""
-  a = info.get("args") or info.get("settings") or {}
-  g = (info.get("train_config") or {}).get("updates_per_step", a.get("updates_per_step"))
   host = f" (host {info['host']})" if "host" in info else ""
-  return (f"{env}: {info.get('device', '?')}{host}, {a.get('seeds', '?')} seeds x {a.get('num_envs', '?')} envs, "
-          f"G={g}, physics {a.get('physics', '?')}")
+  return f"{env}: {info.get('device', '?')}{host}, {_run_scale(info)}"
 
 
 def band(ax, x, y, mode):
@@ -158,10 +163,12 @@ def figure(envs_: list[str], tags: tuple[str, ...] | str, x_col: str, x_label: s
   import matplotlib.pyplot as plt
 
   fig, axes = plt.subplots(2, len(envs_), figsize=(max(4.2 * len(envs_), 7.0), 6.5 + 0.2 * len(envs_)), squeeze=False)
+  scales = []
   for j, env in enumerate(envs_):
     if len(tags) == 1:
       find(env, tags[0])
-    data, _ = load_modes(env, tags)
+    data, run = load_modes(env, tags)
+    scales.append(scale(env, tags[0]) if len(tags) == 1 else scale_modes(env, run))
     source = "eval" if all(evaluated_densely(cols) for cols in data.values()) else "episode"
     for mode, cols in data.items():
       band(axes[0, j], cols[x_col], cols[f"{source}_return"], mode)
@@ -177,8 +184,6 @@ def figure(envs_: list[str], tags: tuple[str, ...] | str, x_col: str, x_label: s
     for ax in axes[:, j]:
       ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
   axes[0, 0].legend(fontsize=8)
-  scales = ([scale(e, tags[0]) for e in envs_] if len(tags) == 1
-            else [scale_modes(e, load_modes(e, tags)[1]) for e in envs_])
   lines = [f"{title} [{name or tags[0]}]"] + [line for line in scales if line]
   fig.suptitle("\n".join(lines), fontsize=9)
   fig.tight_layout()
