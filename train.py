@@ -26,7 +26,7 @@ import tyro
 
 import envs
 from envs import physics as physics_profiles
-from envs.config import BACKENDS, LINESEARCH_LOOPS, MODES
+from envs.config import BACKENDS, LINESEARCH_LOOPS, MATMUL_PRECISIONS, MODES
 from ctc_jax import checkpoint
 from ctc_jax.checkpoint import CheckpointError
 from ctc_jax.cli import cli
@@ -61,6 +61,10 @@ class Args:
   closed_form (no loop: the exact minimizer along the search, within MJX's line-search tolerance of
   the others, not bitwise equal) or auto (while_active on a CPU, closed_form on a GPU or TPU, where
   it was scan before 2026-12-21). config.json records the loop run."""
+  matmul_precision: Literal[MATMUL_PRECISIONS] = "highest"
+  """Precision of the physics' matrix products: highest (float32 everywhere) or default (JAX's:
+  TensorFloat-32 inputs on NVIDIA GPUs from Ampere on, far from Gymnasium's physics; what GPU runs
+  ran before 2026-12-22). The networks keep JAX's default either way."""
   target_decision_dt: Optional[float] = None
   """Target mean decision time Δ = n·δ (s) of the constrained mode; None: the task's Table 3
   value. Give this or --decisions-per-episode, not both."""
@@ -254,7 +258,7 @@ def prepare(args: Args) -> Setup:
   args = dataclasses.replace(args, physics=physics_profiles.resolve(args.env, args.physics,
                                                                      jax.default_backend()))
   env = envs.make(args.env, mode=args.mode, physics=args.physics, backend=args.backend,
-                  linesearch=args.linesearch,
+                  linesearch=args.linesearch, matmul_precision=args.matmul_precision,
                   **warp_sizes(args), **env_overrides(args))
   config = args.train.validate(jax.device_count())
   init, train_chunk, _ = make_train(config, env)

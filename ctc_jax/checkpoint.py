@@ -43,9 +43,11 @@ RESUMABLE_FIELDS = frozenset({
     # converged search (the same result, except closed_form, which takes the exact minimiser where
     # the loops stop near it: close, not bitwise equal), and the env chunk how many envs one
     # vmapped step takes (the same result to float32 round-off). So a resume that changes none of
-    # them continues bit-for-bit.
+    # them continues bit-for-bit. The physics' matmul precision changes nothing on a CPU; on a GPU
+    # a resume may move a run from TF32 to float32 products (checkpoints from before the option
+    # have none and ran TF32 there), which only makes the physics closer to Gymnasium's.
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
-    "env_config.linesearch", "train.env_chunk",
+    "env_config.linesearch", "train.env_chunk", "env_config.matmul_precision",
 })
 
 def added_fields(stored: dict[str, Any]) -> dict[str, Any]:

@@ -304,6 +304,8 @@ def _physics_label(env_config) -> str:
   label = f"{env_config.physics} physics"
   if env_config.backend == "jax":
     label += f", {env_config.linesearch} line search"
+    if env_config.matmul_precision != "highest":
+      label += f", {env_config.matmul_precision} matmul precision"
   return label
 
 

@@ -60,11 +60,14 @@ class MjxDynamics:
     def frame(d, _):
       return mjx.step(model, d), None
 
-    with mjx_linesearch.use(self.config.linesearch):  # read while the scan traces mjx.step
+    # Both are read while the scan traces mjx.step: the line search's loop, and the precision of
+    # every matrix product (EnvConfig.matmul_precision: float32, not TF32, on a GPU).
+    with (mjx_linesearch.use(self.config.linesearch),
+          self.config.physics_precision()):
       data, _ = jax.lax.scan(frame, data, None, length=self.config.frame_skip)
-    if self.task.needs_cfrc_ext:
-      # Gymnasium calls mj_rnePostConstraint after the frames so cfrc_ext is current.
-      data = mjx_backend.post_constraint(model, data)
+      if self.task.needs_cfrc_ext:
+        # Gymnasium calls mj_rnePostConstraint after the frames so cfrc_ext is current.
+        data = mjx_backend.post_constraint(model, data)
     return data, mjx_backend.overflowed(data)
 
   def advance(self, core: Core, ctrl: jax.Array, sim_dt: jax.Array):

@@ -285,6 +285,21 @@ def test_linesearch_auto_is_resolved_before_config_json_and_a_resume_may_change_
   assert refused.value.code == 2
 
 
+def test_matmul_precision_is_recorded_and_a_resume_may_change_it(cli):
+  """The physics' products default to float32; a checkpoint written with JAX's default precision
+  (or from before the option) resumes under it (the same on a CPU; closer to Gymnasium on a GPU)."""
+  from ctc_jax import checkpoint
+  highest = cli.prepare(cli.parse_args(["--env", "hopper"]))
+  assert highest.env.config.matmul_precision == "highest"
+  default = cli.prepare(cli.parse_args(["--env", "hopper", "--matmul-precision", "default"]))
+  assert default.env.config.matmul_precision == "default"
+  stored = checkpoint.resolved_config(default.config, default.env)
+  assert stored["env_config"]["matmul_precision"] == "default"  # what config.json records
+  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(highest.config, highest.env)) == []
+  del stored["env_config"]["matmul_precision"]
+  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(highest.config, highest.env)) == []
+
+
 def test_config_json_records_the_env_chunk_the_env_step_runs(cli):
   """derived.env_chunk is the chunk of the env named (Ant's auto chunk is smaller), or the user's."""
   from ctc_jax import runner
