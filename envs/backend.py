@@ -50,6 +50,10 @@ def put(mj_model: mujoco.MjModel, backend: str, needs_cfrc_ext: bool, max_worlds
   warp_contact.use_c_mujoco_plane_capsule_frame()  # before the first Warp module is built
   if needs_cfrc_ext:
     model = model.tree_replace({"opt._impl.run_rne_postconstraint": True})
+  # MuJoCo Warp prints a line from the device for every world whose solver reaches its iteration
+  # cap, every step: ``fast`` caps it by design (83 051 lines in one benchmark on an H200). Those
+  # two are not overflows (``overflowed``); the real overflows still print, and are counted.
+  model = model.tree_replace({"opt._impl.warn_overflow": _overflow_bits()})
   ncon, nefc = static_sizes(mj_model)
   data = mjx.make_data(mj_model, impl="warp", naconmax=max(1, ncon) * max_worlds, njmax=max(1, nefc))
   return model, data
@@ -76,9 +80,14 @@ def overflowed(data: mjx.Data) -> jax.Array:
   overflows (``fast`` reaches them by design). Always false for ``jax``, whose lists are static."""
   if data.impl != mjx.Impl.WARP:
     return jax.numpy.zeros((), bool)
+  return (data._impl.overflow & _overflow_bits()) != 0
+
+
+def _overflow_bits() -> int:
+  """MuJoCo Warp's overflow flags (``OverflowType``) less the solver's iteration caps."""
   import mujoco.mjx.third_party.mujoco_warp as mjw  # noqa: PLC0415  (only with warp-lang)
   caps = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS
-  return (data._impl.overflow & int(mjw.OverflowType.ALL & ~caps)) != 0
+  return int(mjw.OverflowType.ALL & ~caps)
 
 
 def post_constraint(model: mjx.Model, data: mjx.Data) -> mjx.Data:

@@ -79,6 +79,20 @@ def test_warp_per_element_timestep_matches_jax():
 
 
 @needs_warp
+def test_warp_fast_steps_print_no_iteration_cap_lines(capfd):
+  """``fast`` caps the solver by design: MuJoCo Warp's per-world "iterations limit reached" lines
+  (one per world and step, from the device) are switched off; real overflows still print."""
+  c = compiled("ant", "mdp", physics="fast", backend="warp")
+  state = c.reset(jax.random.split(jax.random.PRNGKey(0), 8))
+  rng = np.random.default_rng(0)
+  for _ in range(10):
+    state = c.step(state, jnp.asarray(rng.uniform(-1, 1, (8, c.env.action_size)), jnp.float32))
+  jax.block_until_ready(state)
+  assert "limit reached" not in capfd.readouterr().out
+  assert not np.asarray(state.nonfinite).any()
+
+
+@needs_warp
 def test_warp_contact_overflow_is_a_counted_reset():
   """A batch larger than max_worlds overflows the shared contact list: never a silent step."""
   c = compiled("hopper", "mdp", backend="warp", max_worlds=1)
