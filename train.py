@@ -64,7 +64,7 @@ class Args:
   matmul_precision: Literal[MATMUL_PRECISIONS] = "highest"
   """Precision of the physics' matrix products: highest (float32 everywhere) or default (JAX's:
   TensorFloat-32 inputs on NVIDIA GPUs from Ampere on, far from Gymnasium's physics; what GPU runs
-  ran before 2026-12-22). The networks keep JAX's default either way."""
+  ran before the option, 2026-12-21). The networks keep JAX's default either way."""
   target_decision_dt: Optional[float] = None
   """Target mean decision time Δ = n·δ (s) of the constrained mode; None: the task's Table 3
   value. Give this or --decisions-per-episode, not both."""

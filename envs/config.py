@@ -61,7 +61,7 @@ class EnvConfig:
   default, which on NVIDIA GPUs from Ampere on (A100, H100, H200) lets XLA round the inputs of
   float32 products to TensorFloat-32 (10 mantissa bits); the physics then leaves Gymnasium by
   38-1150x the one-decision parity tolerance (emulated on a CPU, experiments/tf32_physics.py).
-  A CPU computes float32 either way. Every GPU run recorded before 2026-12-22 ran ``default``."""
+  A CPU computes float32 either way. Every GPU run recorded before the option (2026-12-21) ran ``default``."""
   max_worlds: int = 1024
   """``warp`` only: the most elements stepped in one ``vmap``. MuJoCo Warp keeps one contact list
   for all worlds, sized by this; a larger batch overflows it, and every element of that decision

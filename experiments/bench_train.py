@@ -160,7 +160,7 @@ class Args:
   """MJX's line search (envs.mjx_linesearch); None: the env's default (auto)."""
   matmul_precision: Optional[Literal[MATMUL_PRECISIONS]] = None
   """Precision of the physics' matrix products (EnvConfig.matmul_precision); None: the env's
-  default (highest); default: JAX's, TF32 on a recent GPU, as every GPU row before 2026-12-22."""
+  default (highest); default: JAX's, TF32 on a recent GPU, as every GPU row before the option (2026-12-21)."""
   donate: bool = True
   """Donate state buffers to our jits (--no-donate: do not)."""
   seed: int = 0

@@ -15,10 +15,11 @@ ENV=${ENV:-hopper}
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -oiE "h100|h200|a100|l40s|b200" | tr "[:upper:]" "[:lower:]")
 TAG=${TAG:-gpu_${CARD:-unknown}_${SUFFIX:-paper}}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
 MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}
-# The learner of the committed 1M runs (sequential updates, two critic MLPs, one gather per step)
-# and their line search (MJX's scan, auto on a GPU until 2026-12-21), pinned so the modes still to
-# run match them whatever the defaults become.
-read -r -a LEARNER <<< "${LEARNER:---replay-gather per_step --no-fused-critics --update-order sequential --no-flat-optimisers --linesearch scan}"
+# The learner of the committed 1M runs (sequential updates, two critic MLPs, one gather per step),
+# their line search (MJX's scan, auto on a GPU until 2026-12-21) and their physics' matmul
+# precision (JAX's default, TF32 on these cards, before the option), pinned so runs added to them
+# (more seeds) match them whatever the defaults become.
+read -r -a LEARNER <<< "${LEARNER:---replay-gather per_step --no-fused-critics --update-order sequential --no-flat-optimisers --linesearch scan --matmul-precision default}"
 # Training waits for each evaluation, as in the committed runs, so the process clocks of the
 # time-to-return table compare (interleaved evaluations log the same records at other times).
 # The budget, 998 400 = 50 whole chunks of 78 x 256, is what the committed runs trained when
