@@ -11,8 +11,10 @@ set -u
 R=/tmp/precision; mkdir -p "$R"
 nvidia-smi -L > "$R/gpu.txt" 2>&1
 pack() { tar -czf "$OUT/precision.tgz" -C /tmp precision; }
-timeout -s INT -k 20 "${PARITY_S:-240}" python experiments/tf32_physics.py --on-device \
-  --out "$R/tf32_physics_gpu.json" > "$R/tf32_physics_gpu.log" 2>&1
+# Each case is a process of its own compiling two programs (about a minute each on a GPU), so by
+# default only Walker2d, the env TF32 moved most in the CPU emulation (TF32_ENVS to add others).
+timeout -s INT -k 20 "${PARITY_S:-300}" python experiments/tf32_physics.py --on-device \
+  --envs ${TF32_ENVS:-walker2d} --out "$R/tf32_physics_gpu.json" > "$R/tf32_physics_gpu.log" 2>&1
 echo "rc=$?" >> "$R/tf32_physics_gpu.log"; pack
 for case in ${ENV_CASES:-ant:exact:256 hopper:fast:1024 walker2d:fast:256}; do
   IFS=: read -r env physics batch <<< "$case"

@@ -120,7 +120,7 @@ def main(argv=None):
       rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
       r = rows[-1]
       second = case == cases[1]
-      if second:  # against the float32 row just before
+      if second:  # against the first case's row, just before
         import numpy as np
         diff = np.abs(np.array(r["per_element_obs"]) - np.array(rows[-2]["per_element_obs"]))
         r["per_element_vs_first"] = {"max_abs": float(diff.max()), "above_1e-3": int((diff > 1e-3).sum()),
