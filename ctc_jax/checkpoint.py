@@ -46,8 +46,10 @@ RESUMABLE_FIELDS = frozenset({
     # them continues bit-for-bit. The physics' matmul precision changes nothing on a CPU; on a GPU
     # a resume may move a run from TF32 to float32 products (checkpoints from before the option
     # have none and ran TF32 there), which only makes the physics closer to Gymnasium's.
+    # ``flat_params`` only decides how the loop over the G steps holds the same parameters (the
+    # state between iterations keeps the trees): the same update to float32 round-off.
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
-    "env_config.linesearch", "train.env_chunk", "env_config.matmul_precision",
+    "env_config.linesearch", "train.env_chunk", "env_config.matmul_precision", "train.flat_params",
 })
 
 def added_fields(stored: dict[str, Any]) -> dict[str, Any]:

@@ -78,6 +78,13 @@ class TrainConfig:
   flat_optimisers: bool = True
   """Adam on each network's parameters raveled into one vector (``optax.flatten``): the same
   update as per parameter array (False, the earlier default), in one fused kernel per optimiser."""
+  flat_params: bool = True
+  """Within an iteration's G gradient steps, carry each network's parameters (and the target
+  critics') raveled into one vector, unraveled where the networks run, so that Adam, the parameter
+  update and the Polyak average form one kernel per network instead of one or more per parameter
+  array; the state between iterations keeps the trees. The same update (False: the trees
+  throughout, the earlier default). Only with ``flat_optimisers``, whose Adam state is the raveled
+  vector's; without it the trees are kept (``carries_flat_params``)."""
   buffer_size: int = 1_000_000
   """Replay capacity in transitions (split evenly into one ring per environment)."""
   learning_starts: int = 10_000
@@ -212,6 +219,11 @@ class TrainConfig:
       return float(self.target_entropy)
     return -5.0 if learns_dt else -float(action_size)
 
+  @property
+  def carries_flat_params(self) -> bool:
+    """Whether the loop over the G steps carries raveled parameters (``flat_params``)."""
+    return self.flat_params and self.flat_optimisers
+
   def resolved_update_passes(self, platform: str) -> str:
     """``update_passes`` on ``platform`` (``jax.default_backend()``): ``batched`` or ``separate``."""
     if self.update_passes != "auto":
@@ -303,7 +315,7 @@ ADDED_LEARNER_FIELDS = {
     # Learner options added after runs were first recorded, each with the value that reproduces
     # the code from before it existed: a saved config without the field ran with that value.
     "replay_gather": "per_step", "fused_critics": False, "dual_kp_slack": None, "learner_unroll": 1,
-    "flat_optimisers": False, "update_order": "sequential",
+    "flat_optimisers": False, "update_order": "sequential", "flat_params": False,
 }
 
 

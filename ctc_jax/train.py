@@ -21,7 +21,7 @@ from ctc_jax.config import TrainConfig
 from ctc_jax.networks import Networks, make_networks
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner, TrainState
-from ctc_jax.updates import Optimisers, Terms, make_gradient_step
+from ctc_jax.updates import Optimisers, ParamLayout, Terms, make_gradient_step, step_keys
 
 __all__ = ["Learner", "TrainState", "make_train", "make_update"]
 
@@ -104,18 +104,26 @@ class _Trainer:
     cfg = self.config
 
     def run(learner):
+      layout = ParamLayout()
+      if cfg.carries_flat_params:  # the G steps carry each network's parameters as one vector
+        layout, learner = ParamLayout.flatten(learner)
       step_key, batches = key, None  # per_step: each step draws its own batch
       if cfg.replay_gather == "per_iteration":  # all G batches in one gather, then the steps
         key_batches, step_key = jax.random.split(key)
         batches = replay.sample_batches(ts.buffer, key_batches, cfg.updates_per_step, cfg.batch_size,
                                         self.placement.num_devices)
-      keys = jax.random.split(step_key, cfg.updates_per_step)
+      keys = jax.vmap(step_keys)(jax.random.split(step_key, cfg.updates_per_step))
+
+      names = []
 
       def body(learner, inputs):
         key_step, batch = inputs
-        return self.gradient_step(learner, ts.normalizer, batch, ts.buffer, measured_decision_dt, key_step)
-      learner, metrics = jax.lax.scan(body, learner, (keys, batches), unroll=cfg.learner_unroll)
-      return learner, jax.tree.map(jnp.mean, metrics)
+        learner, metrics = self.gradient_step(learner, ts.normalizer, batch, ts.buffer,
+                                              measured_decision_dt, key_step, layout)
+        names[:] = metrics  # the step's scalars stacked into one row: one write per step
+        return learner, jnp.stack([metrics[name] for name in names])
+      learner, rows = jax.lax.scan(body, learner, (keys, batches), unroll=cfg.learner_unroll)
+      return layout.trees(learner), dict(zip(names, jnp.mean(rows, axis=0)))
 
     def skip(learner):
       shapes = jax.eval_shape(run, learner)[1]

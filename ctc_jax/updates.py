@@ -14,6 +14,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import optax
+from jax.flatten_util import ravel_pytree
 
 from ctc_jax import buffer as replay
 from ctc_jax import dual as dual_lib
@@ -37,6 +38,34 @@ class Optimisers:
     wrap = optax.flatten if config.flat_optimisers else (lambda opt: opt)
     return cls(actor=wrap(optax.adam(config.actor_lr)), critic=wrap(optax.adam(config.critic_lr)),
                alpha=optax.adam(config.alpha_lr))
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamLayout:
+  """How the learner inside the loop over G steps holds the networks' parameters: as the trees
+  (``flat=False``), or each network's (and the target critics') raveled into one vector, whose
+  Adam step, update and Polyak average then fuse into one kernel per network (``flat_params``).
+  ``critic``/``actor`` give a tree from either form."""
+  critic: Callable = lambda p: p
+  actor: Callable = lambda p: p
+  flat: bool = False
+
+  @classmethod
+  def flatten(cls, learner: Learner) -> tuple["ParamLayout", Learner]:
+    """(layout, the same learner with its three parameter trees raveled)."""
+    critic, unravel_critic = ravel_pytree(learner.critic_params)
+    actor, unravel_actor = ravel_pytree(learner.actor_params)
+    return cls(unravel_critic, unravel_actor, True), learner.replace(
+        critic_params=critic, target_critic_params=ravel_pytree(learner.target_critic_params)[0],
+        actor_params=actor)
+
+  def trees(self, learner: Learner) -> Learner:
+    """``learner`` with its parameters as trees (itself when they are)."""
+    if not self.flat:
+      return learner
+    return learner.replace(critic_params=self.critic(learner.critic_params),
+                           target_critic_params=self.critic(learner.target_critic_params),
+                           actor_params=self.actor(learner.actor_params))
 
 
 def gradient_update(loss_fn: Callable, optimiser: optax.GradientTransformation, params, opt_state,
@@ -167,18 +196,20 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
 
 
 def make_separate_update(config: TrainConfig, opt: Optimisers, loss: Losses) -> Callable:
-  """``update(learner, batch, obs, next_obs, key_next, key_actor) -> (learner, (losses…, log_prob,
-  penalty))``: critics, then the actor (``sequential``: on the updated critics; ``simultaneous``:
-  on the step's starting ones), then α on the actor's log-probs; one pass and gradient per loss."""
+  """``update(learner, batch, obs, next_obs, key_next, key_actor, layout) -> (learner, (losses…,
+  log_prob, penalty))``: critics, then the actor (``sequential``: on the updated critics;
+  ``simultaneous``: on the step's starting ones), then α on the actor's log-probs; one pass and
+  gradient per loss. ``layout``: how ``learner`` holds its parameters (``ParamLayout``)."""
 
-  def update(learner: Learner, batch, obs, next_obs, key_next, key_actor):
+  def update(learner: Learner, batch, obs, next_obs, key_next, key_actor, layout: ParamLayout):
     c_loss, _, critic_params, critic_opt = gradient_update(
-        loss.critic, opt.critic, learner.critic_params, learner.critic_opt_state, learner, batch,
-        obs, next_obs, key_next)
+        lambda p, *args: loss.critic(layout.critic(p), *args), opt.critic, learner.critic_params,
+        learner.critic_opt_state, layout.trees(learner), batch, obs, next_obs, key_next)
     updated = learner.replace(critic_params=critic_params, critic_opt_state=critic_opt)
     seen = updated if config.update_order == "sequential" else learner
     a_loss, (log_prob, penalty), actor_params, actor_opt = gradient_update(
-        loss.actor, opt.actor, learner.actor_params, learner.actor_opt_state, seen, obs, key_actor)
+        lambda p, *args: loss.actor(layout.actor(p), *args), opt.actor, learner.actor_params,
+        learner.actor_opt_state, layout.trees(seen), obs, key_actor)
     t_loss, _, log_alpha, alpha_opt = gradient_update(
         loss.alpha, opt.alpha, learner.log_alpha, learner.alpha_opt_state, log_prob)
     return updated.replace(actor_params=actor_params, actor_opt_state=actor_opt, log_alpha=log_alpha,
@@ -191,10 +222,14 @@ def make_batched_update(opt: Optimisers, joint_loss: Callable) -> Callable:
   """The same signature as ``make_separate_update``'s: ``simultaneous``'s three updates from one
   gradient of ``joint_loss``."""
 
-  def update(learner: Learner, batch, obs, next_obs, key_next, key_actor):
+  def update(learner: Learner, batch, obs, next_obs, key_next, key_actor, layout: ParamLayout):
     params = (learner.critic_params, learner.actor_params, learner.log_alpha)
-    (_, aux), grads = jax.value_and_grad(joint_loss, has_aux=True)(params, learner, batch, obs,
-                                                                   next_obs, key_next, key_actor)
+
+    def loss(params, *args):
+      critic_params, actor_params, log_alpha = params
+      return joint_loss((layout.critic(critic_params), layout.actor(actor_params), log_alpha), *args)
+    (_, aux), grads = jax.value_and_grad(loss, has_aux=True)(params, layout.trees(learner), batch, obs,
+                                                             next_obs, key_next, key_actor)
     critic_params, critic_opt = optimiser_step(opt.critic, learner.critic_params,
                                                learner.critic_opt_state, grads[0])
     actor_params, actor_opt = optimiser_step(opt.actor, learner.actor_params, learner.actor_opt_state,
@@ -226,11 +261,19 @@ def make_recent_penalty(config: TrainConfig, terms: Terms, networks: Networks,
   return recent_penalty
 
 
+def step_keys(key: jax.Array) -> jax.Array:
+  """A gradient step's four keys (replay sample, next-state action, actor, ``recent``) from its key."""
+  return jax.random.split(key, 4)
+
+
 def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, opt: Optimisers,
                        target_entropy: float, placement: Placement) -> Callable:
-  """``step(learner, normalizer, batch, buffer, measured_decision_dt, key) -> (learner, metrics)``
-  on one replay ``batch`` (None: drawn here from ``buffer``, which also serves ``recent``);
-  ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π itself."""
+  """``step(learner, normalizer, batch, buffer, measured_decision_dt, keys, layout=ParamLayout())
+  -> (learner, metrics)`` on one replay ``batch`` (None: drawn here from ``buffer``, which also
+  serves ``recent``); ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π
+  itself; ``keys``: the step's four, ``step_keys(key)`` (split before the loop over the G steps,
+  which leaves the loop's body one kernel fewer); ``layout``: how ``learner`` holds its
+  parameters, trees or raveled (``ParamLayout``)."""
   if config.resolved_update_passes(placement.devices[0].platform) == "batched":
     update_networks = make_batched_update(opt, make_joint_loss(config, terms, networks, target_entropy))
   else:
@@ -238,18 +281,19 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
                                                                     target_entropy))
   recent_penalty = make_recent_penalty(config, terms, networks, placement)
 
-  def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, key):
-    key_sample, key_next, key_actor, key_recent = jax.random.split(key, 4)
+  def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, keys,
+           layout: ParamLayout = ParamLayout()):
+    key_sample, key_next, key_actor, key_recent = keys
     if batch is None:
       batch = replay.sample(buffer, key_sample, config.batch_size, placement.num_devices)
     batch = placement.split(batch)
     obs, next_obs = terms.normalize(normalizer, batch.obs), terms.normalize(normalizer, batch.next_obs)
     learner, (c_loss, a_loss, t_loss, log_prob, penalty) = update_networks(
-        learner, batch, obs, next_obs, key_next, key_actor)
+        learner, batch, obs, next_obs, key_next, key_actor, layout)
     if config.dual_estimator == "policy":
       mean_penalty = jnp.mean(penalty)
     elif config.dual_estimator == "recent":
-      mean_penalty = recent_penalty(learner.actor_params, normalizer, buffer, key_recent)
+      mean_penalty = recent_penalty(layout.actor(learner.actor_params), normalizer, buffer, key_recent)
     else:
       mean_penalty = losses.time_penalty(measured_decision_dt, terms.env_config.target_decision_dt)
     d_loss = jnp.zeros((), jnp.float32)

@@ -64,9 +64,10 @@ class Args:
   ``ours_fused`` (``fused_critics``), ``ours_both`` (the two), and on top of ``ours_both``:
   ``ours_flat`` (``flat_optimisers``), ``ours_unroll<k>`` (``learner_unroll=k``),
   ``ours_flat_unroll<k>``, ``ours_sim`` (``update_order=simultaneous``, ``update_passes=batched``),
-  ``ours_sim_flat`` (today's defaults on a GPU), ``ours_sim_flat_unroll<k>``, and the simultaneous
-  order in separate passes: ``ours_sim_separate``, ``ours_sim_flat_separate`` (today's defaults on a
-  CPU)."""
+  ``ours_sim_flat`` (the defaults on a GPU from 2026-12-17 to 2026-12-21, before ``flat_params``),
+  ``ours_sim_flat_unroll<k>``, and the simultaneous order in separate passes:
+  ``ours_sim_separate``, ``ours_sim_flat_separate`` (the CPU's defaults then). Every variant but
+  ``ours`` keeps the parameter trees in the loop (``flat_params=False``)."""
   seed: int = 0
   out: Optional[str] = None
 
@@ -105,7 +106,7 @@ def time_interleaved(programs: dict, a: Args) -> dict:
 
 
 SEQUENTIAL = {"replay_gather": "per_step", "fused_critics": False, "update_order": "sequential",
-              "flat_optimisers": False}  # the learner's defaults before 2026-12-17
+              "flat_optimisers": False, "flat_params": False}  # the learner's defaults before 2026-12-17
 BOTH = {**SEQUENTIAL, "replay_gather": "per_iteration", "fused_critics": True}
 VARIANTS = {"ours": {}, "ours_sequential": SEQUENTIAL,
             "ours_gather": {**SEQUENTIAL, "replay_gather": "per_iteration"},

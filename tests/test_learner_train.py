@@ -193,9 +193,29 @@ def test_unrolled_steps_and_flat_optimisers_compute_the_same_update():
   base = _learner_after_update(UPDATE_CFG, env)
   initial = jax.tree.leaves(make_train(UPDATE_CFG, env)[0](jax.random.PRNGKey(0)).learner.actor_params)
   assert _max_diff(base, {"actor": initial}, ("actor",)) > 1e-4  # the four steps changed the actor
+  assert UPDATE_CFG.carries_flat_params  # the default carries raveled parameters through the steps
   for options in ({"learner_unroll": 4}, {"learner_unroll": 3},
-                  {"flat_optimisers": not UPDATE_CFG.flat_optimisers}):
+                  {"flat_optimisers": not UPDATE_CFG.flat_optimisers},  # trees too: flat_params needs it
+                  {"flat_params": False}, {"update_passes": "batched"},  # the GPU's form, flat and not
+                  {"flat_params": False, "update_passes": "batched"}):
     assert _max_diff(base, _learner_after_update(UPDATE_CFG, env, **options)) < 1e-5, options
+
+
+def test_flat_params_carry_one_vector_per_network_and_give_back_the_trees():
+  from ctc_jax.updates import ParamLayout
+  init, _, _ = make_train(UPDATE_CFG, TrackingProbe("constrained"))
+  learner = init(jax.random.PRNGKey(0)).learner
+  layout, flat = ParamLayout.flatten(learner)
+  sizes = {name: sum(x.size for x in jax.tree.leaves(getattr(learner, name)))
+           for name in ("critic_params", "target_critic_params", "actor_params")}
+  for name, size in sizes.items():
+    assert getattr(flat, name).shape == (size,), name
+  back = layout.trees(flat)
+  for name in sizes:
+    assert jax.tree.structure(getattr(back, name)) == jax.tree.structure(getattr(learner, name))
+    assert all(bool(jnp.array_equal(x, y)) for x, y in
+               zip(jax.tree.leaves(getattr(back, name)), jax.tree.leaves(getattr(learner, name))))
+  assert ParamLayout().trees(learner) is learner
 
 
 def test_fused_critic_ensemble_pass_is_the_critic_apply():
