@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One GPU call (under 10 minutes): ENV's three modes at the paper's scale (3 seeds vmapped × 256 envs,
-# 1M decisions per seed, fast physics), one process per mode, all three at once on the one GPU (the
+# 1M decisions per seed, fast physics unless PHYSICS says otherwise), one process per mode, all three at once on the one GPU (the
 # learner at this batch is latency-bound, so the processes fill each other's gaps). Each process
 # gets a third of the GPU memory. Each mode's log lands under $OUT/logs as it is written, its results
 # in $OUT/<mode>.tgz when it ends; at the end one --collect-only writes the committed files of all
@@ -10,11 +10,15 @@
 # costs about a minute at this scale with three processes, so the default is 25: 0.5M and 1M).
 # Run from the repository root after unpacking .whl/site.tar.xz (see README, Throughput):
 #   ENV=hopper bash experiments/device_paper.sh      (TAG: gpu_<card>_$SUFFIX, SUFFIX=paper by default)
+# New runs under today's defaults rather than beside the committed ones (e.g. Ant with the GPU's
+# default `exact` physics and float32 products) override the pinned learner and physics:
+#   ENV=ant MODES=mdp PHYSICS=exact LEARNER="--matmul-precision highest" SUFFIX=exact EVAL=50 \
+#     TRAIN_S=555 MINUTES=8 COLLECT=0 bash experiments/device_paper.sh
 set -u
 ENV=${ENV:-hopper}
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -oiE "h100|h200|a100|l40s|b200" | tr "[:upper:]" "[:lower:]")
 TAG=${TAG:-gpu_${CARD:-unknown}_${SUFFIX:-paper}}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
-MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}
+MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}; PHYSICS=${PHYSICS:-fast}
 # The learner of the committed 1M runs (sequential updates, two critic MLPs, one gather per step),
 # their line search (MJX's scan, auto on a GPU until 2026-12-21) and their physics' matmul
 # precision (JAX's default, TF32 on these cards, before the option), pinned so runs added to them
@@ -24,7 +28,7 @@ read -r -a LEARNER <<< "${LEARNER:---replay-gather per_step --no-fused-critics -
 # time-to-return table compare (interleaved evaluations log the same records at other times).
 # The budget, 998 400 = 50 whole chunks of 78 x 256, is what the committed runs trained when
 # the budget was rounded down to whole chunks; a budget of 1M now also runs a last short chunk.
-COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics fast --total-env-steps 998400
+COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics "$PHYSICS" --total-env-steps 998400
         --iterations-per-chunk 78 --updates-per-step 32 --eval-every "$EVAL" --tag "$TAG" --log-dir /tmp/runs
         --no-eval-interleaved "${LEARNER[@]}")
 mkdir -p /tmp/res "$OUT/logs"
