@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# One GPU call (under 8 minutes): what the learner's flat_params (2026-12-22) gives on the card, and
+# the default Ant command at today's defaults (float32 physics products).
+#   1. experiments/bench_learner.py: ours (flat_params), ours_sim_flat (the same learner with the
+#      trees in the loop) and Brax's SAC update, G = 64, called in turn (the learner goal: 1.5x).
+#   2. experiments/bench_train.py: Hopper `fast`, N = 1 024, G = 16, ours against Brax (the
+#      end-to-end goal: 1.2x for one seed).
+#   3. experiments/responsiveness.py: `python train.py --env ant --num-envs 256` (`exact`, float32
+#      products), interrupted after INTERRUPT_S seconds of training (the goal: >= 10 000 env steps/s).
+# Each step writes its JSON and log straight under $OUT as it runs; STEPS picks some of them.
+# Run from the repository root after unpacking the site pack (see README, Throughput).
+set -u
+nvidia-smi -L > "$OUT/gpu.txt" 2>&1
+for step in ${STEPS:-learner train ant}; do
+  case $step in
+    learner) timeout -s INT -k 20 "${LEARNER_S:-130}" python experiments/bench_learner.py \
+               --which ours ours_sim_flat brax --updates-per-step 64 --min-seconds 3 \
+               --out "$OUT/bench_learner.json" > "$OUT/learner.log" 2>&1 ;;
+    train) timeout -s INT -k 20 "${TRAIN_S:-200}" python experiments/bench_train.py --envs hopper \
+             --num-envs 1024 --physics fast --updates-per-step 16 --measure ours brax \
+             --out "$OUT/bench_train_hopper.json" > "$OUT/train.log" 2>&1 ;;
+    ant) timeout -s INT -k 20 "${ANT_S:-220}" python experiments/responsiveness.py \
+           --interrupt-after "${INTERRUPT_S:-90}" --timeout 200 --out "$OUT/responsiveness_ant.json" \
+           -- --env ant --num-envs 256 > "$OUT/ant.log" 2>&1 ;;
+    *) echo "unknown step $step (learner, train, ant)" >&2; exit 2 ;;
+  esac
+  echo "rc=$?" >> "$OUT/$step.log"
+done
