@@ -100,6 +100,11 @@ def test_a_config_from_before_a_field_existed_reads_it_as_the_old_behaviour():
     check_compatible(stored, resolved_config(TINY, env))  # today's defaults: another learner
   with pytest.raises(ValueError, match=r"train.dual_kp_slack: None -> 0.0"):
     check_compatible(stored, resolved_config(dataclasses.replace(TINY, dual_kp_slack=0.0), env))
+  # flat_params came later still; a run saved without it (the trees) resumes under today's default
+  today = resolved_config(TINY, env)
+  del today["train"]["flat_params"]
+  check_compatible(today, resolved_config(TINY, env))
+  assert resolved_config(TINY, env)["train"]["flat_params"] is True
 
 
 def test_a_run_record_without_the_learner_options_reads_as_the_learner_it_ran_with():
