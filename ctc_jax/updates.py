@@ -272,8 +272,8 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
   -> (learner, metrics)`` on one replay ``batch`` (None: drawn here from ``buffer``, which also
   serves ``recent``); ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π
   itself; ``keys``: the step's four, ``step_keys(key)`` (split before the loop over the G steps,
-  which leaves the loop's body one kernel fewer); ``layout``: how ``learner`` holds its
-  parameters, trees or raveled (``ParamLayout``)."""
+  which leaves the loop's body two kernels fewer, counted for an H100); ``layout``: how
+  ``learner`` holds its parameters, trees or raveled (``ParamLayout``)."""
   if config.resolved_update_passes(placement.devices[0].platform) == "batched":
     update_networks = make_batched_update(opt, make_joint_loss(config, terms, networks, target_entropy))
   else:
