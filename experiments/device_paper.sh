@@ -14,11 +14,17 @@
 # default `exact` physics and float32 products) override the pinned learner and physics:
 #   ENV=ant MODES=mdp PHYSICS=exact LEARNER="--matmul-precision highest" SUFFIX=exact EVAL=50 \
 #     TRAIN_S=555 MINUTES=8 COLLECT=0 bash experiments/device_paper.sh
+# SERIAL=1 runs the modes one after another, each under TRAIN_S and MINUTES of its own. On an H100
+# two processes at once ran 7 s per chunk each against 2.2 s for one alone (Ant, `gpu_h100_exact`,
+# 2026-12-23), so two modes in turn finish sooner than together, evaluations at 1M included:
+#   ENV=ant MODES="ctc constrained" SERIAL=1 PHYSICS=exact LEARNER="--matmul-precision highest" \
+#     SUFFIX=exact EVAL=50 TRAIN_S=270 MINUTES=3.6 COLLECT=0 bash experiments/device_paper.sh
 set -u
 ENV=${ENV:-hopper}
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -oiE "h100|h200|a100|l40s|b200" | tr "[:upper:]" "[:lower:]")
 TAG=${TAG:-gpu_${CARD:-unknown}_${SUFFIX:-paper}}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
 MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}; PHYSICS=${PHYSICS:-fast}
+SERIAL=${SERIAL:-0}
 # The learner of the committed 1M runs (sequential updates, two critic MLPs, one gather per step),
 # their line search (MJX's scan, auto on a GPU until 2026-12-21) and their physics' matmul
 # precision (JAX's default, TF32 on these cards, before the option), pinned so runs added to them
@@ -34,13 +40,16 @@ COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics "$PHYSICS" --total-e
 mkdir -p /tmp/res "$OUT/logs"
 nvidia-smi -L > "$OUT/logs/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
+run_mode() {
+  timeout -s INT -k 20 "$TRAIN_S" python experiments/train_modes.py "${COMMON[@]}" --modes "$1" \
+    --max-minutes "$MINUTES" --checkpoint-every 0 --out "/tmp/res_$1" --no-progress \
+    > "$OUT/logs/$1.log" 2>&1
+  echo "$1 rc=$?" >> "$OUT/logs/$1.log"
+  tar -czf "$OUT/$1.tgz" -C /tmp "res_$1" $(cd /tmp && ls "runs/$ENV-$TAG-$1"/*.json* \
+    "runs/$ENV-$TAG-$1"/policy.msgpack 2>/dev/null)
+}
 for mode in $MODES; do
-  ( timeout -s INT -k 20 "$TRAIN_S" python experiments/train_modes.py "${COMMON[@]}" --modes "$mode" \
-      --max-minutes "$MINUTES" --checkpoint-every 0 --out "/tmp/res_$mode" --no-progress \
-      > "$OUT/logs/$mode.log" 2>&1
-    echo "$mode rc=$?" >> "$OUT/logs/$mode.log"
-    tar -czf "$OUT/$mode.tgz" -C /tmp "res_$mode" $(cd /tmp && ls "runs/$ENV-$TAG-$mode"/*.json* \
-      "runs/$ENV-$TAG-$mode"/policy.msgpack 2>/dev/null) ) &
+  if [ "$SERIAL" = 1 ]; then run_mode "$mode"; else run_mode "$mode" & fi
 done
 wait
 [ "$COLLECT" = 1 ] || exit 0
