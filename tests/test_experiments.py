@@ -205,7 +205,16 @@ def test_figure_scale_line_names_machine_and_scale(tmp_path, monkeypatch):
   (tmp_path / "run_hopper_t.json").write_text(json.dumps(
       {"device": "gpu:NVIDIA H200", "host": "x86_64, 16 CPUs", "args": {"seeds": 3, "num_envs": 256, "physics": "fast"},
        "train_config": {"updates_per_step": 32}}))
-  assert curves.scale("hopper", "t") == "hopper: gpu:NVIDIA H200 (host x86_64, 16 CPUs), 3 seeds x 256 envs, G=32, physics fast"
+  assert curves.scale("hopper", "t") == ("hopper: gpu:NVIDIA H200 (host x86_64, 16 CPUs), 3 seeds x 256 envs, "
+                                         "G=32, physics fast (TF32 products)")  # recorded before the option
+  (tmp_path / "run_hopper_t.json").write_text(json.dumps(
+      {"device": "gpu:NVIDIA H100 80GB HBM3", "host": "x86_64, 16 CPUs",
+       "args": {"seeds": 3, "num_envs": 256, "physics": "exact", "matmul_precision": "highest"},
+       "train_config": {"updates_per_step": 32}}))
+  assert curves.scale("hopper", "t").endswith("physics exact (float32 products)")
+  (tmp_path / "run_hopper_t.json").write_text(json.dumps(
+      {"device": "cpu", "args": {"seeds": 2, "num_envs": 16, "physics": "exact"}, "train_config": {"updates_per_step": 8}}))
+  assert curves.scale("hopper", "t").endswith("G=8, physics exact")  # a CPU has no TF32
 
 
 def test_compare_runs_counts_per_seed_tests_and_flags_a_confound(tmp_path):
@@ -462,3 +471,35 @@ def test_gpu_kernels_walks_loops_and_counts_kernels_per_call():
   expected = (sum(kernels.values()) + 3 * sum(scan3.body.values())
               + 5 * (own + 7 * per_body) + 6 * outer.cond)
   assert (total, waits) == (expected, 6)
+
+
+@pytest.mark.parametrize("serial", ["0", "1"])
+def test_device_paper_runs_modes_at_once_or_one_after_another(tmp_path, serial):
+  """device_paper.sh starts one train_modes.py process per mode, all at once, or in turn under
+  SERIAL=1 (each under its own limits), and archives each mode's results: run with stand-ins for
+  python and nvidia-smi that log when each process starts and ends."""
+  import os
+  import subprocess
+  stub, out, log = tmp_path / "bin", tmp_path / "out", tmp_path / "spans.txt"
+  stub.mkdir()
+  out.mkdir()
+  (stub / "python").write_text(
+      "#!/bin/bash\nmode=${@: -1}\nfor a in \"$@\"; do [ \"$prev\" = --modes ] && mode=$a; prev=$a; done\n"
+      f"echo \"start $mode $(date +%s.%N)\" >> {log}\nsleep 0.6\n"
+      f"echo \"end $mode $(date +%s.%N)\" >> {log}\n")
+  (stub / "nvidia-smi").write_text("#!/bin/bash\necho 'GPU 0: NVIDIA H100 80GB HBM3'\n")
+  for f in stub.iterdir():
+    f.chmod(0o755)
+  env = dict(os.environ, PATH=f"{stub}:{os.environ['PATH']}", OUT=str(out), ENV="ant",
+             MODES="ctc constrained", SERIAL=serial, COLLECT="0", TRAIN_S="20")
+  subprocess.run(["bash", str(ROOT / "experiments" / "device_paper.sh")], env=env, check=True,
+                 cwd=ROOT, timeout=60)
+  spans = {}
+  for line in log.read_text().split("\n")[:-1]:
+    what, mode, t = line.split()
+    spans.setdefault(mode, {})[what] = float(t)
+  assert sorted(spans) == ["constrained", "ctc"]
+  overlap = spans["ctc"]["end"] > spans["constrained"]["start"]
+  assert overlap == (serial == "0")
+  assert {p.name for p in out.iterdir()} == {"ctc.tgz", "constrained.tgz", "logs"}
+  assert "ctc rc=0" in (out / "logs" / "ctc.log").read_text()
