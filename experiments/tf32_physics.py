@@ -140,7 +140,9 @@ def main(argv=None):
   with open(out, "w") as f:
     json.dump({"device": name, "jax": jax.__version__, "physics": "exact", "cases": list(cases),
                "precision": "float32", "check": "test_parity's one-decision check (envs.fidelity)",
-               "emulation": "every float32 dot_general's inputs rounded to the nearest TF32 value",
+               "emulation": ("none: the products at matmul precision highest and default on this device"
+                             if args.on_device else
+                             "every float32 dot_general's inputs rounded to the nearest TF32 value"),
                "per_element": "tests/test_backend.py's per-element check (8 elements, delta_min to delta_max, "
                               "3 decisions, ctc mode): max |obs difference| of the second case from the first",
                "rows": rows}, f, indent=1)
