@@ -7,6 +7,10 @@
 #      end-to-end goal: 1.2x for one seed).
 #   3. experiments/responsiveness.py: `python train.py --env ant --num-envs 256` (`exact`, float32
 #      products), interrupted after INTERRUPT_S seconds of training (the goal: >= 10 000 env steps/s).
+#   4. (STEPS=profile, not in the default) experiments/profile_learner.py: device time and kernels
+#      per gradient step of ours, ours_sim_flat and Brax's update. On one H200 (2026-12-23) flat_params
+#      gave 1.11x Brax against 1.06x for the trees, 4 % for a fifth fewer kernels, so the next
+#      question is where the step's device time goes now.
 # Each step writes its JSON and log straight under $OUT as it runs; STEPS picks some of them.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
 set -u
@@ -22,7 +26,11 @@ for step in ${STEPS:-learner train ant}; do
     ant) timeout -s INT -k 20 "${ANT_S:-220}" python experiments/responsiveness.py \
            --interrupt-after "${INTERRUPT_S:-90}" --timeout 200 --out "$OUT/responsiveness_ant.json" \
            -- --env ant --num-envs 256 > "$OUT/ant.log" 2>&1 ;;
-    *) echo "unknown step $step (learner, train, ant)" >&2; exit 2 ;;
+    profile) timeout -s INT -k 20 "${PROFILE_S:-150}" python experiments/profile_learner.py \
+               --which ours ours_sim_flat brax --updates-per-step 64 --calls 3 --out /tmp/prof \
+               > "$OUT/profile.log" 2>&1
+             cp /tmp/prof/summary.json "$OUT/profile_learner.json" 2>/dev/null ;;
+    *) echo "unknown step $step (learner, train, ant, profile)" >&2; exit 2 ;;
   esac
   echo "rc=$?" >> "$OUT/$step.log"
 done
