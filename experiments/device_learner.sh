@@ -29,7 +29,7 @@ for step in ${STEPS:-learner train ant}; do
     profile) timeout -s INT -k 20 "${PROFILE_S:-150}" python experiments/profile_learner.py \
                --which ours ours_sim_flat brax --updates-per-step 64 --calls 3 --out /tmp/prof \
                > "$OUT/profile.log" 2>&1
-             cp /tmp/prof/summary.json "$OUT/profile_learner.json" 2>/dev/null ;;
+             rc=$?; cp /tmp/prof/summary.json "$OUT/profile_learner.json" 2>/dev/null; (exit "$rc") ;;
     *) echo "unknown step $step (learner, train, ant, profile)" >&2; exit 2 ;;
   esac
   echo "rc=$?" >> "$OUT/$step.log"

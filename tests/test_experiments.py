@@ -484,7 +484,7 @@ def test_device_paper_runs_modes_at_once_or_one_after_another(tmp_path, serial):
   stub.mkdir()
   out.mkdir()
   (stub / "python").write_text(
-      "#!/bin/bash\nmode=${@: -1}\nfor a in \"$@\"; do [ \"$prev\" = --modes ] && mode=$a; prev=$a; done\n"
+      "#!/bin/bash\nfor a in \"$@\"; do [ \"$prev\" = --modes ] && mode=$a; prev=$a; done\n"
       f"echo \"start $mode $(date +%s.%N)\" >> {log}\nsleep 0.6\n"
       f"echo \"end $mode $(date +%s.%N)\" >> {log}\n")
   (stub / "nvidia-smi").write_text("#!/bin/bash\necho 'GPU 0: NVIDIA H100 80GB HBM3'\n")
