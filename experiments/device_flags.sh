@@ -7,6 +7,10 @@
 #   cb_while     --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL  (loops and conds recorded too)
 #   cb_unroll    cb_while and --xla_gpu_command_buffer_unroll_loops=true  (known trip counts unrolled
 #                into the graph)
+#   cublas       --xla_gpu_enable_triton_gemm=false  (the matrix products through cuBLAS, not XLA's
+#                Triton GEMM fusions: at batch 256 every product is a 3-6 us kernel of its own)
+#   cublaslt     cublas and --xla_gpu_enable_cublaslt=true  (cuBLASLt, which can fuse the bias and
+#                activation epilogue into the product)
 # First device profiles under XLA's defaults, of the learner (experiments/profile_learner.py: kernels
 # per gradient step) and of Ant's `exact` step at 256 envs (experiments/profile_env.py: kernels per
 # decision); the profiler runs command buffers op by op, so its wall time is not the benchmark's.
@@ -19,6 +23,7 @@
 # rewritten after each step.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
 # PROFILE, ENV_PROFILE, SETTINGS (learner benchmark) and ENV_SETTINGS name the settings each step
+# (PROFILE_WHICH: the learners profiled, ours and brax unless set)
 # runs (" ": skip the step).
 set -u
 declare -A FLAGS=(
@@ -26,6 +31,8 @@ declare -A FLAGS=(
   [cb_off]="--xla_gpu_enable_command_buffer="
   [cb_while]="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
   [cb_unroll]="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_command_buffer_unroll_loops=true"
+  [cublas]="--xla_gpu_enable_triton_gemm=false"
+  [cublaslt]="--xla_gpu_enable_triton_gemm=false --xla_gpu_enable_cublaslt=true"
 )
 SETTINGS=${SETTINGS:-"default cb_while cb_unroll cb_off"}
 ENV_SETTINGS=${ENV_SETTINGS:-"default cb_while"}
@@ -45,7 +52,8 @@ pack_profiles() {
 }
 for s in $PROFILE; do
   XLA_FLAGS="${FLAGS[$s]}" timeout -s INT -k 20 "${PROFILE_S:-90}" python experiments/profile_learner.py \
-    --updates-per-step 64 --calls 3 --out "/tmp/prof/$s" > "$R/profile_$s.log" 2>&1
+    --which ${PROFILE_WHICH:-ours brax} --updates-per-step 64 --calls 3 --out "/tmp/prof/$s" \
+    > "$R/profile_$s.log" 2>&1
   echo "rc=$?" >> "$R/profile_$s.log"; pack_profiles
 done
 # The default command's env, profiled the same way (experiments/profile_env.py): kernels per decision.
