@@ -134,6 +134,7 @@ class Runner:
     self.logger = RunLogger(setup.run_dir, resolved(setup), resume_step=self.resume_step)
     self.last_eval: dict[str, float] = {}
     self.last_record: dict[str, float] = {}
+    self.train_rate: Optional[float] = None  # the last training call's env steps/s, in the bar's unit
     self.pending: Optional[_Evaluation] = None  # the evaluation in progress
     self.out_of_time = False
 
@@ -230,7 +231,8 @@ class Runner:
     self.finish_eval(interrupts, bar)
 
   def _show(self, bar, record: Optional[dict] = None) -> None:
-    """The bar's postfix: the last evaluation and the last call's (or chunk's) training metrics."""
+    """The bar's postfix: the last evaluation, the last call's (or chunk's) training metrics and the
+    last training call's own rate (the bar's rate also counts the evaluation segments between calls)."""
     if record is not None:
       self.last_record = {k: _mean(v) for k, v in record.items()}
     record = self.last_record
@@ -238,6 +240,8 @@ class Runner:
             f"({_fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "
             f"ret={_fmt(record.get('episode_return'), '.1f')} "
             f"dt={_fmt(record.get('decision_dt'), '.4f')}s λ={_fmt(record.get('lam'), '.3g')}")
+    if self.train_rate is not None:
+      text += f" train={tqdm.format_sizeof(self.train_rate)}step/s"
     if self.pending is not None:
       text += f" | evaluating step {self.pending.env_steps}: {self.pending.done}/{self.evaluation.limit} decisions"
     bar.set_postfix_str(text, refresh=True)
@@ -262,6 +266,7 @@ class Runner:
                                         self.chunk_length)
       metrics = jax.device_get(metrics)
       self.chunk_pacer.observe(n, elapsed)
+      self.train_rate = n * cfg.num_envs / elapsed
       if iteration < cfg.prefill_iterations <= iteration + n:
         self.chunk_pacer.restart()
       iteration += n

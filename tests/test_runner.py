@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 
 import flax.serialization
@@ -160,29 +161,38 @@ class _TwoPerCall:
 
 def _first_updates_see(run_dir, monkeypatch, interleaved: bool):
   """Runs TINY in calls of 2 iterations and evaluation segments of 2 decisions (the probe's
-  evaluation takes 21 of them); returns, per bar update, whether an evaluation was logged by then."""
+  evaluation takes 21 of them); returns, per bar update, whether an evaluation was logged by then,
+  and the postfixes shown."""
+  from tqdm import tqdm  # not runner_module.tqdm, which an earlier call may have patched
   from ctc_jax import runner as runner_module
-  seen = []
+  seen, postfixes = [], []
 
-  class Bar(runner_module.tqdm):
+  class Bar(tqdm):
     def update(self, n=1):
       super().update(n)
       seen.append('"kind": "eval"' in (run_dir / "metrics.jsonl").read_text())
+
+    def set_postfix_str(self, s="", refresh=True):
+      postfixes.append(s)
+      super().set_postfix_str(s, refresh)
 
   monkeypatch.setattr(runner_module, "Pacer", _TwoPerCall)
   monkeypatch.setattr(runner_module, "tqdm", Bar)
   setup = _setup(run_dir)
   setup.args = dataclasses.replace(setup.args, progress=True, eval_interleaved=interleaved)
   assert run(setup) == 0
-  return seen
+  return seen, postfixes
 
 
 def test_training_shows_progress_while_the_first_evaluation_runs_and_logs_the_same(tmp_path, monkeypatch):
   """Interleaved (the default), the first training call comes before the untrained policy's
-  evaluation has ended; waiting for it, after. Both log the same chunks and evaluations."""
-  interleaved = _first_updates_see(tmp_path / "interleaved", monkeypatch, True)
-  blocking = _first_updates_see(tmp_path / "blocking", monkeypatch, False)
+  evaluation has ended; waiting for it, after. Both log the same chunks and evaluations. From the
+  first training call on, the bar shows that call's own rate (the bar's rate counts evaluations)."""
+  interleaved, postfixes = _first_updates_see(tmp_path / "interleaved", monkeypatch, True)
+  blocking, _ = _first_updates_see(tmp_path / "blocking", monkeypatch, False)
   assert interleaved[0] is False and blocking[0] is True
+  rates = [re.search(r" train=([0-9.]+)([kMG]?)step/s", p) for p in postfixes]
+  assert postfixes and all(r and float(r.group(1)) > 0 for r in rates), [p for p, r in zip(postfixes, rates) if not r]
   mine, theirs = read_metrics(tmp_path / "interleaved"), read_metrics(tmp_path / "blocking")
   for kind in ("train", "eval"):
     assert [r["env_steps"] for r in mine[kind]] == [r["env_steps"] for r in theirs[kind]]
