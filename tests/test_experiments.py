@@ -168,6 +168,7 @@ def test_train_modes_cut_short_keeps_everything(tmp_path):
   assert record["ended"] == "time budget reached"
   assert record["compile_seconds"] > 0 and info["device"].startswith("cpu")
   assert info["args"]["seeds"] == 1 and info["train_config"]["num_envs"] == 4
+  assert info["args"]["modes"] == ["constrained"] and "mode" not in info["args"]  # no default mode named
   raw = flax.serialization.msgpack_restore((tmp_path / "policy_hopper_constrained_tiny.msgpack").read_bytes())
   leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(raw["actor_params"])]
   assert leaves and all(x.shape[0] == 1 and np.isfinite(x).all() for x in leaves)
