@@ -43,6 +43,9 @@ class Args:
   trained in different calls or on different cards), and --name names the JSON."""
   name: str | None = None
   envs: tuple[str, ...] = ("hopper", "walker2d", "ant")
+  pool_seeds: bool = False
+  """With several tags, a mode in more than one of them gets the seeds of all (runs of the same
+  settings on other seeds, e.g. ``--seed 3``), instead of the first tag's alone."""
   window: int = 5
   """Training chunks (up to the common evaluation point) whose episode returns are averaged."""
   results: str = curves.RESULTS
@@ -161,7 +164,7 @@ def main(argv=None) -> dict:
   name = curves.output_name(a.tag, a.name, "claims.py")
   results = {}
   for env in a.envs:
-    data, run = curves.load_modes(env, a.tag, a.results)
+    data, run = curves.load_modes(env, a.tag, a.results, pool=a.pool_seeds)
     if not data:
       continue
     results[env] = summarise(env, data, run, a.window)

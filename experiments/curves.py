@@ -69,11 +69,15 @@ def output_name(tags: tuple[str, ...], name: str | None, script: str) -> str:
   return name or tags[0]
 
 
-def load_modes(env: str, tags: tuple[str, ...], results: str | None = None) -> tuple[dict, dict]:
+def load_modes(env: str, tags: tuple[str, ...], results: str | None = None,
+               pool: bool = False) -> tuple[dict, dict]:
   """One env's modes from the curves of several tags (modes trained in different calls or on
   different cards), each mode from the first tag in ``tags`` that has it: (``load``'s
   {mode: columns}, a run record whose ``modes`` give each mode's own record plus its ``tag`` and
-  ``device``). One tag gives that tag's curves and record as they are; ({}, {}) where none has curves."""
+  ``device``). One tag gives that tag's curves and record as they are; ({}, {}) where none has curves.
+  ``pool``: a mode in several tags (the same settings on other seeds) has the seeds of all of them,
+  in the order of ``tags`` (chunks a run lacks are NaN); its record is the first tag's, with every
+  tag in ``tag`` and every card in ``device``."""
   results = RESULTS if results is None else results
   data, run = {}, {}
   for tag in tags:
@@ -85,11 +89,25 @@ def load_modes(env: str, tags: tuple[str, ...], results: str | None = None) -> t
       return load(path), record
     run.setdefault("args", record.get("args")); run.setdefault("train_config", record.get("train_config"))
     for mode, cols in load(path).items():
+      own = (record.get("modes") or {}).get(mode, {})
+      device = own.get("device", record.get("device"))
       if mode not in data:
         data[mode] = cols
-        own = (record.get("modes") or {}).get(mode, {})
-        run.setdefault("modes", {})[mode] = {**own, "tag": tag, "device": own.get("device", record.get("device"))}
+        run.setdefault("modes", {})[mode] = {**own, "tag": tag, "device": device}
+      elif pool:
+        data[mode] = {c: _stack_seeds(data[mode][c], cols[c]) for c in data[mode]}
+        mine = run["modes"][mode]
+        mine["tag"] += f" + {tag}"
+        if device not in mine["device"].split(" + "):
+          mine["device"] += f" + {device}"
   return data, run
+
+
+def _stack_seeds(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+  """(seeds, chunks) arrays one above the other, the shorter padded with NaN chunks."""
+  width = max(a.shape[1], b.shape[1])
+  pad = lambda x: np.pad(x, ((0, 0), (0, width - x.shape[1])), constant_values=np.nan)  # noqa: E731
+  return np.concatenate([pad(a), pad(b)], axis=0)
 
 
 def card(device: str | None) -> str:

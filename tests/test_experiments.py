@@ -125,6 +125,13 @@ def test_claims_join_modes_from_several_tags_and_compare_training_at_the_end(tmp
   import curves
   assert curves.scale_modes("hopper", curves.load_modes("hopper", ("a", "b"), str(tmp_path))[1]).startswith(
       "hopper: mdp, ctc H200 [a]; constrained H100 [b];")
+  # --pool-seeds: ctc in both tags gets the seeds of both (a's first), the other modes theirs alone
+  out = claims.main(["--tag", "a", "b", "--name", "ab", "--pool-seeds", "--envs", "hopper", "--window", "2",
+                     "--results", str(tmp_path)])["hopper"]
+  ctc = out["modes"]["ctc"]
+  assert ctc["train_window"] == [2.5] * 3 + [11.5] * 3 and len(out["modes"]["mdp"]["train_window"]) == 3
+  assert ctc["tag"] == "a + b" and ctc["device"] == "gpu:NVIDIA H200 + gpu:NVIDIA H100"
+  assert ctc["eval_at_last"][:3] == [0.0] * 3 and all(math.isnan(x) for x in ctc["eval_at_last"][3:])
 
 
 def test_learning_speed_refuses_bad_input(tmp_path):
