@@ -23,8 +23,7 @@
 # rewritten after each step.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
 # PROFILE, ENV_PROFILE, SETTINGS (learner benchmark) and ENV_SETTINGS name the settings each step
-# (PROFILE_WHICH: the learners profiled, ours and brax unless set)
-# runs (" ": skip the step).
+# runs (" ": skip the step); PROFILE_WHICH names the learners profiled (ours and brax unless set).
 set -u
 declare -A FLAGS=(
   [default]=""

@@ -169,7 +169,7 @@ def collect(args: Args) -> None:
   rows and records of the other modes are kept (their machine joins ``device`` where it differs)."""
   args.out.mkdir(parents=True, exist_ok=True)
   cfg = args.run.train
-  flat = {**{k: v for k, v in dataclasses.asdict(args.run).items() if k not in ("train", "mode")},  # modes below
+  flat = {**{k: v for k, v in dataclasses.asdict(args.run).items() if k not in ("train", "mode")},  # "modes" says which ran
           **dataclasses.asdict(args.run.train), "seeds": args.run.num_seeds, "modes": list(args.modes),
           "tag": args.tag}
   info = {"env": args.run.env, **trained_on(args), "args": flat,
