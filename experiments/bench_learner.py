@@ -19,6 +19,9 @@ statistics.
 Each program runs once untimed (compile and warm-up); then the programs are called in turn, one
 call each per round, until each has ``--min-seconds`` timed (at least 3 calls), so that a shared
 machine's drifts hit both alike. Rates are means over the timed calls; ``*_best`` uses the fastest.
+With ``--calls-per-sync K`` a timed "call" is K calls dispatched back to back and one wait for the
+last: the host's work per call (dispatching the state's leaves, waiting for the result) then
+overlaps the calls in flight, as in training, where one chunk call runs many iterations.
 
     python experiments/bench_learner.py                                  # CPU: G = 16
     python experiments/bench_learner.py --updates-per-step 64 --out experiments/results/bench_learner_gpu_<card>.json
@@ -57,6 +60,9 @@ class Args:
   """Replay columns of ours (one ring per env); Brax's replay is one queue."""
   hidden: tuple[int, ...] = (256, 256)
   min_seconds: float = 5.0
+  calls_per_sync: int = 1
+  """Calls dispatched back to back per timed unit, with one wait for the last (1: every call
+  waited for, as before)."""
   which: tuple[str, ...] = ("ours", "brax")
   """``brax`` or one of ``VARIANTS``: ``ours`` (TrainConfig's defaults), ``ours_sequential`` (the
   defaults before 2026-12-17: what ``ours`` measured in the JSON committed before then, including
@@ -91,15 +97,22 @@ def time_interleaved(programs: dict, a: Args) -> dict:
   for name, (call, carry, _) in programs.items():
     carries[name], first[name] = _warm(call, carry)
   per_call = {name: [] for name in programs}
-  while min(sum(v) for v in per_call.values()) < a.min_seconds or min(map(len, per_call.values())) < 3:
+  k = a.calls_per_sync
+
+  def calls(call, carry):  # k calls in flight, one wait
+    for _ in range(k - 1):
+      carry = call(carry)
+    return call(carry)
+
+  while min(sum(v) for v in per_call.values()) * k < a.min_seconds or min(map(len, per_call.values())) < 3:
     for name, (call, _, _) in programs.items():
-      carries[name], seconds = timed(call, carries[name])
-      per_call[name].append(seconds)
+      carries[name], seconds = timed(calls, call, carries[name])
+      per_call[name].append(seconds / k)
   out = {}
   for name, (_, _, steps) in programs.items():
     calls = per_call[name]
     out[name] = {"grad_steps_per_s": steps * len(calls) / sum(calls),
-                 "grad_steps_per_s_best": steps / min(calls), "calls": len(calls),
+                 "grad_steps_per_s_best": steps / min(calls), "calls": len(calls) * k,
                  "seconds": sum(calls), "first_call_s": first[name],
                  "finite": bool(all(jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(carries[name][-1])))}
   return out
@@ -225,6 +238,8 @@ def build_programs(a: Args, env, which, script: str = "bench_learner.py") -> dic
 
 def main(argv=None) -> dict:
   a = cli(Args, args=argv, description=__doc__)
+  if a.calls_per_sync < 1:
+    raise SystemExit(f"bench_learner.py: error: --calls-per-sync must be >= 1, got {a.calls_per_sync}")
   env = envs.make(a.env, mode="mdp")
   result = {"args": dataclasses.asdict(a), "device_kind": jax.devices()[0].device_kind,
             "platform": jax.default_backend(), "machine": platform.machine(), "jax": jax.__version__,

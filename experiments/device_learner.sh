@@ -11,6 +11,11 @@
 #      per gradient step of ours, ours_sim_flat and Brax's update. On one H200 (2026-12-23) flat_params
 #      gave 1.11x Brax against 1.06x for the trees, 4 % for a fifth fewer kernels, so the next
 #      question is where the step's device time goes now.
+#   5. (STEPS=async, not in the default) bench_learner.py as in 1 with --calls-per-sync 8: eight calls
+#      in flight per wait. On one H200 (2026-12-24) the profiler put our step at 99.7 us of device
+#      time and the benchmark, waiting for every call, at 134 us (Brax 139.8 and 155): whether the
+#      rest is the host's work per call (the state's 165 leaves against Brax's 86) or idle time
+#      inside the loop.
 # Each step writes its JSON and log straight under $OUT as it runs; STEPS picks some of them.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
 set -u
@@ -30,7 +35,10 @@ for step in ${STEPS:-learner train ant}; do
                --which ours ours_sim_flat brax --updates-per-step 64 --calls 3 --out /tmp/prof \
                > "$OUT/profile.log" 2>&1
              rc=$?; cp /tmp/prof/summary.json "$OUT/profile_learner.json" 2>/dev/null; (exit "$rc") ;;
-    *) echo "unknown step $step (learner, train, ant, profile)" >&2; exit 2 ;;
+    async) timeout -s INT -k 20 "${LEARNER_S:-130}" python experiments/bench_learner.py \
+             --which ours brax --updates-per-step 64 --min-seconds 3 --calls-per-sync 8 \
+             --out "$OUT/bench_learner_async.json" > "$OUT/async.log" 2>&1 ;;
+    *) echo "unknown step $step (learner, train, ant, profile, async)" >&2; exit 2 ;;
   esac
   echo "rc=$?" >> "$OUT/$step.log"
 done
