@@ -96,24 +96,24 @@ def time_interleaved(programs: dict, a: Args) -> dict:
   carries, first = {}, {}
   for name, (call, carry, _) in programs.items():
     carries[name], first[name] = _warm(call, carry)
-  per_call = {name: [] for name in programs}
+  per_unit = {name: [] for name in programs}  # seconds of each timed unit of k calls
   k = a.calls_per_sync
 
-  def calls(call, carry):  # k calls in flight, one wait
-    for _ in range(k - 1):
+  def in_flight(call, carry):  # k calls dispatched back to back; timed() waits for the last
+    for _ in range(k):
       carry = call(carry)
-    return call(carry)
+    return carry
 
-  while min(sum(v) for v in per_call.values()) * k < a.min_seconds or min(map(len, per_call.values())) < 3:
+  while min(sum(v) for v in per_unit.values()) < a.min_seconds or min(map(len, per_unit.values())) < 3:
     for name, (call, _, _) in programs.items():
-      carries[name], seconds = timed(calls, call, carries[name])
-      per_call[name].append(seconds / k)
+      carries[name], seconds = timed(in_flight, call, carries[name])
+      per_unit[name].append(seconds)
   out = {}
   for name, (_, _, steps) in programs.items():
-    calls = per_call[name]
-    out[name] = {"grad_steps_per_s": steps * len(calls) / sum(calls),
-                 "grad_steps_per_s_best": steps / min(calls), "calls": len(calls) * k,
-                 "seconds": sum(calls), "first_call_s": first[name],
+    units = per_unit[name]
+    out[name] = {"grad_steps_per_s": steps * k * len(units) / sum(units),
+                 "grad_steps_per_s_best": steps * k / min(units), "calls": len(units) * k,
+                 "seconds": sum(units), "first_call_s": first[name],
                  "finite": bool(all(jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(carries[name][-1])))}
   return out
 
