@@ -12,10 +12,10 @@
 #   experiments/device_flags.sh with the same carry: stage 2 needs only those two on the machine;
 #   STAGE1_BENCH=0 skips the benchmark.)
 # Call 2, at once, carry [".whl/warp2"]:  bash experiments/device_warp.sh 2
-#   joins the parts into the site folder, then per backend (one process each, so the compile time
-#   is the backend's): experiments/bench_env.py with per-element δ, `exact` and `fast`, Ant and
-#   Hopper at 256 and 1 024 envs (BACKENDS, default "warp jax"); then warp's float32 one-decision parity against Gymnasium and its
-#   per-element timestep (tests/test_backend.py) on the GPU.
+#   joins the parts into the site folder, then the steps in STEPS (below): warp's tests on the GPU,
+#   the default Ant command on warp, and per backend (one process each, so the compile time is the
+#   backend's) experiments/bench_env.py with per-element δ, `exact` and `fast`, Ant and Hopper at
+#   256 and 1 024 envs (BACKENDS, default "warp jax").
 # Afterwards, here:  git reset -q -- experiments/results  and drop the exclude line.
 # Results land under $OUT as they are made (warp.tgz, rewritten after every step).
 set -u
@@ -36,12 +36,33 @@ fi
 [ -f .whl/warp1/part ] || { echo "part 1 is gone: the machine was not the warm one of call 1" | tee "$R/error.txt"; pack; exit 3; }
 [ -d /tmp/site/warp ] || cat .whl/warp1/part .whl/warp2/part | tar -C /tmp/site -xJ
 python -c "import warp; print('warp', warp.config.version)" > "$R/warp_import.txt" 2>&1; pack
-for backend in ${BACKENDS:-warp jax}; do
-  timeout -s INT -k 20 "${BENCH_S:-150}" python experiments/bench_env.py --envs ant hopper \
-    --physics exact fast --backends "$backend" --batch-sizes 256 1024 --variants per_element \
-    --min-seconds 2 --out "$R/env_$backend.json" > "$R/env_$backend.log" 2>&1
-  echo "rc=$?" >> "$R/env_$backend.log"; pack
+# STEPS picks and orders stage 2's steps (default: all three, the cheapest first):
+#   tests  warp's float32 one-decision parity against Gymnasium and its per-element timestep against
+#          the JAX backend (tests/test_backend.py), on the GPU
+#   train  the default Ant command on warp (`python train.py --env ant --num-envs 256 --backend
+#          warp`) through experiments/responsiveness.py, interrupted after INTERRUPT_S seconds of
+#          training: compile, first progress, each training call's env steps/s, exit after Ctrl-C
+#          (the same for the JAX backend is device_learner.sh's `ant` step, on the same machine)
+#   bench  experiments/bench_env.py per backend in BACKENDS
+for step in ${STEPS:-tests train bench}; do
+  case $step in
+    tests)
+      timeout -s INT -k 20 "${TEST_S:-120}" python -m pytest -q -p no:cacheprovider tests/test_backend.py \
+        -k "parity or per_element" > "$R/tests.log" 2>&1
+      echo "rc=$?" >> "$R/tests.log" ;;
+    train)
+      timeout -s INT -k 20 "${TRAIN_S:-170}" python experiments/responsiveness.py \
+        --interrupt-after "${INTERRUPT_S:-60}" --timeout 150 --out "$R/responsiveness_ant_warp.json" \
+        -- --env ant --num-envs 256 --backend warp > "$R/train.log" 2>&1
+      echo "rc=$?" >> "$R/train.log" ;;
+    bench)
+      for backend in ${BACKENDS:-warp jax}; do
+        timeout -s INT -k 20 "${BENCH_S:-150}" python experiments/bench_env.py --envs ant hopper \
+          --physics exact fast --backends "$backend" --batch-sizes 256 1024 --variants per_element \
+          --min-seconds 2 --out "$R/env_$backend.json" > "$R/env_$backend.log" 2>&1
+        echo "rc=$?" >> "$R/env_$backend.log"; pack
+      done ;;
+    *) echo "unknown step $step (tests, train, bench)" >&2; exit 2 ;;
+  esac
+  pack
 done
-timeout -s INT -k 20 "${TEST_S:-120}" python -m pytest -q -p no:cacheprovider tests/test_backend.py \
-  -k "parity or per_element" > "$R/tests.log" 2>&1
-echo "rc=$?" >> "$R/tests.log"; pack
