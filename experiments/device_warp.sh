@@ -20,12 +20,13 @@
 # Results land under $OUT as they are made (warp.tgz, rewritten after every step).
 set -u
 stage=${1:?stage 1 or 2}
-R=/tmp/warp_study; mkdir -p "$R" /tmp/site
-pack() { tar -czf "$OUT/warp.tgz" -C /tmp warp_study; }
+# WARP_TMP (default /tmp) holds the site folder and the results; WHL (default .whl) the carried packs.
+WARP_TMP=${WARP_TMP:-/tmp}; WHL=${WHL:-.whl}; SITE=$WARP_TMP/site; R=$WARP_TMP/warp_study; mkdir -p "$R" "$SITE"
+pack() { tar -czf "$OUT/warp.tgz" -C "$WARP_TMP" warp_study; }
 nvidia-smi -L > "$R/gpu_$stage.txt" 2>&1
 if [ "$stage" = 1 ]; then
-  [ -d /tmp/site/mujoco ] || tar -C /tmp/site -xJf .whl/leaner/site.tar.xz
-  ls -la .whl/warp1 > "$R/parts_1.txt"; pack
+  [ -d "$SITE/mujoco" ] || tar -C "$SITE" -xJf "$WHL/leaner/site.tar.xz"
+  ls -la "$WHL/warp1" > "$R/parts_1.txt"; pack
   [ "${STAGE1_BENCH:-1}" = 1 ] || exit 0  # STAGE1_BENCH=0: only unpack and keep the part
   timeout -s INT -k 20 "${ENV_S:-240}" python experiments/bench_env.py --envs ant --physics exact \
     --batch-sizes 256 --variants per_element --min-seconds 2 --linesearch scan while while_active \
@@ -33,8 +34,12 @@ if [ "$stage" = 1 ]; then
   echo "rc=$?" >> "$R/env_ant_linesearch.log"; pack
   exit 0
 fi
-[ -f .whl/warp1/part ] || { echo "part 1 is gone: the machine was not the warm one of call 1" | tee "$R/error.txt"; pack; exit 3; }
-[ -d /tmp/site/warp ] || cat .whl/warp1/part .whl/warp2/part | tar -C /tmp/site -xJ
+STEPS=${STEPS:-tests train bench}
+for step in $STEPS; do  # a misspelt step stops the call before anything runs
+  case $step in tests|train|bench) ;; *) echo "unknown step $step (tests, train, bench)" >&2; exit 2 ;; esac
+done
+[ -f "$WHL/warp1/part" ] || { echo "part 1 is gone: the machine was not the warm one of call 1" | tee "$R/error.txt"; pack; exit 3; }
+[ -d "$SITE/warp" ] || cat "$WHL/warp1/part" "$WHL/warp2/part" | tar -C "$SITE" -xJ
 python -c "import warp; print('warp', warp.config.version)" > "$R/warp_import.txt" 2>&1; pack
 # STEPS picks and orders stage 2's steps (default: all three, the cheapest first):
 #   tests  warp's float32 one-decision parity against Gymnasium and its per-element timestep against
@@ -44,7 +49,7 @@ python -c "import warp; print('warp', warp.config.version)" > "$R/warp_import.tx
 #          training: compile, first progress, each training call's env steps/s, exit after Ctrl-C
 #          (the same for the JAX backend is device_learner.sh's `ant` step, on the same machine)
 #   bench  experiments/bench_env.py per backend in BACKENDS
-for step in ${STEPS:-tests train bench}; do
+for step in $STEPS; do
   case $step in
     tests)
       timeout -s INT -k 20 "${TEST_S:-120}" python -m pytest -q -p no:cacheprovider tests/test_backend.py \
@@ -62,7 +67,6 @@ for step in ${STEPS:-tests train bench}; do
           --min-seconds 2 --out "$R/env_$backend.json" > "$R/env_$backend.log" 2>&1
         echo "rc=$?" >> "$R/env_$backend.log"; pack
       done ;;
-    *) echo "unknown step $step (tests, train, bench)" >&2; exit 2 ;;
   esac
   pack
 done

@@ -511,3 +511,40 @@ def test_device_paper_runs_modes_at_once_or_one_after_another(tmp_path, serial):
   assert overlap == (serial == "0")
   assert {p.name for p in out.iterdir()} == {"ctc.tgz", "constrained.tgz", "logs"}
   assert "ctc rc=0" in (out / "logs" / "ctc.log").read_text()
+
+
+def test_device_warp_stage_two_joins_the_parts_and_runs_the_chosen_steps(tmp_path):
+  """device_warp.sh 2 joins the two carried parts into the site folder, runs the steps STEPS names
+  in that order (stand-in python logging its arguments), archives the results, and refuses a
+  misspelt step before running any."""
+  import os
+  import subprocess
+  stub, out, whl, tmp = tmp_path / "bin", tmp_path / "out", tmp_path / "whl", tmp_path / "tmp"
+  for d in (stub, out, whl / "warp1", whl / "warp2", tmp):
+    d.mkdir(parents=True)
+  log = tmp_path / "calls.txt"
+  (stub / "python").write_text(f"#!/bin/bash\necho \"$*\" >> {log}\n")
+  (stub / "nvidia-smi").write_text("#!/bin/bash\necho 'GPU 0: NVIDIA H200'\n")
+  for f in stub.iterdir():
+    f.chmod(0o755)
+  (tmp_path / "pkg" / "warp").mkdir(parents=True)
+  (tmp_path / "pkg" / "warp" / "__init__.py").write_text("")
+  packed = subprocess.run(["tar", "-C", str(tmp_path / "pkg"), "-cJf", "-", "."], check=True,
+                          capture_output=True).stdout
+  (whl / "warp1" / "part").write_bytes(packed[:len(packed) // 2])
+  (whl / "warp2" / "part").write_bytes(packed[len(packed) // 2:])
+  env = dict(os.environ, PATH=f"{stub}:{os.environ['PATH']}", OUT=str(out), WHL=str(whl),
+             WARP_TMP=str(tmp), STEPS="train tests", BACKENDS="warp")
+  script = str(ROOT / "experiments" / "device_warp.sh")
+  subprocess.run(["bash", script, "2"], env=env, check=True, cwd=ROOT, timeout=60)
+  assert (tmp / "site" / "warp" / "__init__.py").exists()
+  calls = log.read_text().splitlines()
+  assert calls[0].startswith("-c import warp")
+  assert "responsiveness.py" in calls[1] and calls[1].endswith("--backend warp")
+  assert "pytest" in calls[2] and len(calls) == 3  # no bench step
+  assert (out / "warp.tgz").exists()
+  log.unlink()
+  bad = subprocess.run(["bash", script, "2"], env={**env, "STEPS": "tests trian"}, cwd=ROOT,
+                       timeout=60, capture_output=True, text=True)
+  assert bad.returncode == 2 and "unknown step trian" in bad.stderr
+  assert not log.exists()
