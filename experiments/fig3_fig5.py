@@ -8,13 +8,15 @@ records, for every decision, the δ the policy chose, and the state it chose it 
   Fig. 5: δ against torso height and against vertical velocity (all seeds).
 
     python experiments/fig3_fig5.py --tag gpu [--episodes 32]
+    python experiments/fig3_fig5.py --pool gpu gpu_s345 --name gpu_6seeds   # the seeds of two runs
 Writes results/fig3_<tag>.png, results/fig5_<tag>.png and results/fig3_fig5_<tag>.csv (the first
 episode of each seed) and, with --episodes K, results/fig3_fig5_stats_<tag>.json from K further
 episodes per seed: per seed and episode, the mean δ in contact and in flight; per seed, over its
 episodes, the difference contact − flight with a two-sided Wilcoxon signed-rank test (the episodes
 of one policy are independent; the decisions within an episode are not, so an episode is the
 unit); over seeds, a two-sided sign test on the seeds' mean differences (3 seeds cannot reach
-p < 0.05: a claim about what training gives needs more seeds than a claim about one policy).
+p < 0.05: a claim about what training gives needs more seeds than a claim about one policy) and,
+from 6 seeds, a Wilcoxon signed-rank test of them; ``--pool`` gives these over the seeds of several runs.
 The same statistics again over each episode's steady phase (``steady_phase``: the first 0.5 s or 1 s
 and, where the episode fell, as much at its end left out), and per seed the rank correlation of episode
 length with the episode's difference: whether the difference belongs to hopping or to the start
@@ -28,6 +30,7 @@ import dataclasses
 import json
 import os
 import sys
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -85,14 +88,55 @@ def contact_stats(sim_dt, contact, alive) -> dict:
                      "difference_ms": float(1e3 * d.mean()) if len(d) else float("nan"),
                      "difference_sd_ms": float(1e3 * d.std(ddof=1)) if len(d) > 1 else float("nan"),
                      "longer_in_contact": int((d > 0).sum()), "wilcoxon_p": p})
-  diffs = [r["difference_ms"] for r in per_seed if np.isfinite(r["difference_ms"])]
-  positive = sum(x > 0 for x in diffs)
-  sign_p = float(stats.binomtest(positive, len(diffs)).pvalue) if diffs else float("nan")
   return {"per_episode": {"contact_ms": np.round(1e3 * in_contact, 4).tolist(),
                           "flight_ms": np.round(1e3 * in_flight, 4).tolist(),
                           "contact_decisions": on.sum(-1).tolist(), "flight_decisions": off.sum(-1).tolist()},
-          "per_seed": per_seed,
-          "over_seeds": {"seeds": len(diffs), "longer_in_contact": int(positive), "sign_test_p": sign_p}}
+          "per_seed": per_seed, "over_seeds": over_seeds([r["difference_ms"] for r in per_seed])}
+
+
+def over_seeds(differences) -> dict:
+  """Over seeds (a seed's mean contact − flight difference is one unit): how many are positive, a
+  two-sided sign test, and from 6 seeds on a two-sided Wilcoxon signed-rank test of the means."""
+  diffs = [x for x in differences if np.isfinite(x)]
+  positive = sum(x > 0 for x in diffs)
+  sign_p = float(stats.binomtest(positive, len(diffs)).pvalue) if diffs else float("nan")
+  wilcoxon_p = float(stats.wilcoxon(diffs).pvalue) if len(diffs) >= 6 else float("nan")
+  return {"seeds": len(diffs), "longer_in_contact": int(positive), "sign_test_p": sign_p,
+          "wilcoxon_p": wilcoxon_p}
+
+
+def pool_stats(tags, name: str, results: str = RESULTS) -> dict:
+  """The seeds of several runs' statistics files (``fig3_fig5_stats_<tag>.json``, each written with
+  --episodes) as one set of policies: their per-seed rows and the tests over all the seeds, whole
+  episodes and each steady phase; written to ``fig3_fig5_stats_<name>.json``."""
+  runs = []
+  for tag in tags:
+    path = os.path.join(results, f"fig3_fig5_stats_{tag}.json")
+    if not os.path.exists(path):
+      sys.exit(f"{path} is missing; run experiments/fig3_fig5.py --tag {tag} --episodes K first")
+    with open(path) as f:
+      runs.append(json.load(f))
+  if len({r["episodes"] for r in runs}) > 1:
+    sys.exit(f"the runs have different episodes per seed ({[r['episodes'] for r in runs]}); pool like with like")
+  rows = [{**row, "tag": tag} for tag, r in zip(tags, runs) for row in r["per_seed"]]
+  out = {"name": name, "tags": list(tags), "episodes": runs[0]["episodes"],
+         "devices": {tag: r["device"] for tag, r in zip(tags, runs)}, "per_seed": rows,
+         "over_seeds": over_seeds([row["difference_ms"] for row in rows]),
+         "steady_phase": [{"window_seconds": phase["window_seconds"],
+                           "per_seed": [{**row, "tag": tag} for tag, r in zip(tags, runs)
+                                        for row in r["steady_phase"][i]["per_seed"]]}
+                          for i, phase in enumerate(runs[0]["steady_phase"])]}
+  for phase in out["steady_phase"]:
+    phase["over_seeds"] = over_seeds([row["difference_ms"] for row in phase["per_seed"]])
+  path = os.path.join(results, f"fig3_fig5_stats_{name}.json")
+  with open(path, "w") as f:
+    json.dump(out, f, indent=1)
+  for label, o in [("whole episodes", out["over_seeds"])] + [
+      (f"{p['window_seconds']:g} s trimmed", p["over_seeds"]) for p in out["steady_phase"]]:
+    print(f"{label}: {o['longer_in_contact']} of {o['seeds']} seeds longer in contact, sign test p = "
+          f"{o['sign_test_p']:.2g}, Wilcoxon over the seed means p = {o['wilcoxon_p']:.2g}", flush=True)
+  print(path, flush=True)
+  return out
 
 
 # The steady phase of an episode: decisions after its first ``window`` seconds (the start from
@@ -138,7 +182,8 @@ def _print_stats(out: dict, label: str) -> None:
           if "mean_episode_seconds" in r else ""), flush=True)
   o = out["over_seeds"]
   print(f"{label}over seeds: {o['longer_in_contact']} of {o['seeds']} longer in contact, sign test p = "
-        f"{o['sign_test_p']:.2g}", flush=True)
+        f"{o['sign_test_p']:.2g}" + (f", Wilcoxon p = {o['wilcoxon_p']:.2g}" if np.isfinite(o.get("wilcoxon_p", np.nan)) else ""),
+        flush=True)
 
 
 def write_stats(rec, tag: str, path: str, frame_skip: int, horizon: float) -> None:
@@ -172,10 +217,18 @@ class Args:
   episodes: int = 0
   """Further deterministic episodes per seed for the statistics, other than the figures' (0: none,
   as before)."""
+  pool: tuple[str, ...] = ()
+  """Instead of rolling out: the tags whose statistics files (each written with --episodes) are
+  pooled into one set of seeds, written as fig3_fig5_stats_<name>.json."""
+  name: Optional[str] = None
+  """The pooled file's name (with --pool; default the tags joined by '+')."""
 
 
 def main(argv=None):
   a = cli(Args, args=argv, description=__doc__)
+  if a.pool:
+    pool_stats(a.pool, a.name or "+".join(a.pool))
+    return
   if a.episodes < 0:
     sys.exit(f"episodes must be >= 0, got {a.episodes}")
   path = os.path.join(RESULTS, f"policy_hopper_constrained_{a.tag}.msgpack")

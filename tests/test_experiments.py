@@ -429,7 +429,41 @@ def test_fig3_fig5_statistics_take_an_episode_as_the_unit():
   assert first["longer_in_contact"] == 8 and first["wilcoxon_p"] == pytest.approx(2 / 2 ** 8)
   assert first["difference_ms"] == pytest.approx(1.0, abs=1e-2)
   assert second["difference_ms"] == pytest.approx(-1.0) and second["longer_in_contact"] == 0
-  assert out["over_seeds"] == {"seeds": 2, "longer_in_contact": 1, "sign_test_p": 1.0}
+  over = out["over_seeds"]
+  assert {k: over[k] for k in ("seeds", "longer_in_contact", "sign_test_p")} == {
+      "seeds": 2, "longer_in_contact": 1, "sign_test_p": 1.0}
+  assert np.isnan(over["wilcoxon_p"])  # too few seeds for a test over them
+
+
+def test_fig3_fig5_pools_the_seeds_of_several_runs(tmp_path):
+  """--pool joins the per-seed rows of several runs' statistics files and tests over all their
+  seeds (sign test and Wilcoxon of the seed means, whole episodes and each steady phase); runs
+  with different episodes per seed are refused."""
+  import json
+  import fig3_fig5
+  from scipy import stats
+
+  def run(tag, diffs, episodes=16):
+    rows = [{"seed": i, "difference_ms": d} for i, d in enumerate(diffs)]
+    trimmed = [{"seed": i, "difference_ms": d + 0.5} for i, d in enumerate(diffs)]
+    (tmp_path / f"fig3_fig5_stats_{tag}.json").write_text(json.dumps(
+        {"tag": tag, "episodes": episodes, "device": "cpu", "per_seed": rows,
+         "steady_phase": [{"window_seconds": 1.0, "per_seed": trimmed}]}))
+
+  run("a", [1.0, 0.5, -0.2])
+  run("b", [0.8, 1.5, 0.3, 0.9])
+  out = fig3_fig5.pool_stats(["a", "b"], "ab", results=str(tmp_path))
+  assert [(r["tag"], r["seed"]) for r in out["per_seed"]] == [("a", 0), ("a", 1), ("a", 2),
+                                                              ("b", 0), ("b", 1), ("b", 2), ("b", 3)]
+  o = out["over_seeds"]
+  assert (o["seeds"], o["longer_in_contact"]) == (7, 6)
+  assert o["sign_test_p"] == pytest.approx(2 * 8 / 2 ** 7)  # 6 or more of 7, two-sided
+  assert o["wilcoxon_p"] == pytest.approx(stats.wilcoxon([1.0, 0.5, -0.2, 0.8, 1.5, 0.3, 0.9]).pvalue)
+  assert out["steady_phase"][0]["over_seeds"]["longer_in_contact"] == 7
+  assert json.loads((tmp_path / "fig3_fig5_stats_ab.json").read_text())["tags"] == ["a", "b"]
+  run("c", [1.0], episodes=8)
+  with pytest.raises(SystemExit, match="different episodes"):
+    fig3_fig5.pool_stats(["a", "c"], "ac", results=str(tmp_path))
 
 
 def test_fig3_fig5_steady_phase_leaves_out_the_start_and_a_fall_only():
