@@ -111,8 +111,12 @@ def _stack_seeds(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def card(device: str | None) -> str:
-  """A device string short enough for a table cell or a title: ``gpu:NVIDIA H100 80GB HBM3`` -> ``H100``."""
-  return (device or "?").removeprefix("gpu:").removeprefix("NVIDIA ").split(" ")[0]
+  """A device string short enough for a table cell or a title: ``gpu:NVIDIA H100 80GB HBM3`` -> ``H100``,
+  ``cpu:cpu`` -> ``CPU``; several joined by " + " (seeds pooled from runs on several machines) each."""
+  if device and " + " in device:
+    return " + ".join(dict.fromkeys(card(part) for part in device.split(" + ")))
+  short = (device or "?").removeprefix("gpu:").removeprefix("NVIDIA ").split(" ")[0]
+  return "CPU" if short == "cpu:cpu" else short
 
 
 def _run_scale(info: dict) -> str:

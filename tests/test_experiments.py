@@ -131,6 +131,8 @@ def test_claims_join_modes_from_several_tags_and_compare_training_at_the_end(tmp
   ctc = out["modes"]["ctc"]
   assert ctc["train_window"] == [2.5] * 3 + [11.5] * 3 and len(out["modes"]["mdp"]["train_window"]) == 3
   assert ctc["tag"] == "a + b" and ctc["device"] == "gpu:NVIDIA H200 + gpu:NVIDIA H100"
+  assert curves.card(ctc["device"]) == "H200 + H100"  # each machine named in the table, not the first
+  assert curves.card("gpu:NVIDIA H200 + cpu:cpu + gpu:NVIDIA H200 80GB") == "H200 + CPU"
   assert ctc["eval_at_last"][:3] == [0.0] * 3 and all(math.isnan(x) for x in ctc["eval_at_last"][3:])
 
 
