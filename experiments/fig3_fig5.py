@@ -119,13 +119,17 @@ def pool_stats(tags, name: str, results: str = RESULTS) -> dict:
   if len({r["episodes"] for r in runs}) > 1:
     sys.exit(f"the runs have different episodes per seed ({[r['episodes'] for r in runs]}); pool like with like")
   rows = [{**row, "tag": tag} for tag, r in zip(tags, runs) for row in r["per_seed"]]
+  # steady phases pooled at the windows every run has (files written before them have none)
+  windows = [w for w in STEADY_WINDOWS
+             if all(any(p["window_seconds"] == w for p in r.get("steady_phase", [])) for r in runs)]
+  phase_of = lambda r, w: next(p for p in r["steady_phase"] if p["window_seconds"] == w)  # noqa: E731
   out = {"name": name, "tags": list(tags), "episodes": runs[0]["episodes"],
          "devices": {tag: r["device"] for tag, r in zip(tags, runs)}, "per_seed": rows,
          "over_seeds": over_seeds([row["difference_ms"] for row in rows]),
-         "steady_phase": [{"window_seconds": phase["window_seconds"],
+         "steady_phase": [{"window_seconds": w,
                            "per_seed": [{**row, "tag": tag} for tag, r in zip(tags, runs)
-                                        for row in r["steady_phase"][i]["per_seed"]]}
-                          for i, phase in enumerate(runs[0]["steady_phase"])]}
+                                        for row in phase_of(r, w)["per_seed"]]}
+                          for w in windows]}
   for phase in out["steady_phase"]:
     phase["over_seeds"] = over_seeds([row["difference_ms"] for row in phase["per_seed"]])
   path = os.path.join(results, f"fig3_fig5_stats_{name}.json")

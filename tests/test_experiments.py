@@ -466,6 +466,14 @@ def test_fig3_fig5_pools_the_seeds_of_several_runs(tmp_path):
   run("c", [1.0], episodes=8)
   with pytest.raises(SystemExit, match="different episodes"):
     fig3_fig5.pool_stats(["a", "c"], "ac", results=str(tmp_path))
+  run("d", [0.4])  # written before the steady phases: pooled over whole episodes only
+  old = json.loads((tmp_path / "fig3_fig5_stats_d.json").read_text())
+  del old["steady_phase"]
+  (tmp_path / "fig3_fig5_stats_d.json").write_text(json.dumps(old))
+  out = fig3_fig5.pool_stats(["a", "d"], "ad", results=str(tmp_path))
+  assert out["over_seeds"]["seeds"] == 4 and out["steady_phase"] == []
+  with pytest.raises(SystemExit, match="missing"):
+    fig3_fig5.pool_stats(["a", "nope"], "an", results=str(tmp_path))
 
 
 def test_fig3_fig5_steady_phase_leaves_out_the_start_and_a_fall_only():
