@@ -100,6 +100,7 @@ def summarise(env: str, data: dict, run: dict, window: int) -> dict:
       out["modes"][mode] = {
           "decisions_per_seed": float(np.nanmax(cols["env_steps"])), "chunks": chunks,
           "train_seconds": record.get("train_seconds"), "compile_seconds": record.get("compile_seconds"),
+          **{k: record[k] for k in ("train_seconds_by_tag", "compile_seconds_by_tag") if k in record},
           "ended": record.get("ended"), "device": record.get("device", run.get("device")),
           **({"tag": record["tag"]} if "tag" in record else {}), "eval_at_common": ev.tolist(), "eval_mean": float(np.nanmean(ev)),
           "eval_sd": float(np.nanstd(ev, ddof=1)), "train_window": tr.tolist(), "train_mean": float(np.nanmean(tr)),
@@ -136,7 +137,7 @@ def table(env: str, s: dict) -> str:
            "| mode | device | decisions per seed | loop (compile) | eval per seed (mean ± s.d.) | training episodes, last "
            "chunks (mean ± s.d.) | on-policy δ/Δ after the first quarter |", "|---|---|---|---|---|---|---|"]
   for mode, m in s["modes"].items():
-    loop = "-" if m["train_seconds"] is None else f"{m['train_seconds']:.0f} s ({m['compile_seconds']:.0f} s)"
+    loop = _loop_cell(m)
     values = m["eval_at_common"] if at is not None else (m["eval_at_last"] or [])
     where = "" if at is not None or m["last_eval_decisions"] is None else f" at {m['last_eval_decisions']:,.0f}"
     per_seed = (" / ".join(f"{x:.0f}" for x in values) + f" ({np.nanmean(values):.0f} ± "
@@ -158,6 +159,19 @@ def table(env: str, s: dict) -> str:
                  f"{end['t']:.2f}, p = {_p(end['p'])}")
   return "\n".join(lines)
 
+
+
+def _seconds(x) -> str:
+  return "-" if x is None else f"{x:.0f} s"
+
+
+def _loop_cell(m: dict) -> str:
+  """The table's loop (compile) cell: one run's seconds, or with seeds pooled from several runs
+  each run's, joined by " + " in the order of the tags."""
+  if "train_seconds_by_tag" in m:
+    return (" + ".join(map(_seconds, m["train_seconds_by_tag"])) + " ("
+            + " + ".join(map(_seconds, m["compile_seconds_by_tag"])) + ")")
+  return "-" if m["train_seconds"] is None else f"{m['train_seconds']:.0f} s ({m['compile_seconds']:.0f} s)"
 
 def main(argv=None) -> dict:
   a = tyro.cli(Args, args=argv, description=__doc__)

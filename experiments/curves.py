@@ -77,7 +77,8 @@ def load_modes(env: str, tags: tuple[str, ...], results: str | None = None,
   ``device``). One tag gives that tag's curves and record as they are; ({}, {}) where none has curves.
   ``pool``: a mode in several tags (the same settings on other seeds) has the seeds of all of them,
   in the order of ``tags`` (chunks a run lacks are NaN); its record is the first tag's, with every
-  tag in ``tag`` and every card in ``device``."""
+  tag in ``tag``, every card in ``device`` and every run's loop and compile seconds in
+  ``train_seconds_by_tag`` and ``compile_seconds_by_tag``."""
   results = RESULTS if results is None else results
   data, run = {}, {}
   for tag in tags:
@@ -97,6 +98,8 @@ def load_modes(env: str, tags: tuple[str, ...], results: str | None = None,
       elif pool:
         data[mode] = {c: _stack_seeds(data[mode][c], cols[c]) for c in data[mode]}
         mine = run["modes"][mode]
+        for key in ("train_seconds", "compile_seconds"):  # each run's own, beside the first's
+          mine.setdefault(f"{key}_by_tag", [mine.get(key)]).append(own.get(key))
         mine["tag"] += f" + {tag}"
         if device not in mine["device"].split(" + "):
           mine["device"] += f" + {device}"

@@ -132,6 +132,16 @@ def test_claims_join_modes_from_several_tags_and_compare_training_at_the_end(tmp
   assert ctc["train_window"] == [2.5] * 3 + [11.5] * 3 and len(out["modes"]["mdp"]["train_window"]) == 3
   assert ctc["tag"] == "a + b" and ctc["device"] == "gpu:NVIDIA H200 + gpu:NVIDIA H100"
   assert curves.card(ctc["device"]) == "H200 + H100"  # each machine named in the table, not the first
+  # each run's loop and compile seconds, not the first run's for all
+  (tmp_path / "run_hopper_a.json").write_text(json.dumps({"device": "gpu:NVIDIA H200", "modes": {
+      "mdp": {}, "ctc": {"train_seconds": 45.0, "compile_seconds": 40.0}}}))
+  (tmp_path / "run_hopper_b.json").write_text(json.dumps({"device": "cpu:cpu", "modes": {
+      "ctc": {"train_seconds": 1486.0, "compile_seconds": 59.0}, "constrained": {}}}))
+  out = claims.main(["--tag", "a", "b", "--name", "ab", "--pool-seeds", "--envs", "hopper", "--window", "2",
+                     "--results", str(tmp_path)])["hopper"]
+  assert out["modes"]["ctc"]["train_seconds_by_tag"] == [45.0, 1486.0]
+  assert claims._loop_cell(out["modes"]["ctc"]) == "45 s + 1486 s (40 s + 59 s)"
+  assert claims._loop_cell(out["modes"]["mdp"]) == "-" and "train_seconds_by_tag" not in out["modes"]["mdp"]
   assert curves.card("gpu:NVIDIA H200 + cpu:cpu + gpu:NVIDIA H200 80GB") == "H200 + CPU"
   assert ctc["eval_at_last"][:3] == [0.0] * 3 and all(math.isnan(x) for x in ctc["eval_at_last"][3:])
 
