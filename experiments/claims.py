@@ -160,18 +160,19 @@ def table(env: str, s: dict) -> str:
   return "\n".join(lines)
 
 
-
 def _seconds(x) -> str:
   return "-" if x is None else f"{x:.0f} s"
 
 
 def _loop_cell(m: dict) -> str:
   """The table's loop (compile) cell: one run's seconds, or with seeds pooled from several runs
-  each run's, joined by " + " in the order of the tags."""
-  if "train_seconds_by_tag" in m:
-    return (" + ".join(map(_seconds, m["train_seconds_by_tag"])) + " ("
-            + " + ".join(map(_seconds, m["compile_seconds_by_tag"])) + ")")
-  return "-" if m["train_seconds"] is None else f"{m['train_seconds']:.0f} s ({m['compile_seconds']:.0f} s)"
+  each run's, joined by " + " in the order of the tags; "-" where no run recorded them."""
+  trains = m.get("train_seconds_by_tag", [m["train_seconds"]])
+  if all(x is None for x in trains):
+    return "-"
+  compiles = m.get("compile_seconds_by_tag", [m["compile_seconds"]])
+  return f"{' + '.join(map(_seconds, trains))} ({' + '.join(map(_seconds, compiles))})"
+
 
 def main(argv=None) -> dict:
   a = tyro.cli(Args, args=argv, description=__doc__)

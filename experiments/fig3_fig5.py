@@ -120,15 +120,14 @@ def pool_stats(tags, name: str, results: str = RESULTS) -> dict:
     sys.exit(f"the runs have different episodes per seed ({[r['episodes'] for r in runs]}); pool like with like")
   rows = [{**row, "tag": tag} for tag, r in zip(tags, runs) for row in r["per_seed"]]
   # steady phases pooled at the windows every run has (files written before them have none)
-  windows = [w for w in STEADY_WINDOWS
-             if all(any(p["window_seconds"] == w for p in r.get("steady_phase", [])) for r in runs)]
-  phase_of = lambda r, w: next(p for p in r["steady_phase"] if p["window_seconds"] == w)  # noqa: E731
+  phases = [{p["window_seconds"]: p for p in r.get("steady_phase", [])} for r in runs]
+  windows = [w for w in STEADY_WINDOWS if all(w in by_window for by_window in phases)]
   out = {"name": name, "tags": list(tags), "episodes": runs[0]["episodes"],
          "devices": {tag: r["device"] for tag, r in zip(tags, runs)}, "per_seed": rows,
          "over_seeds": over_seeds([row["difference_ms"] for row in rows]),
          "steady_phase": [{"window_seconds": w,
-                           "per_seed": [{**row, "tag": tag} for tag, r in zip(tags, runs)
-                                        for row in phase_of(r, w)["per_seed"]]}
+                           "per_seed": [{**row, "tag": tag} for tag, by_window in zip(tags, phases)
+                                        for row in by_window[w]["per_seed"]]}
                           for w in windows]}
   for phase in out["steady_phase"]:
     phase["over_seeds"] = over_seeds([row["difference_ms"] for row in phase["per_seed"]])
@@ -186,7 +185,7 @@ def _print_stats(out: dict, label: str) -> None:
           if "mean_episode_seconds" in r else ""), flush=True)
   o = out["over_seeds"]
   print(f"{label}over seeds: {o['longer_in_contact']} of {o['seeds']} longer in contact, sign test p = "
-        f"{o['sign_test_p']:.2g}" + (f", Wilcoxon p = {o['wilcoxon_p']:.2g}" if np.isfinite(o.get("wilcoxon_p", np.nan)) else ""),
+        f"{o['sign_test_p']:.2g}" + (f", Wilcoxon p = {o['wilcoxon_p']:.2g}" if np.isfinite(o["wilcoxon_p"]) else ""),
         flush=True)
 
 
