@@ -16,6 +16,9 @@
 #      time and the benchmark, waiting for every call, at 134 us (Brax 139.8 and 155): whether the
 #      rest is the host's work per call (the state's 165 leaves against Brax's 86) or idle time
 #      inside the loop.
+#   6. (STEPS=seeds4, not in the default) bench_train.py, Hopper `fast`, N = 1 024, G = 64: ours with
+#      4 seeds vmapped against Brax's one seed (the per-GPU goal: 3x; 2.95x on one H200, 2026-12-17,
+#      with that day's learner, before flat_params), one invocation, so both rates come from the same machine.
 # Each step writes its JSON and log straight under $OUT as it runs; STEPS picks some of them.
 # Run from the repository root after unpacking the site pack (see README, Throughput).
 set -u
@@ -38,7 +41,10 @@ for step in ${STEPS:-learner train ant}; do
     async) timeout -s INT -k 20 "${LEARNER_S:-130}" python experiments/bench_learner.py \
              --which ours brax --updates-per-step 64 --min-seconds 3 --calls-per-sync 8 \
              --out "$OUT/bench_learner_async.json" > "$OUT/async.log" 2>&1 ;;
-    *) echo "unknown step $step (learner, train, ant, profile, async)" >&2; exit 2 ;;
+    seeds4) timeout -s INT -k 20 "${SEEDS4_S:-200}" python experiments/bench_train.py --envs hopper \
+              --num-envs 1024 --physics fast --num-seeds 4 --measure ours brax \
+              --out "$OUT/bench_train_hopper_s4.json" > "$OUT/seeds4.log" 2>&1 ;;
+    *) echo "unknown step $step (learner, train, ant, profile, async, seeds4)" >&2; exit 2 ;;
   esac
   echo "rc=$?" >> "$OUT/$step.log"
 done
