@@ -15,7 +15,8 @@
 #      in flight per wait. On one H200 (2026-12-24) the profiler put our step at 99.7 us of device
 #      time and the benchmark, waiting for every call, at 134 us (Brax 139.8 and 155): whether the
 #      rest is the host's work per call (the state's 165 leaves against Brax's 86) or idle time
-#      inside the loop.
+#      inside the loop. (On one H200, 2026-12-24: ours 1.27x Brax with the calls overlapped, against
+#      1.16x waiting for each: mostly the host's work per call.)
 #   6. (STEPS=seeds4, not in the default) bench_train.py, Hopper `fast`, N = 1 024, G = 64: ours with
 #      4 seeds vmapped against Brax's one seed (the per-GPU goal: 3x; 2.95x on one H200, 2026-12-17,
 #      with that day's learner, before flat_params), one invocation, so both rates come from the same machine.

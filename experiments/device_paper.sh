@@ -22,9 +22,10 @@
 # Hopper and Walker2d at `fast` (one H200, 2026-12-24, `gpu_h200_f32`): alone, a mode took 120-190 s
 # from its start, evaluations every 10 chunks included (loop 44-59 s, compile 32-66 s), so Hopper's
 # three modes fit one call in turn (394 s, TRAIN_S=185 MINUTES=2.2); Walker2d ctc, whose evaluations
-# run the most decisions, needed more than its 190 s (stopped at 0.8M). To finish it:
+# run the most decisions, needed more than its 190 s (stopped at 0.8M) and finished alone in a later
+# call (177 s with its evaluations, one warm H200):
 #   ENV=walker2d MODES=ctc SERIAL=1 LEARNER="--matmul-precision highest" SUFFIX=f32 EVAL=10 \
-#     TRAIN_S=420 MINUTES=5 COLLECT=0 bash experiments/device_paper.sh
+#     TRAIN_S=450 MINUTES=5.5 COLLECT=0 bash experiments/device_paper.sh
 set -u
 ENV=${ENV:-hopper}
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -oiE "h100|h200|a100|l40s|b200" | tr "[:upper:]" "[:lower:]")
