@@ -26,6 +26,8 @@ class Transition:
   next_obs: jax.Array  # EnvState.final_obs: the true s' (before any auto-reset)
   terminal: jax.Array  # float32 1/0: no bootstrap (truncation is not stored: it bootstraps)
   decision_dt: jax.Array  # n·δ of the decision (s), for the discount γ^(n·δ/Δ_ref)
+  done: jax.Array  # float32 1/0: the episode ended here (terminal, truncated, or cut by a masked
+  # blow-up after it): an n-step return stops here
 
 
 @flax.struct.dataclass
@@ -58,6 +60,11 @@ def insert(state: BufferState, batch: Transition, valid: jax.Array) -> BufferSta
     return jax.vmap(write_column, in_axes=(1, 0, 0, 0), out_axes=1)(leaf, state.ptr, x, valid)
 
   data = jax.tree.map(write_leaf, state.data, batch)
+  # a masked transition leaves a gap in its column: the decision stored before it ends a window
+  prev = (state.ptr - 1) % capacity
+  cut = ~valid & (state.count > 0)
+  mark = lambda column, p, c: column.at[p].set(jnp.where(c, 1.0, column[p]))
+  data = data.replace(done=jax.vmap(mark, in_axes=(1, 0, 0), out_axes=1)(data.done, prev, cut))
   step = valid.astype(jnp.int32)
   return BufferState(data=data, ptr=(state.ptr + step) % capacity,
                      count=jnp.minimum(state.count + step, capacity))
@@ -69,6 +76,26 @@ def sample(state: BufferState, key: jax.Array, batch_size: int, num_shards: int 
   With ``num_shards`` = the number of devices, the gather is batched over the shard axis, so with
   the environment axis sharded every device reads only its local columns.
   """
+  slot, col = _draw(state, key, batch_size, num_shards)
+  return _gather(state.data, slot, col, batch_size, num_shards)
+
+
+def sample_windows(state: BufferState, key: jax.Array, batch_size: int, n: int,
+                   num_shards: int = 1) -> tuple[Transition, jax.Array]:
+  """Like ``sample``, but each draw with the ``n - 1`` transitions stored after it in its column:
+  (leaves (n, batch_size, ...), ``available`` (n, batch_size) bool), where window offset j is
+  available if that many transitions were stored after the draw (the newest has none after it)."""
+  slot, col = _draw(state, key, batch_size, num_shards)
+  capacity = slots(state)
+  ptr = jnp.take_along_axis(state.ptr.reshape(num_shards, -1), col, axis=1)
+  age = ((ptr - 1 - slot) % capacity).reshape(-1)  # transitions stored after the draw
+  offsets = jnp.arange(n, dtype=jnp.int32)
+  window = jax.vmap(lambda j: _gather(state.data, (slot + j) % capacity, col, batch_size, num_shards))(offsets)
+  return window, offsets[:, None] <= age[None, :]
+
+
+def _draw(state: BufferState, key: jax.Array, batch_size: int, num_shards: int):
+  """(slot, column) of ``batch_size`` uniform draws, both (num_shards, batch_size/num_shards)."""
   num_envs = state.ptr.shape[0]
   per_shard, cols = batch_size // num_shards, num_envs // num_shards
   key_col, key_slot = jax.random.split(key)
@@ -76,23 +103,28 @@ def sample(state: BufferState, key: jax.Array, batch_size: int, num_shards: int 
   count = state.count.reshape(num_shards, cols)
   filled = jnp.maximum(jnp.take_along_axis(count, col, axis=1), 1)
   slot = jnp.floor(jax.random.uniform(key_slot, (num_shards, per_shard)) * filled).astype(jnp.int32)
-  slot = jnp.minimum(slot, filled - 1)
+  return jnp.minimum(slot, filled - 1), col
 
-  return _gather(state.data, slot, col, batch_size, num_shards)
+
+def batches_of(draws, num_batches: int, batch_size: int, num_shards: int = 1):
+  """``num_batches * batch_size`` draws (leaves (draw, ...), laid out as ``sample`` lays them:
+  shard d's in block d) as ``num_batches`` batches laid out like ``sample``'s: leaves
+  (num_batches, batch_size, ...)."""
+  per_shard = batch_size // num_shards
+
+  def arrange(leaf):  # (shard, batch, draw) -> (batch, shard, draw)
+    x = leaf.reshape((num_shards, num_batches, per_shard) + leaf.shape[1:])
+    return jnp.swapaxes(x, 0, 1).reshape((num_batches, batch_size) + leaf.shape[1:])
+
+  return jax.tree.map(arrange, draws)
 
 
 def sample_batches(state: BufferState, key: jax.Array, num_batches: int, batch_size: int,
                    num_shards: int = 1) -> Transition:
   """``num_batches`` independent ``sample`` batches in one gather: leaves (num_batches,
   batch_size, ...), each batch laid out like ``sample``'s (shard d's draws in block d)."""
-  flat = sample(state, key, num_batches * batch_size, num_shards)
-
-  def arrange(leaf):  # (shard, batch, draw) -> (batch, shard, draw)
-    per_shard = batch_size // num_shards
-    x = leaf.reshape((num_shards, num_batches, per_shard) + leaf.shape[1:])
-    return jnp.swapaxes(x, 0, 1).reshape((num_batches, batch_size) + leaf.shape[1:])
-
-  return jax.tree.map(arrange, flat)
+  return batches_of(sample(state, key, num_batches * batch_size, num_shards), num_batches, batch_size,
+                    num_shards)
 
 
 def sample_recent(state: BufferState, key: jax.Array, batch_size: int, window: int,

@@ -56,7 +56,7 @@ def transition(env_state, action, next_state) -> replay.Transition:
       reward=next_state.reward.astype(jnp.float32),
       next_obs=next_state.final_obs.astype(jnp.float32),
       terminal=next_state.terminal.astype(jnp.float32),
-      decision_dt=next_state.decision_dt.astype(jnp.float32))
+      decision_dt=next_state.decision_dt.astype(jnp.float32), done=next_state.done.astype(jnp.float32))
 
 
 def episode_metrics(next_state, envs_mask) -> dict[str, jax.Array]:

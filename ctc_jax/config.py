@@ -146,6 +146,18 @@ class TrainConfig:
   """Hidden layer sizes of the actor MLP."""
   critic_hidden: tuple[int, ...] = (256, 256)
   """Hidden layer sizes of each critic MLP."""
+  actor_layer_norm: bool = False
+  """LayerNorm after each hidden layer of the actor, before its ReLU."""
+  critic_layer_norm: bool = False
+  """LayerNorm after each hidden layer of the critics, before its ReLU."""
+  n_step: int = 1
+  """Decisions summed into each critic target (ctc_jax/returns.py): the rewards of up to n
+  consecutive decisions of one episode, each discounted by the decisions before it, then the
+  bootstrap; 1 is Eq. 11."""
+  policy_delay: int = 1
+  """The actor and α step on every this many gradient steps (the critics on every one)."""
+  weight_decay: float = 0.0
+  """Decoupled weight decay of the actor's and critics' Adam (AdamW); 0: plain Adam."""
   entropy_per_time: bool = False
   """Count the entropy bonus −α·logπ per unit of physical time, scaled by n·δ/Δ_ref like the
   reward, instead of once per decision (critic target and actor; α's own loss is unchanged)."""
@@ -248,11 +260,18 @@ class TrainConfig:
   def validate(self, num_devices: int = 1) -> "TrainConfig":
     """Raises ValueError for settings that cannot work on ``num_devices``; returns self."""
     for name in ("num_envs", "batch_size", "updates_per_step", "buffer_size", "iterations_per_chunk",
-                 "eval_envs", "learner_unroll"):
+                 "eval_envs", "learner_unroll", "n_step", "policy_delay"):
       if not getattr(self, name) >= 1:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.buffer_slots < 1:
       raise ValueError(f"buffer_size={self.buffer_size} is smaller than num_envs={self.num_envs}")
+    if self.n_step > self.buffer_slots:
+      raise ValueError(f"n_step={self.n_step} is longer than each env's replay ring "
+                       f"(buffer_size / num_envs = {self.buffer_slots} transitions)")
+    for name in ("actor_hidden", "critic_hidden"):
+      sizes = getattr(self, name)
+      if not sizes or any(not isinstance(n, int) or n < 1 for n in sizes):
+        raise ValueError(f"{name} must be one or more layer sizes >= 1, got {sizes}")
     for name, choices in (("dual_estimator", DUAL_ESTIMATORS), ("dual_update", DUAL_UPDATES),
                           ("eval_time_action", EVAL_TIME_ACTIONS), ("replay_gather", REPLAY_GATHERS),
                           ("train_budget_guard", TRAIN_BUDGET_GUARDS), ("update_order", UPDATE_ORDERS),
@@ -291,7 +310,7 @@ class TrainConfig:
     if not 0 < self.episode_ema_rate <= 1:
       raise ValueError(f"episode_ema_rate must be in (0, 1], got {self.episode_ema_rate}")
     for name in ("actor_lr", "critic_lr", "alpha_lr",  # a learning rate of 0 freezes that part
-                 "dual_lr", "dual_kp", "dual_kd", "dual_margin", "dual_kp_slack"):
+                 "weight_decay", "dual_lr", "dual_kp", "dual_kd", "dual_margin", "dual_kp_slack"):
       if getattr(self, name) is None:
         continue
       if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):

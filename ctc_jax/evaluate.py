@@ -13,7 +13,7 @@ from ctc_jax import normalizer as obs_norm
 from ctc_jax.collect import placed_step
 from ctc_jax.config import TrainConfig
 from ctc_jax.deployed import deployed_action
-from ctc_jax.networks import make_networks
+from ctc_jax.networks import networks_of
 from ctc_jax.sharding import Placement
 
 
@@ -63,7 +63,7 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
   placement = Placement(devices)
   config.validate(placement.num_devices)
   step = placed_step(config, env, config.eval_envs, placement)
-  networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
+  networks = networks_of(config, env.action_size)
   env_config = env.config
   limit = evaluation_limit(config, env_config)
 

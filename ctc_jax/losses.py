@@ -24,13 +24,17 @@ def decision_discount(gamma: float, decision_dt: jax.Array, decision_dt_ref: flo
 
 
 def critic_target(reward, terminal, discount, next_q_min, next_log_prob, next_penalty, alpha, lam,
-                  next_entropy_weight=1.0):
+                  next_entropy_weight=1.0, window_penalty=None):
   """Eq. 11: R + γ^(n·δ/Δ_ref)·(1−terminal)·(min_i Q'_i(s',a') − w'·α·logπ(a'|s') + λ·penalty(δ')).
 
   ``terminal`` is the unhealthy/blow-up flag only; a truncated transition bootstraps.
   w' = 1 counts entropy per decision (the paper); w' = n·δ'/Δ_ref counts it per unit of time.
+  An n-step return (ctc_jax/returns.py) brings R, the discount and the discounted penalties of the
+  decisions inside its window (``window_penalty``, also multiplied by λ).
   """
   soft_next = next_q_min - next_entropy_weight * alpha * next_log_prob + lam * next_penalty
+  if window_penalty is not None:
+    reward = reward + lam * window_penalty
   return jax.lax.stop_gradient(reward + discount * (1.0 - terminal) * soft_next)
 
 

@@ -17,13 +17,19 @@ LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
 class MLP(nn.Module):
+  """ReLU MLP; ``layer_norm``: each hidden layer normalised before its ReLU (Dense, LayerNorm,
+  ReLU), which keeps a large critic's features bounded at high update-to-data ratios."""
   hidden: Sequence[int]
   out: int
+  layer_norm: bool = False
 
   @nn.compact
   def __call__(self, x):
     for size in self.hidden:
-      x = nn.relu(nn.Dense(size)(x))
+      x = nn.Dense(size)(x)
+      if self.layer_norm:
+        x = nn.LayerNorm()(x)
+      x = nn.relu(x)
     return nn.Dense(self.out)(x)
 
 
@@ -31,10 +37,11 @@ class Actor(nn.Module):
   """obs -> (mean, log_std) of the pre-tanh Gaussian."""
   hidden: Sequence[int]
   action_size: int
+  layer_norm: bool = False
 
   @nn.compact
   def __call__(self, obs):
-    mean, raw = jnp.split(MLP(self.hidden, 2 * self.action_size)(obs), 2, axis=-1)
+    mean, raw = jnp.split(MLP(self.hidden, 2 * self.action_size, self.layer_norm)(obs), 2, axis=-1)
     # Smooth squash into [LOG_STD_MIN, LOG_STD_MAX] (no dead gradient at a hard clip).
     log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1.0)
     return mean, log_std
@@ -46,6 +53,7 @@ class TwinCritic(nn.Module):
   hidden: Sequence[int]
   num_critics: int = 2
   fused: bool = False
+  layer_norm: bool = False
 
   @nn.compact
   def __call__(self, obs, action):
@@ -53,8 +61,9 @@ class TwinCritic(nn.Module):
     if self.fused:
       ensemble = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
                          out_axes=0, axis_size=self.num_critics)
-      return ensemble(self.hidden, 1)(x)[..., 0]
-    return jnp.stack([MLP(self.hidden, 1)(x)[..., 0] for _ in range(self.num_critics)], axis=0)
+      return ensemble(self.hidden, 1, self.layer_norm)(x)[..., 0]
+    return jnp.stack([MLP(self.hidden, 1, self.layer_norm)(x)[..., 0] for _ in range(self.num_critics)],
+                     axis=0)
 
 
 def sample_tanh_gaussian(key: jax.Array, mean: jax.Array, log_std: jax.Array):
@@ -98,12 +107,19 @@ class Networks:
   def ensemble_apply(self, critic_params, x: jax.Array) -> jax.Array:
     """The fused critics' MLP on parameters stacked on a leading axis E (the critics' own, or
     several sets concatenated) and inputs ``x`` (E, B, d): Q of shape (E, B), member e on ``x[e]``."""
-    mlp = MLP(self.critic.hidden, 1)
+    mlp = MLP(self.critic.hidden, 1, self.critic.layer_norm)
     members = critic_params["params"]["VmapMLP_0"]
     return jax.vmap(lambda p, xe: mlp.apply({"params": p}, xe)[..., 0])(members, x)
 
 
 def make_networks(action_size: int, actor_hidden: Sequence[int], critic_hidden: Sequence[int],
-                  fused_critics: bool = False) -> Networks:
-  return Networks(actor=Actor(tuple(actor_hidden), action_size),
-                  critic=TwinCritic(tuple(critic_hidden), fused=fused_critics))
+                  fused_critics: bool = False, actor_layer_norm: bool = False,
+                  critic_layer_norm: bool = False) -> Networks:
+  return Networks(actor=Actor(tuple(actor_hidden), action_size, actor_layer_norm),
+                  critic=TwinCritic(tuple(critic_hidden), fused=fused_critics, layer_norm=critic_layer_norm))
+
+
+def networks_of(config, action_size: int) -> Networks:
+  """The networks a ``TrainConfig`` describes, for an action of ``action_size``."""
+  return make_networks(action_size, config.actor_hidden, config.critic_hidden, config.fused_critics,
+                       config.actor_layer_norm, config.critic_layer_norm)

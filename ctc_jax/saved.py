@@ -28,7 +28,7 @@ from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig, train_config_fields
 from ctc_jax.deployed import deployed_action
 from ctc_jax.logger import CONFIG_FILE
-from ctc_jax.networks import make_networks
+from ctc_jax.networks import networks_of
 
 POLICY_FILE = "policy.msgpack"
 """The deployed policy (``{"normalizer", "actor_params"}``, seeds stacked on a leading axis when
@@ -54,7 +54,7 @@ def policy_action(config: TrainConfig, env, policy: dict, obs: jax.Array, episod
   the time action in the CTC modes)."""
   if config.normalize_observations:
     obs = obs_norm.normalize(policy["normalizer"], obs)
-  networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
+  networks = networks_of(config, env.action_size)
   mean, log_std = networks.actor_apply(policy["actor_params"], obs)
   action, _, _ = deployed_action(config, env.config, mean, log_std, episode)
   return action

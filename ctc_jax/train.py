@@ -18,10 +18,10 @@ from ctc_jax import dual as dual_lib
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.collect import Collector, episode_summary, transition
 from ctc_jax.config import TrainConfig
-from ctc_jax.networks import Networks, make_networks
+from ctc_jax.networks import Networks, networks_of
 from ctc_jax.sharding import Placement
 from ctc_jax.state import Learner, TrainState
-from ctc_jax.updates import Optimisers, ParamLayout, Terms, make_gradient_step, step_keys
+from ctc_jax.updates import Optimisers, ParamLayout, Terms, make_gradient_step, make_sampler, step_keys
 
 __all__ = ["Learner", "TrainState", "make_train", "make_update"]
 
@@ -50,13 +50,13 @@ class _Trainer:
           f"decision frame_skip*sim_dt_max = {env.config.decision_dt_max:g} s: its error could never "
           f"reach 0; lower target_decision_dt to at most "
           f"{env.config.decision_dt_max / (1 + config.dual_margin):g} s or dual_margin")
-    self.networks: Networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden,
-                                            config.fused_critics)
+    self.networks: Networks = networks_of(config, env.action_size)
     self.opt = Optimisers.of(config)
     self.terms = Terms(self.config, env.config, self.constrained)
     self.target_entropy = config.resolved_target_entropy(env.action_size, env.config.learns_dt)
     self.gradient_step = make_gradient_step(self.config, self.terms, self.networks, self.opt,
                                             self.target_entropy, self.placement)
+    self.sample = make_sampler(self.config, self.terms, self.placement)
     self.collector = Collector(self.config, env, self.networks, self.terms.normalize, self.placement,
                                train_guard=config.train_budget_guard != "off" and self.constrained)
 
@@ -110,19 +110,19 @@ class _Trainer:
       step_key, batches = key, None  # per_step: each step draws its own batch
       if cfg.replay_gather == "per_iteration":  # all G batches in one gather, then the steps
         key_batches, step_key = jax.random.split(key)
-        batches = replay.sample_batches(ts.buffer, key_batches, cfg.updates_per_step, cfg.batch_size,
-                                        self.placement.num_devices)
+        batches = self.sample(ts.buffer, key_batches, cfg.updates_per_step)
       keys = jax.vmap(step_keys)(jax.random.split(step_key, cfg.updates_per_step))
+      indices = ts.grad_steps + jnp.arange(cfg.updates_per_step, dtype=jnp.int32)
 
       names = []
 
       def body(learner, inputs):
-        key_step, batch = inputs
+        key_step, batch, index = inputs
         learner, metrics = self.gradient_step(learner, ts.normalizer, batch, ts.buffer,
-                                              measured_decision_dt, key_step, layout)
+                                              measured_decision_dt, key_step, layout, index)
         names[:] = metrics  # the step's scalars stacked into one row: one write per step
         return learner, jnp.stack([metrics[name] for name in names])
-      learner, rows = jax.lax.scan(body, learner, (keys, batches), unroll=cfg.learner_unroll)
+      learner, rows = jax.lax.scan(body, learner, (keys, batches, indices), unroll=cfg.learner_unroll)
       return layout.trees(learner), dict(zip(names, jnp.mean(rows, axis=0)))
 
     def skip(learner):

@@ -20,6 +20,7 @@ from ctc_jax import buffer as replay
 from ctc_jax import dual as dual_lib
 from ctc_jax import losses
 from ctc_jax import normalizer as obs_norm
+from ctc_jax import returns
 from ctc_jax.config import TrainConfig
 from ctc_jax.deployed import deterministic_policy_action
 from ctc_jax.networks import Networks, sample_tanh_gaussian, tanh_gaussian
@@ -36,7 +37,8 @@ class Optimisers:
   @classmethod
   def of(cls, config: TrainConfig) -> "Optimisers":
     wrap = optax.flatten if config.flat_optimisers else (lambda opt: opt)
-    return cls(actor=wrap(optax.adam(config.actor_lr)), critic=wrap(optax.adam(config.critic_lr)),
+    adam = lambda lr: optax.adamw(lr, weight_decay=config.weight_decay) if config.weight_decay else optax.adam(lr)
+    return cls(actor=wrap(adam(config.actor_lr)), critic=wrap(adam(config.critic_lr)),
                alpha=optax.adam(config.alpha_lr))
 
 
@@ -78,7 +80,7 @@ def gradient_update(loss_fn: Callable, optimiser: optax.GradientTransformation, 
 
 def optimiser_step(optimiser: optax.GradientTransformation, params, opt_state, grads):
   """(new params, new optimiser state) after one step on ``grads``."""
-  updates, opt_state = optimiser.update(grads, opt_state)
+  updates, opt_state = optimiser.update(grads, opt_state, params)
   return optax.apply_updates(params, updates), opt_state
 
 
@@ -98,6 +100,21 @@ class Terms:
     if not self.env_config.learns_dt:
       return jnp.zeros(action.shape[:-1], jnp.float32)
     return losses.time_penalty(self.env_config.decision_dt(action), self.env_config.target_decision_dt)
+
+  def discount(self, decision_dt: jax.Array) -> jax.Array:
+    """γ^(n·δ/Δ_ref) of decisions of ``decision_dt`` s (γ in mdp mode)."""
+    return losses.decision_discount(self.config.gamma, decision_dt, self.env_config.decision_dt_ori,
+                                    self.env_config.learns_dt)
+
+  def decision_penalty(self, decision_dt: jax.Array) -> jax.Array:
+    """penalty = n·δ/Δ − 1 of decisions of ``decision_dt`` s (zeros in mdp mode)."""
+    if not self.env_config.learns_dt:
+      return jnp.zeros_like(decision_dt)
+    return losses.time_penalty(decision_dt, self.env_config.target_decision_dt)
+
+  def window_penalty(self, batch: returns.Batch):
+    """The discounted penalties inside an n-step window (None for one-step returns: no term)."""
+    return batch.penalty if self.config.n_step > 1 else None
 
   def entropy_weight(self, action: jax.Array):
     """w in −w·α·logπ: n·δ/Δ_ref per unit of time (``entropy_per_time``), else 1 per decision."""
@@ -122,7 +139,6 @@ class Losses:
 
 def make_losses(config: TrainConfig, terms: Terms, networks: Networks, target_entropy: float) -> Losses:
   """The three losses, each on its own pass (``update_passes=separate``)."""
-  env_config = terms.env_config
 
   def policy(actor_params, obs, key):
     mean, log_std = networks.actor_apply(actor_params, obs)
@@ -132,11 +148,9 @@ def make_losses(config: TrainConfig, terms: Terms, networks: Networks, target_en
     alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
     next_action, next_log_prob = policy(learner.actor_params, next_obs, key)
     next_q = networks.critic_apply(learner.target_critic_params, next_obs, next_action).min(0)
-    discount = losses.decision_discount(config.gamma, batch.decision_dt, env_config.decision_dt_ori,
-                                        env_config.learns_dt)
-    target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, discount, next_q,
-                                  next_log_prob, terms.penalty(next_action), alpha, lam,
-                                  terms.entropy_weight(next_action))
+    target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, batch.discount,
+                                  next_q, next_log_prob, terms.penalty(next_action), alpha, lam,
+                                  terms.entropy_weight(next_action), terms.window_penalty(batch))
     return losses.critic_loss(networks.critic_apply(critic_params, obs, batch.action), target), ()
 
   def actor_loss(actor_params, learner, obs, key):
@@ -161,7 +175,6 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
   The actor runs once on [obs; next_obs]; the critics, their frozen copies (for the actor's loss)
   and the targets run as one ensemble on their 3·n inputs, whose backward pass also forms the
   dropped gradients of the copies, the targets and the next-state rows."""
-  env_config = terms.env_config
   sg = jax.lax.stop_gradient
 
   def joint_loss(params, learner, batch, obs, next_obs, key_next, key_actor):
@@ -180,11 +193,9 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
               ((obs, batch.action), (obs, pi_action), (next_obs, next_action))]
     q = networks.ensemble_apply(stacked, jnp.concatenate([jnp.broadcast_to(x, (n,) + x.shape)
                                                           for x in inputs]))
-    discount = losses.decision_discount(config.gamma, batch.decision_dt, env_config.decision_dt_ori,
-                                        env_config.learns_dt)
-    target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, discount,
+    target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, batch.discount,
                                   q[2 * n:].min(0), next_log_prob, terms.penalty(next_action), alpha,
-                                  lam, terms.entropy_weight(next_action))
+                                  lam, terms.entropy_weight(next_action), terms.window_penalty(batch))
     c_loss = losses.critic_loss(q[:n], target)
     penalty = terms.penalty(pi_action)
     a_loss = losses.actor_loss(q[n:2 * n].min(0), pi_log_prob, penalty, alpha, lam,
@@ -261,6 +272,33 @@ def make_recent_penalty(config: TrainConfig, terms: Terms, networks: Networks,
   return recent_penalty
 
 
+def delayed(updated: Learner, before: Learner, step_actor: jax.Array) -> Learner:
+  """``updated`` with the actor's and α's parameters and optimiser states of ``before`` unless
+  ``step_actor``: their update skipped (SBX's and TD3's policy delay)."""
+  keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(step_actor, a, b), new, old)
+  return updated.replace(
+      actor_params=keep(updated.actor_params, before.actor_params),
+      actor_opt_state=keep(updated.actor_opt_state, before.actor_opt_state),
+      log_alpha=keep(updated.log_alpha, before.log_alpha),
+      alpha_opt_state=keep(updated.alpha_opt_state, before.alpha_opt_state))
+
+
+def make_sampler(config: TrainConfig, terms: Terms, placement: Placement) -> Callable:
+  """``sample(buffer, key, num_batches) -> returns.Batch`` with leaves (num_batches, batch_size,
+  ...): independent uniform draws from the replay, as one-step or ``n_step`` returns."""
+
+  def sample(buffer, key, num_batches):
+    draws = num_batches * config.batch_size
+    if config.n_step == 1:
+      batch = returns.one_step(replay.sample(buffer, key, draws, placement.num_devices), terms.discount)
+    else:
+      window, available = replay.sample_windows(buffer, key, draws, config.n_step, placement.num_devices)
+      batch = returns.n_step(window, available, terms.discount, terms.decision_penalty)
+    return replay.batches_of(batch, num_batches, config.batch_size, placement.num_devices)
+
+  return sample
+
+
 def step_keys(key: jax.Array) -> jax.Array:
   """A gradient step's four keys (replay sample, next-state action, actor, ``recent``) from its key."""
   return jax.random.split(key, 4)
@@ -273,23 +311,28 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
   serves ``recent``); ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π
   itself; ``keys``: the step's four, ``step_keys(key)`` (split before the loop over the G steps,
   which leaves the loop's body two kernels fewer, counted for an H100); ``layout``: how
-  ``learner`` holds its parameters, trees or raveled (``ParamLayout``)."""
+  ``learner`` holds its parameters, trees or raveled (``ParamLayout``); ``index``: the gradient
+  step's number in the run (int32), which ``policy_delay`` reads."""
   if config.resolved_update_passes(placement.devices[0].platform) == "batched":
     update_networks = make_batched_update(opt, make_joint_loss(config, terms, networks, target_entropy))
   else:
     update_networks = make_separate_update(config, opt, make_losses(config, terms, networks,
                                                                     target_entropy))
   recent_penalty = make_recent_penalty(config, terms, networks, placement)
+  sample = make_sampler(config, terms, placement)
 
   def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, keys,
-           layout: ParamLayout = ParamLayout()):
+           layout: ParamLayout = ParamLayout(), index=None):
     key_sample, key_next, key_actor, key_recent = keys
     if batch is None:
-      batch = replay.sample(buffer, key_sample, config.batch_size, placement.num_devices)
+      batch = jax.tree.map(lambda x: x[0], sample(buffer, key_sample, 1))
     batch = placement.split(batch)
     obs, next_obs = terms.normalize(normalizer, batch.obs), terms.normalize(normalizer, batch.next_obs)
+    before = learner
     learner, (c_loss, a_loss, t_loss, log_prob, penalty) = update_networks(
         learner, batch, obs, next_obs, key_next, key_actor, layout)
+    if config.policy_delay > 1:  # the actor and α step only on every policy_delay-th gradient step
+      learner = delayed(learner, before, index % config.policy_delay == 0)
     if config.dual_estimator == "policy":
       mean_penalty = jnp.mean(penalty)
     elif config.dual_estimator == "recent":

@@ -35,7 +35,7 @@ from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import normalizer as obs_norm  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
-from ctc_jax.networks import make_networks, sample_tanh_gaussian  # noqa: E402
+from ctc_jax.networks import networks_of, sample_tanh_gaussian  # noqa: E402
 from eval_rules import RESULTS, load_run, run_env  # noqa: E402
 
 
@@ -54,7 +54,7 @@ class Args:
 
 def make_rollout(config: TrainConfig, env, num_envs: int, iterations: int):
   """``rollout(policy, key) -> (iterations, num_envs)`` n·δ of every decision."""
-  networks = make_networks(env.action_size, config.actor_hidden, config.critic_hidden)
+  networks = networks_of(config, env.action_size)
 
   def rollout(policy, key):
     key_reset, key_act = jax.random.split(key)

@@ -11,7 +11,8 @@ from ctc_jax import normalizer as obs_norm
 def _batch(value, num_envs=2):
   v = jnp.full((num_envs,), value, jnp.float32) + jnp.arange(num_envs) * 100
   return replay.Transition(obs=v[:, None], action=v[:, None], reward=v, next_obs=v[:, None],
-                           terminal=jnp.zeros(num_envs), decision_dt=jnp.full((num_envs,), 0.01))
+                           terminal=jnp.zeros(num_envs), decision_dt=jnp.full((num_envs,), 0.01),
+                           done=jnp.zeros(num_envs))
 
 
 def test_append_wraps_and_overwrites_oldest():

@@ -45,6 +45,7 @@ def _fake_next_state(terminal, truncation):
   s.obs = s.final_obs = jnp.zeros((n, 4))
   s.reward, s.decision_dt = jnp.ones(n), jnp.full((n,), 0.1)
   s.terminal, s.truncation = jnp.array(terminal), jnp.array(truncation)
+  s.done = s.terminal | s.truncation
   return s
 
 

@@ -173,7 +173,7 @@ def _learner_after_update(cfg, env, **options):
   data = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(1), x.shape, x.dtype),
                       state.buffer.data)
   state = state.replace(buffer=state.buffer.replace(
-      data=data.replace(terminal=jnp.zeros_like(data.terminal)),
+      data=data.replace(terminal=jnp.zeros_like(data.terminal), done=jnp.zeros_like(data.done)),
       count=jnp.full_like(state.buffer.count, state.buffer.data.obs.shape[0])))
   state, _ = jax.jit(update)(state, jax.random.PRNGKey(2))
   learner = state.learner
@@ -216,6 +216,58 @@ def test_flat_params_carry_one_vector_per_network_and_give_back_the_trees():
     assert all(bool(jnp.array_equal(x, y)) for x, y in
                zip(jax.tree.leaves(getattr(back, name)), jax.tree.leaves(getattr(learner, name))))
   assert ParamLayout().trees(learner) is learner
+
+
+def _opt_steps(opt_state) -> int:
+  """Adam's step count in an optimiser state."""
+  counts = [int(x) for x in jax.tree.leaves(opt_state) if x.dtype == jnp.int32 and x.ndim == 0]
+  assert counts and len(set(counts)) == 1
+  return counts[0]
+
+
+def test_policy_delay_steps_the_actor_and_alpha_on_every_kth_gradient_step_of_the_run():
+  from ctc_jax.train import make_update
+  env = TrackingProbe("constrained")
+  for delay, actor_steps in ((1, (4, 8)), (2, (2, 4)), (3, (2, 3))):  # 3: steps 0, 3 | 6
+    init, update = make_update(dataclasses.replace(UPDATE_CFG, policy_delay=delay), env)
+    state = jax.jit(init)(jax.random.PRNGKey(0))
+    before = state.learner.actor_params
+    counts = []
+    for key in (1, 2):  # two iterations of G = 4 gradient steps: the run's steps 0-3, 4-7
+      state, _ = jax.jit(update)(state, jax.random.PRNGKey(key))
+      counts.append((_opt_steps(state.learner.actor_opt_state), _opt_steps(state.learner.alpha_opt_state),
+                     _opt_steps(state.learner.critic_opt_state)))
+    assert counts == [(actor_steps[0],) * 2 + (4,), (actor_steps[1],) * 2 + (8,)], (delay, counts)
+    assert _max_diff({"actor": jax.tree.leaves(before)}, {"actor": jax.tree.leaves(state.learner.actor_params)},
+                     ("actor",)) > 1e-4
+
+
+def test_n_step_returns_and_weight_decay_change_the_update_and_stay_finite():
+  env = TrackingProbe("constrained")
+  base = _learner_after_update(UPDATE_CFG, env)
+  for options in ({"n_step": 3}, {"n_step": 3, "update_passes": "batched", "fused_critics": True},
+                  {"weight_decay": 0.1}):
+    learner = _learner_after_update(UPDATE_CFG, env, **options)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for part in learner.values() for x in part), options
+    assert _max_diff(base, learner, ("critic",)) > 1e-6, options
+  mdp = _learner_after_update(UPDATE_CFG, TrackingProbe("mdp"), n_step=3)
+  assert all(bool(jnp.all(jnp.isfinite(x))) for x in mdp["critic"])
+
+
+def test_layer_norm_networks_normalise_each_hidden_layer():
+  from ctc_jax.networks import make_networks
+  networks = make_networks(3, (16, 8), (16, 8), fused_critics=True, actor_layer_norm=True,
+                           critic_layer_norm=True)
+  actor_params, critic_params = networks.init(jax.random.PRNGKey(0), 5, 3)
+  assert sum("LayerNorm" in name for name in actor_params["params"]["MLP_0"]) == 2
+  assert sum("LayerNorm" in name for name in critic_params["params"]["VmapMLP_0"]) == 2
+  obs = 100.0 * jax.random.normal(jax.random.PRNGKey(1), (7, 5))  # far from unit scale
+  action = jax.random.normal(jax.random.PRNGKey(2), (7, 3))
+  x = jnp.broadcast_to(jnp.concatenate([obs, action], -1), (2, 7, 8))
+  np.testing.assert_allclose(networks.ensemble_apply(critic_params, x), networks.critic_apply(critic_params, obs, action),
+                             rtol=1e-5, atol=1e-5)
+  mean, _ = networks.actor_apply(actor_params, obs)
+  assert float(jnp.max(jnp.abs(mean))) < 10.0  # normalised features: no output of the inputs' scale
 
 
 def test_fused_critic_ensemble_pass_is_the_critic_apply():
