@@ -6,9 +6,10 @@
 
 A run directory holds config.json (the resolved config), metrics.jsonl and TensorBoard scalars,
 orbax checkpoints of the whole train state, and curves.png. Work runs in compiled calls of
-about --chunk-seconds each; Ctrl-C finishes the call in flight, saves a checkpoint and exits with
-code 130 (a second Ctrl-C aborts at once). Bad options are refused with one line and exit code 2
-before anything compiles.
+about --chunk-seconds each; Ctrl-C (or SIGTERM) finishes the call in flight, saves a checkpoint and
+exits with code 130 (143; a second signal aborts at once). Bad options are refused with one line and
+exit code 2 before anything compiles; a checkpoint that cannot be saved stops the run with one line
+and exit code 1.
 """
 
 
@@ -18,6 +19,7 @@ import json
 import math
 import os
 import pathlib
+import shutil
 import sys
 from typing import Any, Literal, Optional
 
@@ -28,7 +30,7 @@ import envs
 from envs import physics as physics_profiles
 from envs.config import BACKENDS, LINESEARCH_LOOPS, MATMUL_PRECISIONS, MODES
 from ctc_jax import checkpoint
-from ctc_jax.checkpoint import CheckpointError
+from ctc_jax.checkpoint import CheckpointError, SaveError
 from ctc_jax.cli import cli
 from ctc_jax.config import TrainConfig, json_fields, train_config_fields
 from ctc_jax.evaluate import make_evaluation_steps
@@ -235,6 +237,31 @@ def _check_writable(cache: str) -> None:
     raise ValueError(f"compile_cache: {cache} is not writable; pass --compile-cache none to run without one")
 
 
+def _writable_ancestor(path: pathlib.Path) -> pathlib.Path:
+  """The nearest existing directory at or above ``path``, where the run directory will be made;
+  ValueError if a file stands in the way or the directory cannot be written."""
+  for parent in (path, *path.parents):
+    if parent.exists():
+      if not parent.is_dir():
+        raise ValueError(f"log_dir: {parent} is a file, not a directory; choose another --log-dir")
+      if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"log_dir: {parent} is not writable; choose another --log-dir")
+      return parent
+  raise ValueError(f"log_dir: no directory above {path}")
+
+
+def _check_disk_space(run_dir: pathlib.Path, init, num_seeds: int) -> None:
+  """Refuses a run whose directory has no room for two checkpoints of its train state (the one
+  being written and the last good one)."""
+  state_bytes = num_seeds * sum(leaf.size * leaf.dtype.itemsize for leaf in
+                                jax.tree.leaves(jax.eval_shape(init, jax.random.PRNGKey(0))))
+  free = shutil.disk_usage(_writable_ancestor(run_dir)).free
+  if free < 2 * state_bytes:
+    raise ValueError(f"log_dir: {free / 2**20:.0f} MiB free under {run_dir}, two checkpoints of this "
+                     f"run need {2 * state_bytes / 2**20:.0f} MiB; free space, choose another --log-dir "
+                     f"or lower --buffer-size")
+
+
 def prepare(args: Args) -> Setup:
   """Builds and validates env, config and run directory (a ``ctc_jax.runner.Setup``); raises
   ValueError on bad input."""
@@ -281,6 +308,7 @@ def prepare(args: Args) -> Setup:
       ckpt.close()
   elif run_dir.exists() and any(run_dir.iterdir()):
     raise ValueError(f"run directory {run_dir} already exists; pass --resume {run_dir} to continue it")
+  _check_disk_space(run_dir, init, args.num_seeds)
 
   steps_per_chunk = config.num_envs * config.iterations_per_chunk
   eval_every = args.eval_every
@@ -308,7 +336,10 @@ def main(argv: Optional[list[str]] = None) -> int:
   print(f"run dir: {setup.run_dir}", flush=True)
   try:
     return run(setup)
-  except CheckpointError as e:  # e.g. --resume where no checkpoint restores: already logged
+  except SaveError as e:  # the run stopped at once; what it had saved before is intact
+    print(f"train.py: error: {e}", file=sys.stderr)
+    return 1
+  except CheckpointError as e:  # e.g. --resume where no checkpoint restores: nothing was written
     print(f"train.py: error: {e}", file=sys.stderr)
     return 2
   except KeyboardInterrupt:

@@ -9,6 +9,12 @@ once complete, so an interrupted save never touches an earlier checkpoint):
   against an abstract target of the same structure;
 - ``config``: the resolved configuration as JSON (env name, ``EnvConfig``, ``TrainConfig``).
 
+Once a save has committed, a manifest of its files' sizes and SHA-256 digests is written beside
+them (``MANIFEST``); a restore first checks it, so a checkpoint with a flipped byte, a missing
+file or no manifest (a save cut short) is not restored but set aside like a torn one. A save that
+fails (a full disk, an unwritable directory) is recorded at once (``failure``) and raised as a
+``SaveError`` at the next call, naming the last good checkpoint.
+
 ``restore`` refuses a checkpoint whose stored config differs from the current one in anything
 but ``RESUMABLE_FIELDS``, naming every differing field old -> new (a field added since the
 checkpoint was written counts as its ``added_fields`` value, the behaviour before it existed).
@@ -19,9 +25,11 @@ the uninterrupted run.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import pathlib
 import sys
+import threading
 from typing import Any, Optional
 
 import jax
@@ -30,8 +38,9 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from ctc_jax.config import TrainConfig, added_learner_fields
+from ctc_jax.logger import write_atomic
 
-FORMAT = 3
+FORMAT = 4
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
 
 RESUMABLE_FIELDS = frozenset({
@@ -61,8 +70,65 @@ def added_fields(stored: dict[str, Any]) -> dict[str, Any]:
 _STATE, _CONFIG = "state", "config"
 
 
+class _Corrupt(Exception):
+  """A checkpoint whose files do not match its manifest (the message says how)."""
+
+
 class CheckpointError(ValueError):
   """A checkpoint that cannot resume this run: none there, another config or layout, unreadable."""
+
+
+class SaveError(CheckpointError):
+  """A checkpoint could not be written; the message names the cause and the last good checkpoint."""
+
+
+MANIFEST = "manifest.json"
+"""In each step directory: ``{relative path: [size in bytes, SHA-256 hex digest]}`` of its other files."""
+
+
+def _digest(path: pathlib.Path) -> str:
+  sha = hashlib.sha256()
+  with open(path, "rb") as f:
+    for block in iter(lambda: f.read(1 << 20), b""):
+      sha.update(block)
+  return sha.hexdigest()
+
+
+def _files(step_dir: pathlib.Path) -> list[pathlib.Path]:
+  return sorted(p for p in step_dir.rglob("*") if p.is_file() and p.name != MANIFEST)
+
+
+def write_manifest(step_dir: pathlib.Path) -> None:
+  """Writes ``MANIFEST`` for the files of a committed checkpoint (atomically: all or nothing)."""
+  entries = {str(p.relative_to(step_dir)): [p.stat().st_size, _digest(p)] for p in _files(step_dir)}
+  write_atomic(step_dir / MANIFEST, json.dumps(entries, indent=0, sort_keys=True))
+
+
+def manifest_problem(step_dir: pathlib.Path) -> Optional[str]:
+  """None if the files of ``step_dir`` are those its manifest lists, else what differs (one phrase)."""
+  try:
+    entries = json.loads((step_dir / MANIFEST).read_text())
+  except FileNotFoundError:
+    return "no manifest: its save did not finish"
+  except (OSError, ValueError) as e:
+    return f"unreadable manifest ({type(e).__name__})"
+  for name, (size, digest) in sorted(entries.items()):
+    path = step_dir / name
+    if not path.is_file():
+      return f"{name} is missing"
+    if path.stat().st_size != size or _digest(path) != digest:
+      return f"{name} differs from its manifest"
+  return None
+
+
+def _reason(e: BaseException) -> str:
+  """``Type: first line of the message`` of an exception, at most 200 characters (the type alone
+  where the message is only an object's repr, as some of tensorstore's are)."""
+  text = str(e).strip()
+  line = text.splitlines()[0] if text else ""
+  if line.startswith("<") and ("bound method" in line or " object at 0x" in line):
+    line = ""
+  return (f"{type(e).__name__}: {line}" if line else type(e).__name__)[:200]
 
 
 def resolved_config(config: TrainConfig, env, num_seeds: int = 1) -> dict[str, Any]:
@@ -176,6 +242,8 @@ class Checkpointer:
         cleanup_tmp_directories=True)
     self.manager = ocp.CheckpointManager(self.directory, item_names=(_STATE, _CONFIG),
                                          options=options)
+    self.failure: Optional[str] = None  # why a save failed (SaveError's message), once one has
+    self._watcher: Optional[threading.Thread] = None  # waits for the save in flight, writes its manifest
 
   def latest_step(self) -> Optional[int]:
     return self.manager.latest_step()
@@ -184,17 +252,53 @@ class Checkpointer:
     return list(self.manager.all_steps())
 
   def save(self, state, wait: bool = False) -> int:
-    """Starts saving ``state`` (a no-op if its step is already saved); returns the step."""
+    """Starts saving ``state`` (a no-op if its step is already saved); returns the step. Raises
+    ``SaveError`` if this save or an earlier one failed."""
     step = int(np.asarray(jax.device_get(state.env_steps)).reshape(-1)[0])  # shared by every seed
+    self._join()
     if step not in self.manager.all_steps():
-      self.manager.save(step, args=ocp.args.Composite(
-          state=ocp.args.StandardSave(_storable(state)),
-          config=ocp.args.JsonSave({"config": self.config, "layout": _layout(state)})), force=True)
+      try:
+        self.manager.save(step, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(_storable(state)),
+            config=ocp.args.JsonSave({"config": self.config, "layout": _layout(state)})), force=True)
+      except Exception as e:  # noqa: BLE001 - orbax and the file system raise many types
+        self._fail(step, e)
+      self._join()
+      self._watcher = threading.Thread(target=self._commit, args=(step,), daemon=True)
+      self._watcher.start()
     if wait:
       self.wait()
     return step
 
+  def _commit(self, step: int) -> None:
+    """The watcher: waits for the save of ``step`` to commit, then writes its manifest."""
+    try:
+      self.manager.wait_until_finished()
+      write_manifest(self.directory / str(step))
+    except Exception as e:  # noqa: BLE001 - recorded; raised on the main thread
+      self.failure = self.failure or self._message(step, e)
+
+  def _message(self, step: int, e: BaseException) -> str:
+    good = [s for s in self.all_steps() if s != step and (self.directory / str(s) / MANIFEST).is_file()]
+    last = f"the last good checkpoint is {max(good)} in {self.directory}" if good else \
+        f"no good checkpoint in {self.directory}"
+    return f"saving checkpoint {step} failed ({_reason(e)}); {last}"
+
+  def _fail(self, step: int, e: BaseException) -> None:
+    self.failure = self.failure or self._message(step, e)
+    raise SaveError(self.failure) from None
+
+  def _join(self) -> None:
+    """Waits for the watcher of the save in flight; raises ``SaveError`` if a save failed."""
+    if self._watcher is not None:
+      self._watcher.join()
+      self._watcher = None
+    if self.failure is not None:
+      raise SaveError(self.failure)
+
   def wait(self) -> None:
+    """Blocks until every started save has committed and has its manifest; ``SaveError`` if one failed."""
+    self._join()
     self.manager.wait_until_finished()
 
   def _stored(self, step: Optional[int]) -> dict[str, Any]:
@@ -241,11 +345,14 @@ class Checkpointer:
     failures, unreadable = [], []
     for step in steps:
       try:
+        problem = manifest_problem(self.directory / str(step))
+        if problem is not None:
+          raise _Corrupt(problem)
         restored = self.restore(target, step)
       except CheckpointError:
         raise
       except Exception as e:  # noqa: BLE001 - orbax/tensorstore raise many types for bad data
-        reason = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"[:200]
+        reason = str(e) if isinstance(e, _Corrupt) else _reason(e)
         failures.append(f"{step} ({reason})")
         unreadable.append(step)
         warn(f"checkpoint {self.directory / str(step)} cannot be restored ({reason}); "
@@ -279,8 +386,15 @@ class Checkpointer:
     return step
 
   def close(self) -> None:
-    """Waits for pending saves and releases the manager."""
-    self.manager.close()
+    """Waits for pending saves and releases the manager (a failed save was already raised, or
+    is in ``failure``)."""
+    if self._watcher is not None:
+      self._watcher.join()
+      self._watcher = None
+    try:
+      self.manager.close()
+    except Exception as e:  # noqa: BLE001 - a failed save: recorded, not raised over the run's own end
+      self.failure = self.failure or f"closing the checkpoints failed ({_reason(e)})"
 
   def __enter__(self) -> "Checkpointer":
     return self

@@ -9,9 +9,13 @@ width. ``help`` in a field's metadata is used as given, so this hands tyro the d
 from __future__ import annotations
 
 import ast
+import contextlib
 import dataclasses
 import functools
 import inspect
+import io
+import os
+import sys
 import textwrap
 import types
 import typing
@@ -43,6 +47,39 @@ def flowing_help(cls: type) -> type:
   return cls
 
 
+_BOX = "╭╮╰╯│─━┃"
+
+
+def one_line(box: str) -> str:
+  """The message of one of tyro's error boxes as one line: its text before the box's first rule,
+  the wrapped lines joined (the title and the pointer to --help dropped)."""
+  lines = box.strip().splitlines()
+  if lines and lines[0].lstrip().startswith(("╭", "┏")):
+    lines = lines[1:]  # the top border, with the title
+  body: list[str] = []
+  for raw in lines:
+    text = raw.strip().strip("│┃").strip()
+    if not text.strip(_BOX + " "):  # blank, or a rule: the message ends at the first rule
+      if body and text:
+        break
+      continue
+    body.append(text)
+  return " ".join(body) or box.strip()
+
+
 def cli(cls: type, **kwargs):
-  """``tyro.cli(cls, **kwargs)`` with ``flowing_help``."""
-  return tyro.cli(flowing_help(cls), **kwargs)
+  """``tyro.cli(cls, **kwargs)`` with ``flowing_help``; a parsing error is one line on stderr,
+  ``<prog>: error: <message>``, and exit code 2 (--help prints as tyro prints it)."""
+  captured = io.StringIO()
+  try:
+    with contextlib.redirect_stderr(captured):
+      return tyro.cli(flowing_help(cls), **kwargs)
+  except SystemExit as e:
+    if e.code not in (0, None):
+      prog = kwargs.get("prog") or os.path.basename(sys.argv[0]) or "train.py"
+      print(f"{prog}: error: {one_line(captured.getvalue())}", file=sys.stderr)
+      raise SystemExit(2) from None
+    raise
+  finally:
+    if not isinstance(sys.exc_info()[1], SystemExit) or sys.exc_info()[1].code in (0, None):
+      sys.stderr.write(captured.getvalue())

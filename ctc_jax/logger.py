@@ -26,7 +26,7 @@ TENSORBOARD_DIR = "tensorboard"
 
 def _scalar(value: Any) -> Any:
   """A JSON-able Python scalar (None for NaN/inf) from a number, numpy or jax scalar."""
-  if isinstance(value, (str, bool)) or value is None:
+  if isinstance(value, (str, bool, dict)) or value is None:  # a dict: an event's summary, as it is
     return value
   value = np.asarray(value)
   if value.size != 1:
@@ -134,3 +134,16 @@ def read_metrics(run_dir: str | pathlib.Path, kinds: Iterable[str] = ("train", "
       if record.get("kind") in latest:
         latest[record["kind"]][(int(record["env_steps"]), record.get("seed") or 0)] = record
   return {kind: [by_step[s] for s in sorted(by_step)] for kind, by_step in latest.items()}
+
+
+def time_to_returns(evals: list[tuple[int, float, Any]], thresholds: Iterable[float]) -> dict[str, list]:
+  """``{threshold: [env_steps, seconds]}`` of the first evaluation at which every seed's return
+  reached each threshold that was reached; ``evals``: ``(env_steps, process_seconds, returns of the
+  seeds)`` in the order they were taken."""
+  reached = {}
+  for threshold in thresholds:
+    hit = next(((steps, seconds) for steps, seconds, returns in evals
+                if np.all(np.asarray(returns) >= threshold)), None)
+    if hit is not None:
+      reached[f"{threshold:g}"] = [int(hit[0]), round(float(hit[1]), 1)]
+  return reached

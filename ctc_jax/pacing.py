@@ -79,66 +79,32 @@ class Pacer:
 
 
 class Interrupts:
-  """First SIGINT: finish the compiled call in flight, then stop (checkpoint, exit 130). Second: abort."""
+  """First SIGINT or SIGTERM (what schedulers send before they kill): finish the compiled call in
+  flight, then stop (checkpoint, exit 130 or 143). A second: abort."""
+
+  SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
   def __init__(self):
     self.requested = False
+    self.signum: Optional[int] = None
+
+  @property
+  def exit_code(self) -> int:
+    """128 + the signal's number, the shell's convention: 130 for SIGINT, 143 for SIGTERM."""
+    return 128 + int(self.signum or signal.SIGINT)
 
   def _handle(self, signum, frame):
     if self.requested:
       raise KeyboardInterrupt
-    self.requested = True
-    print("\ninterrupt: stopping after the call in flight (about --chunk-seconds; Ctrl-C again to abort)",
+    self.requested, self.signum = True, signum
+    name = "interrupt" if signum == signal.SIGINT else signal.Signals(signum).name
+    print(f"\n{name}: stopping after the call in flight (about --chunk-seconds; again to abort)",
           file=sys.stderr, flush=True)
 
   def __enter__(self) -> "Interrupts":
-    self._previous = signal.signal(signal.SIGINT, self._handle)
+    self._previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
     return self
 
   def __exit__(self, *exc) -> None:
-    signal.signal(signal.SIGINT, self._previous)
-
-
-# Chunk metrics that are the train state's value at the call's end (the last call's is the chunk's).
-STATE_METRICS = ("episode_decision_dt_ema", "alpha", "lam", "blowups", "env_steps", "grad_steps",
-                 "sim_seconds")
-_EPISODE_GROUPS = ("", "deterministic_")
-
-
-def merge_chunk_metrics(parts: list[tuple[int, dict]], num_seeds: Optional[int] = None) -> dict:
-  """One chunk's metrics from the metrics of the calls it ran in, ``[(iterations, metrics)]``.
-  With ``num_seeds`` > 1 every metric has a leading seed axis, and each seed is merged on its own.
-
-  Per-iteration means are weighted by iterations; per-episode means by the episodes that finished
-  in each call (a call with none, whose value is NaN, has weight 0); the pooled episode decision
-  time by the decisions of those episodes; episode counts add up; state values are the last call's.
-  Equal, up to float rounding, to the metrics of the chunk run in one call.
-  """
-  if num_seeds is not None and num_seeds > 1:
-    per_seed = [merge_chunk_metrics([(k, {name: np.asarray(v)[i] for name, v in m.items()}) for k, m in parts])
-                for i in range(num_seeds)]
-    return {name: np.stack([np.asarray(m[name]) for m in per_seed]) for name in per_seed[0]}
-  if len(parts) == 1:
-    return dict(parts[0][1])
-  names = parts[-1][1].keys()
-  out = {}
-  for name in names:
-    values = [float(m[name]) for _, m in parts]
-    if name in STATE_METRICS:
-      out[name] = parts[-1][1][name]
-      continue
-    group = next((g for g in _EPISODE_GROUPS[::-1] if name.startswith(g + "episode")), None)
-    if group is None:
-      weights = [n for n, _ in parts]
-    elif name == group + "episodes":
-      out[name] = sum(values)
-      continue
-    else:
-      episodes = [float(m[group + "episodes"]) for _, m in parts]
-      if name == group + "episode_pooled_decision_dt":
-        episodes = [e * float(m[group + "episode_decisions"]) if e else 0.0
-                    for e, (_, m) in zip(episodes, parts)]
-      weights = episodes
-    total = sum(weights)
-    out[name] = (sum(w * v for w, v in zip(weights, values) if w) / total) if total else float("nan")
-  return out
+    for sig, handler in self._previous.items():
+      signal.signal(sig, handler)

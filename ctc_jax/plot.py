@@ -1,8 +1,10 @@
 """Learning curves of a run directory: ``python -m ctc_jax.plot RUN_DIR`` writes RUN_DIR/curves.png.
 
-Four panels against env steps (decisions summed over environments), from ``metrics.jsonl``:
-episode return (train episodes finished in each chunk, and the deterministic evaluation),
-decisions per episode, mean decision time n·δ (with the target Δ of the constrained mode), and λ.
+From ``metrics.jsonl``: episode return (train episodes finished in each chunk, and the
+deterministic evaluation) against env steps (decisions summed over environments) and against
+seconds since the process started (compilation included); decisions per episode, mean decision
+time n·δ (with the target Δ of the constrained mode), λ and the entropy temperature α against env
+steps.
 """
 
 from __future__ import annotations
@@ -24,17 +26,17 @@ from ctc_jax.logger import CONFIG_FILE, read_metrics  # noqa: E402
 CURVES_FILE = "curves.png"
 
 
-def _series(records: list[dict[str, Any]], name: str) -> tuple[list[float], list[float]]:
-  pairs = [(r["env_steps"], r[name]) for r in records if r.get(name) is not None]
+def _series(records: list[dict[str, Any]], name: str, x: str = "env_steps") -> tuple[list[float], list[float]]:
+  pairs = [(r[x], r[name]) for r in records if r.get(name) is not None and r.get(x) is not None]
   return [p[0] for p in pairs], [p[1] for p in pairs]
 
 
-def _line(ax, records, name, label, **style) -> None:
+def _line(ax, records, name, label, x: str = "env_steps", **style) -> None:
   """One line per seed (a run of several seeds), in one colour under one label."""
   for seed in sorted({r.get("seed") or 0 for r in records}):
-    x, y = _series([r for r in records if (r.get("seed") or 0) == seed], name)
-    if x:
-      (line,) = ax.plot(x, y, label=label, marker="o" if len(x) < 30 else None, markersize=3, **style)
+    xs, ys = _series([r for r in records if (r.get("seed") or 0) == seed], name, x)
+    if xs:
+      (line,) = ax.plot(xs, ys, label=label, marker="o" if len(xs) < 30 else None, markersize=3, **style)
       style, label = {**style, "color": line.get_color()}, None
 
 
@@ -54,12 +56,17 @@ def plot_run(run_dir: str | pathlib.Path, out: Optional[str | pathlib.Path] = No
   config = _config(run_dir)
   env_config = config.get("env_config", {})
 
-  fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+  fig, axes = plt.subplots(2, 3, figsize=(15, 7))
   ax = axes[0, 0]
   _line(ax, train, "episode_return", "train episodes")
   _line(ax, evals, "eval_return", "eval (deterministic)")
   ax.set_ylabel("episode return")
   ax = axes[0, 1]
+  _line(ax, train, "episode_return", "train episodes", x="process_seconds")
+  _line(ax, evals, "eval_return", "eval (deterministic)", x="process_seconds")
+  ax.set_ylabel("episode return")
+  ax.set_xlabel("seconds since the process started")
+  ax = axes[0, 2]
   _line(ax, train, "episode_decisions", "train episodes")
   _line(ax, evals, "eval_decisions", "eval (deterministic)")
   ax.set_ylabel("decisions per episode")
@@ -70,17 +77,18 @@ def plot_run(run_dir: str | pathlib.Path, out: Optional[str | pathlib.Path] = No
     ax.axhline(env_config["target_decision_dt"], color="k", linestyle="--", linewidth=1,
                label=f"target Δ = {env_config['target_decision_dt']:g} s")
   ax.set_ylabel("mean decision time n·δ (s)")
-  ax = axes[1, 1]
-  _line(ax, train, "lam", "λ")
-  lams = _series(train, "lam")[1]
-  if lams and min(lams) > 0:  # λ moves over decades; 0 throughout outside the constrained mode
-    ax.set_yscale("log")
-  ax.set_ylabel("Lagrange multiplier λ")
+  for ax, name, label in ((axes[1, 1], "lam", "Lagrange multiplier λ"),
+                          (axes[1, 2], "alpha", "entropy temperature α")):
+    _line(ax, train, name, label.split()[-1])
+    values = _series(train, name)[1]
+    if values and min(values) > 0:  # λ and α move over decades; λ is 0 outside the constrained mode
+      ax.set_yscale("log")
+    ax.set_ylabel(label)
   for ax in axes.flat:
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
       ax.legend(fontsize=8)
-  for ax in axes[1]:
+  for ax in (axes[0, 0], axes[0, 2], *axes[1]):
     ax.set_xlabel("env steps (decisions, all envs)")
   title = " ".join(str(part) for part in (config.get("env"), env_config.get("mode")) if part)
   fig.suptitle(f"{title}   [{run_dir.name}]" if title else run_dir.name)

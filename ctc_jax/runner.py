@@ -25,8 +25,8 @@ from tqdm import tqdm
 from ctc_jax import checkpoint, collect
 from ctc_jax.config import TrainConfig
 from ctc_jax.evaluate import deployed_policy
-from ctc_jax.logger import RunLogger, write_atomic
-from ctc_jax.pacing import Interrupts, Pacer, merge_chunk_metrics, process_seconds, timed
+from ctc_jax.logger import RunLogger, time_to_returns, write_atomic
+from ctc_jax.pacing import Interrupts, Pacer, process_seconds, timed
 from ctc_jax.plot import plot_run
 from ctc_jax.saved import POLICY_FILE
 from ctc_jax.sharding import Placement
@@ -51,10 +51,12 @@ class Setup:
 @dataclasses.dataclass
 class _Evaluation:
   """An evaluation in progress: the step and deployed policy it evaluates, its carry, the
-  decisions done and the seconds its calls have taken."""
+  decisions done and the seconds its calls have taken; ``process_seconds``: when the policy was
+  taken, the time a learning curve against wall clock puts it at (the evaluation runs after)."""
   env_steps: int
   policy: Any
   carry: Any
+  process_seconds: float
   done: int = 0
   seconds: float = 0.0
 
@@ -131,8 +133,9 @@ class Runner:
                                         checkpoint.resolved_config(self.config, setup.env, n),
                                         keep=setup.args.keep_checkpoints)
     self.resume_step = self.ckpt.latest_step() if setup.resuming else None
-    self.logger = RunLogger(setup.run_dir, resolved(setup), resume_step=self.resume_step)
+    self.logger: Optional[RunLogger] = None  # opened by initial_state: a refused resume writes nothing
     self.last_eval: dict[str, float] = {}
+    self.evals: list[tuple[int, float, Any]] = []  # (env steps, policy's process seconds, returns per seed)
     self.last_record: dict[str, float] = {}
     self.train_rate: Optional[float] = None  # the last training call's env steps/s, in the bar's unit
     self.pending: Optional[_Evaluation] = None  # the evaluation in progress
@@ -159,13 +162,12 @@ class Runner:
     write_atomic(self.setup.run_dir / POLICY_FILE, flax.serialization.to_bytes(jax.device_get(policy)))
 
   def initial_state(self):
+    """The initial state, or the restored one when resuming; then opens the run's logs (so a
+    resume that no checkpoint can serve leaves the run directory as it was)."""
     state = self.init(self.init_key)
     if self.setup.resuming:
-      state, step = self.ckpt.restore_newest_readable(state)
-      if step != self.resume_step:  # fell back past an unreadable newer checkpoint
-        self.logger.close()
-        self.logger = RunLogger(self.setup.run_dir, resolved(self.setup), resume_step=step)
-        self.resume_step = step
+      state, self.resume_step = self.ckpt.restore_newest_readable(state)
+    self.logger = RunLogger(self.setup.run_dir, resolved(self.setup), resume_step=self.resume_step)
     return state
 
   def compile(self, state) -> float:
@@ -190,7 +192,7 @@ class Runner:
     self.finish_eval(interrupts, bar)
     start = time.perf_counter()
     self.pending = _Evaluation(env_steps, self._kept(deployed_policy(state)),
-                               self.eval_start(self._eval_key(env_steps)))
+                               self.eval_start(self._eval_key(env_steps)), process_seconds())
     self.pending.seconds = time.perf_counter() - start
     if not self.setup.args.eval_interleaved:
       self.finish_eval(interrupts, bar)
@@ -215,7 +217,9 @@ class Runner:
     metrics = jax.device_get(self.eval_finish(ev.carry)) if finished else None
     ev.seconds += segment_seconds + time.perf_counter() - start
     if finished:
-      self.last_eval = self.log("eval", ev.env_steps, {**metrics, "eval_wall_seconds": ev.seconds})
+      self.last_eval = self.log("eval", ev.env_steps, {**metrics, "eval_wall_seconds": ev.seconds,
+                                                       "process_seconds": ev.process_seconds})
+      self.evals.append((ev.env_steps, ev.process_seconds, metrics["eval_return"]))
       self.pending = None
       self.save_policy(policy=ev.policy)
     self._show(bar)
@@ -259,18 +263,20 @@ class Runner:
     per chunk (and one for the part of a chunk a Ctrl-C cut short)."""
     cfg, setup = self.config, self.setup
     iteration = _first(state.iteration)
-    parts, seconds, loop_start = [], 0.0, time.perf_counter()
+    calls, steps, seconds, loop_start = 0, 0, 0.0, time.perf_counter()
     while iteration < cfg.iterations and not interrupts.requested:
       n = self.chunk_pacer.size(self._boundary(iteration) - iteration)
       (state, metrics), elapsed = timed(self.chunk, state, jnp.int32(n), jnp.int32(iteration),
                                         self.chunk_length)
       metrics = jax.device_get(metrics)
+      if self.ckpt.failure is not None:  # a save in the background failed: stop now
+        raise checkpoint.SaveError(self.ckpt.failure)
       self.chunk_pacer.observe(n, elapsed)
       self.train_rate = n * cfg.num_envs / elapsed
       if iteration < cfg.prefill_iterations <= iteration + n:
         self.chunk_pacer.restart()
       iteration += n
-      parts.append((n, metrics))
+      calls, steps = calls + 1, steps + n * cfg.num_envs * len(self.seeds)
       seconds += elapsed
       bar.update(n * cfg.num_envs)
       self._show(bar, metrics)
@@ -278,12 +284,11 @@ class Runner:
       chunk_end = iteration % cfg.iterations_per_chunk == 0
       if not (chunk_end or interrupts.requested or iteration >= cfg.iterations):
         continue
-      steps = sum(k for k, _ in parts) * cfg.num_envs * len(self.seeds)
-      timing = {"chunk_calls": len(parts), "chunk_seconds": seconds, "steps_per_second": steps / seconds,
+      timing = {"chunk_calls": calls, "chunk_seconds": seconds, "steps_per_second": steps / seconds,
                 "process_seconds": process_seconds()}
-      merged = merge_chunk_metrics(parts, num_seeds=len(self.seeds))
-      record = self.log("train", _first(metrics["env_steps"]), {**merged, **timing})
-      parts, seconds = [], 0.0
+      # the last call's metrics are the chunk's (so far): the state sums a chunk's calls into one
+      record = self.log("train", _first(metrics["env_steps"]), {**metrics, **timing})
+      calls, steps, seconds = 0, 0, 0.0
       self._show(bar, record)
       if not chunk_end:
         break
@@ -300,7 +305,8 @@ class Runner:
     return state
 
   def close(self) -> None:
-    self.logger.close()
+    if self.logger is not None:
+      self.logger.close()
     self.ckpt.close()  # waits for saves in flight: they complete (atomically) or never appear
 
 
@@ -347,13 +353,16 @@ def run(setup: Setup) -> int:
         runner.save_policy(state)
         policy_steps = env_steps
       saved = runner.ckpt.save(state, wait=True)
+      reached = time_to_returns(runner.evals, getattr(setup.env, "return_thresholds", ()))
       runner.logger.log("event", env_steps, {
           "event": "interrupted" if interrupts.requested else
                    "time budget reached" if runner.out_of_time else "finished",
-          "checkpoint_step": saved, "policy_env_steps": policy_steps, "train_chunk_traces": runner.traces})
+          "checkpoint_step": saved, "policy_env_steps": policy_steps, "train_chunk_traces": runner.traces,
+          "time_to_return": reached})
   except BaseException as e:  # noqa: BLE001 - record why the run stopped, then re-raise
     try:
-      runner.logger.log("event", -1, {"event": "error", "error": f"{type(e).__name__}: {e}"})
+      if runner.logger is not None:  # None: it stopped before writing anything
+        runner.logger.log("event", -1, {"event": "error", "error": f"{type(e).__name__}: {e}"})
     except Exception:  # noqa: BLE001 - never mask the original error
       pass
     raise
@@ -372,7 +381,12 @@ def run(setup: Setup) -> int:
         f"{_fmt(ev.get('eval_decisions'), '.1f')}, mean decision time "
         f"{_fmt(ev.get('eval_decision_dt'), '.4f')} s; checkpoint {saved} in {setup.run_dir}",
         flush=True)
+  if reached:
+    every = "every seed's " if setup.num_seeds > 1 else ""
+    print(f"first {every}evaluation at or above: " + ", ".join(
+        f"{threshold} at {seconds:.0f} s ({steps / 1e6:.2f}M env steps)"
+        for threshold, (steps, seconds) in reached.items()), flush=True)
   if interrupts.requested:
     print(f"resume with: python train.py --resume {setup.run_dir}", flush=True)
-    return 130
+    return interrupts.exit_code
   return 0

@@ -42,3 +42,4 @@ class TrainState:
   # the sampling envs and of the deterministic ones
   dt_window_count: jax.Array  # int32: iterations written into dt_window so far
   chunk_credit: jax.Array  # (num_envs,) float32: Σ (n·δ − Δ) of each env's decisions in this chunk
+  chunk_sums: Any  # {metric: scalar}: this chunk's per-iteration metrics summed so far

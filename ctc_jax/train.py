@@ -81,12 +81,13 @@ class _Trainer:
     example = transition(env_state, jnp.zeros((cfg.num_envs, self.env.action_size)), env_state)
     buffer = self.collector.place_buffer(replay.init(cfg.buffer_slots, example))
     zero_i = jnp.zeros((), jnp.int32)
-    return TrainState(
+    ts = TrainState(
         learner=learner, normalizer=obs_norm.init(self.env.observation_size), buffer=buffer,
         env_state=env_state, key=key_loop, iteration=zero_i, env_steps=zero_i, grad_steps=zero_i,
         sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.env_config.decision_dt_ori),
         dt_window=jnp.zeros((cfg.dual_window, 2), jnp.float32), dt_window_count=zero_i,
-        chunk_credit=self.placement.split(jnp.zeros((cfg.num_envs,), jnp.float32)))
+        chunk_credit=self.placement.split(jnp.zeros((cfg.num_envs,), jnp.float32)), chunk_sums={})
+    return ts.replace(chunk_sums=self._zero_sums(ts))
 
   # -- learning ---------------------------------------------------------------------------------
 
@@ -149,19 +150,25 @@ class _Trainer:
     shapes = jax.eval_shape(self.iteration, ts)[1]
     return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-  def _iterations(self, ts: TrainState, sums, count, first_iteration=None, chunk_length=None):
-    """``count`` iterations (a traced int32 is fine), adding their metrics to ``sums``.
-    ``first_iteration``: the index of the first of them, known to the caller and unbatched under
-    ``vmap`` (None: read from the state, batched)."""
+  def _iterations(self, ts: TrainState, count, first_iteration=None, chunk_length=None):
+    """``count`` iterations (a traced int32 is fine), adding their metrics to the state's
+    ``chunk_sums``, which start again at each chunk's first iteration: so the sums, added in one
+    order, are the same however the chunk is split into calls. ``first_iteration``: the index of
+    the first of them, known to the caller and unbatched under ``vmap`` (None: read from the
+    state, batched)."""
+    length = self.config.iterations_per_chunk if chunk_length is None else chunk_length
+
     def body(carry):
-      i, ts, sums = carry
+      i, ts = carry
       learn = None if first_iteration is None else first_iteration + i >= self.config.prefill_iterations
+      fresh = ts.iteration % length == 0
+      sums = jax.tree.map(lambda x: jnp.where(fresh, jnp.zeros_like(x), x), ts.chunk_sums)
       ts, metrics = self.iteration(ts, learn, chunk_length)
-      return i + 1, ts, jax.tree.map(jnp.add, sums, metrics)
+      return i + 1, ts.replace(chunk_sums=jax.tree.map(jnp.add, sums, metrics))
 
     count = jnp.asarray(count, jnp.int32)
-    _, ts, sums = jax.lax.while_loop(lambda c: c[0] < count, body, (jnp.zeros((), jnp.int32), ts, sums))
-    return ts, sums
+    _, ts = jax.lax.while_loop(lambda c: c[0] < count, body, (jnp.zeros((), jnp.int32), ts))
+    return ts, ((ts.iteration - 1) % length + 1).astype(jnp.float32)
 
   def train_chunk(self, ts: TrainState, num_iterations=None, first_iteration=None, chunk_length=None):
     """``num_iterations`` iterations (default ``iterations_per_chunk``); returns the state and the
@@ -175,12 +182,13 @@ class _Trainer:
     guard's credit starts again: given as a traced int32, one compiled program serves every chunk
     length, so a resume with another ``--iterations-per-chunk`` finds it in the compilation cache."""
     count = self.config.iterations_per_chunk if num_iterations is None else num_iterations
-    ts, sums = self._iterations(ts, self._zero_sums(ts), count, first_iteration, chunk_length)
-    return ts, self._chunk_metrics(ts, sums, jnp.maximum(jnp.asarray(count), 1).astype(jnp.float32))
+    ts, done = self._iterations(ts, count, first_iteration, chunk_length)
+    return ts, self._chunk_metrics(ts, ts.chunk_sums, done)
 
   def _chunk_metrics(self, ts: TrainState, sums, iterations) -> dict[str, jax.Array]:
-    """Means over the chunk's ``iterations`` from the per-iteration ``sums``; finished-episode
-    stats are per episode (NaN if none finished)."""
+    """Means over the chunk's ``iterations`` so far from the per-iteration ``sums``; finished-episode
+    stats are per episode (NaN if none finished). A chunk run in several calls: the last call's
+    are the chunk's, exactly."""
     metrics = {name: sums[name] / iterations for name in
                ("reward", "decision_dt", "policy_decision_dt", "train_guard_share",
                 "pooled_decision_dt", "deterministic_decision_dt",

@@ -22,6 +22,7 @@ class Ant(MujocoTask):
   default_config = EnvConfig(sim_dt_ori=0.01, sim_dt_min=0.002, sim_dt_max=0.02,
                              frame_skip=5, episode_seconds=50.0, target_decision_dt=0.05)
   needs_cfrc_ext = True
+  return_thresholds = (1000.0, 2000.0, 3000.0, 4000.0, 5000.0, 5500.0)
 
   forward_reward_weight = 1.0
   ctrl_cost_weight = 0.5

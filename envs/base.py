@@ -42,6 +42,8 @@ class MujocoTask(abc.ABC):
   name: ClassVar[str]
   xml_file: ClassVar[str]
   default_config: ClassVar[EnvConfig]
+  return_thresholds: ClassVar[tuple[float, ...]] = ()
+  """Returns whose first crossing a run's summary times (the learning goals of the task)."""
 
   def __init__(self, physics_profile: str = "exact", backend: str = "jax", max_worlds: int = 1):
     # Before anything is traced: contact frames as C MuJoCo builds them (README, "Deviations").

@@ -148,6 +148,10 @@ class EnvConfig:
     if self.sim_dt_min > self.sim_dt_max:
       raise ValueError(
           f"timestep bounds are reversed: sim_dt_min={self.sim_dt_min} > sim_dt_max={self.sim_dt_max}")
+    longest = self.decision_dt_max if self.learns_dt else self.decision_dt_ori
+    if self.episode_seconds < longest:
+      raise ValueError(f"episode_seconds={self.episode_seconds:g} s is shorter than one decision "
+                       f"(up to {longest:g} s); give at least {longest:g} s")
     if self.learns_dt:
       lo, hi = self.decision_dt_min, self.decision_dt_max
       if not lo <= self.target_decision_dt <= hi:

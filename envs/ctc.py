@@ -94,6 +94,11 @@ class CTCEnv(Layer):
   def task(self) -> MujocoTask:
     return self.dynamics.task
 
+  @property
+  def return_thresholds(self) -> tuple[float, ...]:
+    """The task's returns whose first crossing a run's summary times."""
+    return self.task.return_thresholds
+
   def integrate(self, data: mjx.Data, ctrl: jax.Array, sim_dt: jax.Array) -> mjx.Data:
     return self.dynamics.integrate(data, ctrl, sim_dt)
 

@@ -15,6 +15,7 @@ class Hopper(MujocoTask):
   xml_file = "hopper.xml"
   default_config = EnvConfig(sim_dt_ori=0.002, sim_dt_min=0.00064, sim_dt_max=0.0064,
                              frame_skip=4, episode_seconds=8.0, target_decision_dt=0.008)
+  return_thresholds = (1000.0, 2000.0, 3000.0, 3500.0)
 
   forward_reward_weight = 1.0
   ctrl_cost_weight = 1e-3

@@ -1,6 +1,6 @@
 """Orbax checkpoints of the whole TrainState (on the probe env, so compiles stay cheap):
 bit-for-bit resumption, refusal of incompatible configs and layouts, retention, a save killed
-mid-write."""
+mid-write. Flipped bytes, missing manifests and failing saves: test_faults.py."""
 
 import dataclasses
 import os
@@ -196,8 +196,10 @@ def test_a_save_killed_mid_write_never_leaves_a_checkpoint_that_fails_to_restore
   with Checkpointer(tmp_path / "ckpt", {"probe": 1}) as ckpt:
     steps = ckpt.all_steps()
     assert steps in ([80], [80, 160]), steps
-    restored, step = ckpt.restore_newest_readable(Big(jnp.int32(0), jnp.zeros((2**24,))))
-  assert step == steps[-1] and int(restored.env_steps) == step
+    restored, step = ckpt.restore_newest_readable(Big(jnp.int32(0), jnp.zeros((2**24,))),
+                                                  warn=lambda line: None)
+  # a 160 committed by orbax but killed before its manifest was written is set aside, not restored
+  assert step in steps and int(restored.env_steps) == step
   np.testing.assert_array_equal(np.asarray(restored.data)[[0, -1]], [step / 80] * 2)
 
 

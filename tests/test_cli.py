@@ -370,12 +370,13 @@ def test_resume_continues_bit_for_bit_from_the_saved_step(runs, interrupted):
 
 def test_paced_calls_log_the_same_chunks_as_one_call_per_chunk(runs, tmp_path):
   """--chunk-seconds splits chunks and evaluations into calls sized by wall-clock; the logged
-  chunks and evaluations are the unpaced reference's (up to float rounding of the merge)."""
+  chunks are the unpaced reference's exactly, and its evaluations up to float rounding."""
   result = _run("--env", "hopper", *TINY, "--total-env-steps", str(REFERENCE_CHUNKS * CHUNK),
                 "--chunk-seconds", "0.001", "--log-dir", str(tmp_path), "--run-name", "paced")
   assert result.returncode == 0, result.stderr[-3000:]
   paced, reference = read_metrics(tmp_path / "paced"), read_metrics(runs["hopper"][1])
   assert max(r["chunk_calls"] for r in paced["train"]) > 1
+  assert untimed(paced["train"]) == untimed(reference["train"])
   for kind in ("train", "eval"):
     assert [r["env_steps"] for r in paced[kind]] == [r["env_steps"] for r in reference[kind]]
     for got, want in zip(untimed(paced[kind]), untimed(reference[kind])):
@@ -416,6 +417,27 @@ def test_sigint_inside_a_long_chunk_stops_within_seconds_and_resumes(runs, tmp_p
   records = _lines(tmp_path / "long")
   assert [r["env_steps"] for r in records if r["kind"] == "train"] == [saved, 4 * end]
   assert records[-1]["event"] == "finished" and records[-1]["checkpoint_step"] == 4 * end
+
+
+def test_a_run_interrupted_mid_chunk_and_resumed_logs_the_uninterrupted_chunks(runs, tmp_path):
+  """SIGINT between paced calls of a chunk: the part done is logged and saved; resumed in calls
+  split another way, every chunk's record is the uninterrupted run's, exactly."""
+  proc = _start("--env", "hopper", *TINY, "--total-env-steps", str(10**7), "--eval-every", "0",
+                "--chunk-seconds", "0.001", "--log-dir", str(tmp_path), "--run-name", "cut")
+  metrics = tmp_path / "cut" / "metrics.jsonl"
+  deadline = time.monotonic() + 300
+  while not (metrics.exists() and '"kind": "train"' in metrics.read_text()):
+    assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+    time.sleep(0.01)
+  proc.send_signal(signal.SIGINT)
+  _, err = proc.communicate(timeout=300)
+  assert proc.returncode == 130, err[-3000:]
+  result = _run("--resume", str(tmp_path / "cut"), "--total-env-steps", str(REFERENCE_CHUNKS * CHUNK))
+  assert result.returncode == 0, result.stderr[-3000:]
+  reference, resumed = read_metrics(runs["hopper"][1])["train"], read_metrics(tmp_path / "cut")["train"]
+  chunk_ends = {r["env_steps"] for r in reference}
+  assert untimed([r for r in resumed if r["env_steps"] in chunk_ends]) == untimed(reference)
+  assert all(r["env_steps"] % CHUNK for r in resumed if r["env_steps"] not in chunk_ends)  # a cut chunk's part
 
 
 def test_resume_with_an_incompatible_option_is_refused_naming_it(interrupted):

@@ -46,3 +46,11 @@ def test_plot_cli_draws_curves_for_a_run_directory(tmp_path):
   assert result.returncode == 0, result.stderr
   assert (tmp_path / "curves.png").stat().st_size > 10_000
   assert plot_run(tmp_path, tmp_path / "other.png").exists()
+
+
+def test_time_to_return_is_the_first_evaluation_every_seed_reached():
+  from ctc_jax.logger import time_to_returns
+  evals = [(100, 10.0, [500.0, 1500.0]), (200, 20.04, [1200.0, 1100.0]), (300, 30.0, [2100.0, 1900.0]),
+           (400, 40.0, [2500.0, 2000.0])]
+  assert time_to_returns(evals, (1000.0, 2000.0, 3000.0)) == {"1000": [200, 20.0], "2000": [400, 40.0]}
+  assert time_to_returns([(100, 1.0, 3100.0)], (3000.0,)) == {"3000": [100, 1.0]}  # one seed: a scalar

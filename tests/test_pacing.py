@@ -1,11 +1,10 @@
 """The host's wall-clock pacing of compiled calls (ctc_jax/pacing.py)."""
 
-import math
 import time
 
 import pytest
 
-from ctc_jax.pacing import Pacer, merge_chunk_metrics, process_seconds
+from ctc_jax.pacing import Pacer, process_seconds
 
 
 def test_pacer_sizes_calls_to_the_target_with_bounded_growth():
@@ -33,24 +32,6 @@ def test_pacer_off_runs_the_whole_chunk_and_rejects_bad_settings():
     Pacer(-1.0, 10)
   with pytest.raises(ValueError, match="max_units"):
     Pacer(1.0, 0)
-
-
-def test_merged_metrics_weight_iterations_episodes_and_keep_the_last_state():
-  a = {"reward": 1.0, "episodes": 2.0, "episode_return": 10.0, "episode_decisions": 100.0,
-       "episode_pooled_decision_dt": 0.01, "lam": 0.5, "env_steps": 40,
-       "deterministic_episodes": 0.0, "deterministic_episode_return": math.nan}
-  b = {"reward": 4.0, "episodes": 1.0, "episode_return": 40.0, "episode_decisions": 200.0,
-       "episode_pooled_decision_dt": 0.02, "lam": 0.7, "env_steps": 160,
-       "deterministic_episodes": 1.0, "deterministic_episode_return": 5.0}
-  merged = merge_chunk_metrics([(1, a), (3, b)])
-  assert merged["reward"] == pytest.approx((1 * 1.0 + 3 * 4.0) / 4)
-  assert merged["episodes"] == 3.0 and merged["episode_return"] == pytest.approx(20.0)
-  # Σ seconds / Σ decisions: (2·100·0.01 + 200·0.02) / 400
-  assert merged["episode_pooled_decision_dt"] == pytest.approx(6.0 / 400)
-  assert merged["deterministic_episode_return"] == 5.0  # the call without episodes has no weight
-  assert (merged["lam"], merged["env_steps"]) == (0.7, 160)
-  none = merge_chunk_metrics([(1, a), (1, dict(a))])
-  assert math.isnan(none["deterministic_episode_return"])
 
 
 def test_process_seconds_counts_from_the_process_start():
