@@ -150,6 +150,14 @@ class TrainConfig:
   """LayerNorm after each hidden layer of the actor, before its ReLU."""
   critic_layer_norm: bool = False
   """LayerNorm after each hidden layer of the critics, before its ReLU."""
+  critic_bins: int = 0
+  """0: each critic outputs Q. N ≥ 2: logits over N atoms evenly spaced on [critic_v_min,
+  critic_v_max], Q their expectation, trained by cross-entropy against the HL-Gauss distribution of
+  Eq. 11's target (σ = 0.75 bin widths); the twins' minimum is taken over their expectations."""
+  critic_v_min: float = -100.0
+  """Lowest atom of the distributional critic, in units of the target (reward_scale × return)."""
+  critic_v_max: float = 1000.0
+  """Highest atom of the distributional critic; targets beyond the support are clipped into it."""
   n_step: int = 1
   """Decisions summed into each critic target (ctc_jax/returns.py): the rewards of up to n
   consecutive decisions of one episode, each discounted by the decisions before it, then the
@@ -265,6 +273,10 @@ class TrainConfig:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.buffer_slots < 1:
       raise ValueError(f"buffer_size={self.buffer_size} is smaller than num_envs={self.num_envs}")
+    if self.critic_bins and not (self.critic_bins >= 2 and math.isfinite(self.critic_v_min)
+                                 and math.isfinite(self.critic_v_max) and self.critic_v_min < self.critic_v_max):
+      raise ValueError(f"a distributional critic needs critic_bins >= 2 and finite critic_v_min < critic_v_max, "
+                       f"got {self.critic_bins} bins on [{self.critic_v_min}, {self.critic_v_max}]")
     if self.n_step > self.buffer_slots:
       raise ValueError(f"n_step={self.n_step} is longer than each env's replay ring "
                        f"(buffer_size / num_envs = {self.buffer_slots} transitions)")

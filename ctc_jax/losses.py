@@ -6,6 +6,8 @@ the target Δ. ``lam`` is 0 in ``ctc`` mode; ``mdp`` mode has no time action, di
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -41,6 +43,25 @@ def critic_target(reward, terminal, discount, next_q_min, next_log_prob, next_pe
 def critic_loss(q: jax.Array, target: jax.Array) -> jax.Array:
   """Eq. 12: squared TD error, ``q`` of shape (num_critics, batch), summed over critics."""
   return 0.5 * jnp.sum(jnp.mean((q - target[None]) ** 2, axis=-1))
+
+
+def hl_gauss(target: jax.Array, v_min: float, v_max: float, bins: int, sigma_ratio: float = 0.75) -> jax.Array:
+  """HL-Gauss (Farebrother et al., 2024): the probabilities, over ``bins`` atoms evenly spaced on
+  [v_min, v_max], of a Gaussian at each ``target`` (clipped into the support) whose σ is
+  ``sigma_ratio`` bin widths, each atom's mass that of its bin; shape ``target.shape + (bins,)``."""
+  width = (v_max - v_min) / (bins - 1)
+  edges = v_min - 0.5 * width + width * jnp.arange(bins + 1, dtype=jnp.float32)
+  t = jnp.clip(target, v_min, v_max)[..., None]
+  cdf = jax.scipy.special.erf((edges - t) / (math.sqrt(2.0) * sigma_ratio * width))
+  mass = cdf[..., 1:] - cdf[..., :-1]
+  return mass / jnp.sum(mass, axis=-1, keepdims=True)
+
+
+def categorical_critic_loss(logits: jax.Array, target_probs: jax.Array) -> jax.Array:
+  """Cross-entropy of each critic's logits (num_critics, batch, bins) against the target's
+  distribution (batch, bins), averaged over the batch, summed over critics (as ``critic_loss``)."""
+  log_probs = jax.nn.log_softmax(logits, axis=-1)
+  return -jnp.sum(jnp.mean(jnp.sum(target_probs[None] * log_probs, axis=-1), axis=-1))
 
 
 def actor_loss(q_min, log_prob, penalty, alpha, lam, entropy_weight=1.0) -> jax.Array:

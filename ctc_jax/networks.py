@@ -13,6 +13,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from ctc_jax import losses
+
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
@@ -47,13 +49,46 @@ class Actor(nn.Module):
     return mean, log_std
 
 
+@dataclasses.dataclass(frozen=True)
+class ValueHead:
+  """How a critic's output is read: one scalar Q (``bins`` = 0), or logits over ``bins`` atoms evenly
+  spaced on [v_min, v_max] whose expectation is Q, trained by cross-entropy against the HL-Gauss
+  distribution of the target (ctc_jax/losses.py)."""
+  bins: int = 0
+  v_min: float = 0.0
+  v_max: float = 0.0
+
+  @property
+  def outputs(self) -> int:
+    return self.bins or 1
+
+  def read(self, out: jax.Array) -> jax.Array:
+    """The critic's raw output: Q (..., ) for a scalar head, logits (..., bins) otherwise."""
+    return out if self.bins else out[..., 0]
+
+  def q(self, values: jax.Array) -> jax.Array:
+    """Q from what ``read`` gives: itself, or the expectation over the atoms."""
+    if not self.bins:
+      return values
+    atoms = jnp.linspace(self.v_min, self.v_max, self.bins, dtype=values.dtype)
+    return jnp.sum(jax.nn.softmax(values, axis=-1) * atoms, axis=-1)
+
+  def loss(self, values: jax.Array, target: jax.Array) -> jax.Array:
+    """Eq. 12 for a scalar head; cross-entropy against HL-Gauss of the target otherwise."""
+    if not self.bins:
+      return losses.critic_loss(values, target)
+    return losses.categorical_critic_loss(values, losses.hl_gauss(target, self.v_min, self.v_max, self.bins))
+
+
 class TwinCritic(nn.Module):
-  """(obs, action) -> Q of shape (num_critics, ...). ``fused``: one MLP vmapped over the critics
-  (parameters stacked on a leading axis, one batched matmul per layer) instead of separate MLPs."""
+  """(obs, action) -> the critics' outputs, (num_critics, ...) (a scalar head's Q) or (num_critics,
+  ..., bins) (logits; ``ValueHead``). ``fused``: one MLP vmapped over the critics (parameters
+  stacked on a leading axis, one batched matmul per layer) instead of separate MLPs."""
   hidden: Sequence[int]
   num_critics: int = 2
   fused: bool = False
   layer_norm: bool = False
+  head: ValueHead = ValueHead()
 
   @nn.compact
   def __call__(self, obs, action):
@@ -61,9 +96,9 @@ class TwinCritic(nn.Module):
     if self.fused:
       ensemble = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
                          out_axes=0, axis_size=self.num_critics)
-      return ensemble(self.hidden, 1, self.layer_norm)(x)[..., 0]
-    return jnp.stack([MLP(self.hidden, 1, self.layer_norm)(x)[..., 0] for _ in range(self.num_critics)],
-                     axis=0)
+      return self.head.read(ensemble(self.hidden, self.head.outputs, self.layer_norm)(x))
+    return jnp.stack([self.head.read(MLP(self.hidden, self.head.outputs, self.layer_norm)(x))
+                      for _ in range(self.num_critics)], axis=0)
 
 
 def sample_tanh_gaussian(key: jax.Array, mean: jax.Array, log_std: jax.Array):
@@ -102,24 +137,36 @@ class Networks:
 
   @property
   def critic_apply(self) -> Callable:
+    """(params, obs, action) -> the critics' raw outputs (``TwinCritic``)."""
     return self.critic.apply
+
+  @property
+  def head(self) -> ValueHead:
+    return self.critic.head
+
+  def critic_q(self, critic_params, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """Q of each critic, (num_critics, ...)."""
+    return self.head.q(self.critic_apply(critic_params, obs, action))
 
   def ensemble_apply(self, critic_params, x: jax.Array) -> jax.Array:
     """The fused critics' MLP on parameters stacked on a leading axis E (the critics' own, or
-    several sets concatenated) and inputs ``x`` (E, B, d): Q of shape (E, B), member e on ``x[e]``."""
-    mlp = MLP(self.critic.hidden, 1, self.critic.layer_norm)
+    several sets concatenated) and inputs ``x`` (E, B, d): raw outputs (E, B) or (E, B, bins),
+    member e on ``x[e]``."""
+    mlp = MLP(self.critic.hidden, self.head.outputs, self.critic.layer_norm)
     members = critic_params["params"]["VmapMLP_0"]
-    return jax.vmap(lambda p, xe: mlp.apply({"params": p}, xe)[..., 0])(members, x)
+    return jax.vmap(lambda p, xe: self.head.read(mlp.apply({"params": p}, xe)))(members, x)
 
 
 def make_networks(action_size: int, actor_hidden: Sequence[int], critic_hidden: Sequence[int],
                   fused_critics: bool = False, actor_layer_norm: bool = False,
-                  critic_layer_norm: bool = False) -> Networks:
+                  critic_layer_norm: bool = False, head: ValueHead = ValueHead()) -> Networks:
   return Networks(actor=Actor(tuple(actor_hidden), action_size, actor_layer_norm),
-                  critic=TwinCritic(tuple(critic_hidden), fused=fused_critics, layer_norm=critic_layer_norm))
+                  critic=TwinCritic(tuple(critic_hidden), fused=fused_critics, layer_norm=critic_layer_norm,
+                                    head=head))
 
 
 def networks_of(config, action_size: int) -> Networks:
   """The networks a ``TrainConfig`` describes, for an action of ``action_size``."""
   return make_networks(action_size, config.actor_hidden, config.critic_hidden, config.fused_critics,
-                       config.actor_layer_norm, config.critic_layer_norm)
+                       config.actor_layer_norm, config.critic_layer_norm,
+                       ValueHead(config.critic_bins, config.critic_v_min, config.critic_v_max))

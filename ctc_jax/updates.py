@@ -147,16 +147,16 @@ def make_losses(config: TrainConfig, terms: Terms, networks: Networks, target_en
   def critic_loss(critic_params, learner, batch, obs, next_obs, key):
     alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
     next_action, next_log_prob = policy(learner.actor_params, next_obs, key)
-    next_q = networks.critic_apply(learner.target_critic_params, next_obs, next_action).min(0)
+    next_q = networks.critic_q(learner.target_critic_params, next_obs, next_action).min(0)
     target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, batch.discount,
                                   next_q, next_log_prob, terms.penalty(next_action), alpha, lam,
                                   terms.entropy_weight(next_action), terms.window_penalty(batch))
-    return losses.critic_loss(networks.critic_apply(critic_params, obs, batch.action), target), ()
+    return networks.head.loss(networks.critic_apply(critic_params, obs, batch.action), target), ()
 
   def actor_loss(actor_params, learner, obs, key):
     alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
     action, log_prob = policy(actor_params, obs, key)
-    q_min = networks.critic_apply(learner.critic_params, obs, action).min(0)
+    q_min = networks.critic_q(learner.critic_params, obs, action).min(0)
     penalty = terms.penalty(action)
     loss = losses.actor_loss(q_min, log_prob, penalty, alpha, lam, terms.entropy_weight(action))
     return loss, (log_prob, penalty)
@@ -191,12 +191,13 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
     n = networks.critic.num_critics
     inputs = [jnp.concatenate(pair, axis=-1) for pair in
               ((obs, batch.action), (obs, pi_action), (next_obs, next_action))]
-    q = networks.ensemble_apply(stacked, jnp.concatenate([jnp.broadcast_to(x, (n,) + x.shape)
-                                                          for x in inputs]))
+    out = networks.ensemble_apply(stacked, jnp.concatenate([jnp.broadcast_to(x, (n,) + x.shape)
+                                                            for x in inputs]))
+    q = networks.head.q(out)
     target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, batch.discount,
                                   q[2 * n:].min(0), next_log_prob, terms.penalty(next_action), alpha,
                                   lam, terms.entropy_weight(next_action), terms.window_penalty(batch))
-    c_loss = losses.critic_loss(q[:n], target)
+    c_loss = networks.head.loss(out[:n], target)
     penalty = terms.penalty(pi_action)
     a_loss = losses.actor_loss(q[n:2 * n].min(0), pi_log_prob, penalty, alpha, lam,
                                terms.entropy_weight(pi_action))

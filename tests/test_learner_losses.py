@@ -102,3 +102,19 @@ def test_fused_twin_critics_compute_the_two_separate_critics_with_the_same_weigh
   assert q_fused.shape == (2, 5)
   np.testing.assert_allclose(q_fused, q_separate, rtol=1e-5, atol=1e-6)
   assert not np.allclose(q_fused[0], q_fused[1])  # two critics, not one drawn twice
+
+
+def test_hl_gauss_is_a_distribution_whose_mean_is_the_target_inside_the_support():
+  atoms = np.linspace(-10.0, 10.0, 51)
+  probs = np.asarray(losses.hl_gauss(jnp.array([-3.3, 0.0, 7.1, 25.0]), -10.0, 10.0, 51))
+  np.testing.assert_allclose(probs.sum(-1), 1.0, rtol=1e-6)
+  np.testing.assert_allclose(probs[:3] @ atoms, [-3.3, 0.0, 7.1], atol=1e-3)
+  assert probs[3] @ atoms > 9.8 and probs[3, -1] > 0.5  # beyond the support: clipped to its end
+
+
+def test_categorical_critic_loss_is_least_at_the_target_distribution():
+  target = losses.hl_gauss(jnp.array([1.0, -2.0]), -5.0, 5.0, 11)
+  exact = jnp.log(target + 1e-12)[None].repeat(2, axis=0)  # two critics
+  entropy = -jnp.sum(target * jnp.log(target + 1e-12), -1).mean() * 2
+  assert float(losses.categorical_critic_loss(exact, target)) == pytest.approx(float(entropy), abs=1e-4)
+  assert float(losses.categorical_critic_loss(jnp.zeros((2, 2, 11)), target)) > float(entropy) + 0.1

@@ -45,17 +45,15 @@ def test_train_chunk_compiles_once_across_chunks():
 
 def test_a_chunk_split_over_calls_of_any_length_is_the_chunk_in_one_call():
   """The host paces chunks (ctc_jax/pacing.py): the length is a traced argument, so 3 + 8 + 9
-  iterations compile once and give the 20-iteration chunk's state exactly, and merged metrics
-  equal its metrics up to float rounding."""
-  from ctc_jax.pacing import merge_chunk_metrics
+  iterations compile once and give the 20-iteration chunk's state exactly, and the last call's
+  metrics are the chunk's, exactly (the state sums a chunk's iterations in one order)."""
   init, train_chunk, _ = make_train(TINY, TrackingProbe("constrained"))
   chunk = jax.jit(train_chunk)
   state = init(jax.random.PRNGKey(3))
   whole, whole_metrics = chunk(state, jnp.int32(20))
-  parts, split = [], state
+  split = state
   for n in (3, 8, 9):
     split, metrics = chunk(split, jnp.int32(n))
-    parts.append((n, jax.device_get(metrics)))
   assert chunk._cache_size() == 1
   for x, y in zip(jax.tree.leaves(whole), jax.tree.leaves(split)):
     np.testing.assert_array_equal(x, y)
@@ -70,10 +68,10 @@ def test_a_chunk_split_over_calls_of_any_length_is_the_chunk_in_one_call():
   for x, y, z in zip(jax.tree.leaves(read), jax.tree.leaves(second), jax.tree.leaves(whole)):
     np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(z, y[1], rtol=1e-4, atol=5e-5)
-  merged, expected = merge_chunk_metrics(parts), jax.device_get(whole_metrics)
-  assert set(merged) == set(expected) and expected["episodes"] > 0
+  last, expected = jax.device_get(metrics), jax.device_get(whole_metrics)
+  assert set(last) == set(expected) and expected["episodes"] > 0
   for name, value in expected.items():
-    np.testing.assert_allclose(merged[name], value, rtol=2e-5, atol=1e-7, err_msg=name)
+    np.testing.assert_array_equal(last[name], value, err_msg=name)
 
 def test_a_chunk_traces_the_physics_once():
   """The loop's zero sums and its body each trace an iteration; the env step is jitted, so the
@@ -252,6 +250,25 @@ def test_n_step_returns_and_weight_decay_change_the_update_and_stay_finite():
     assert _max_diff(base, learner, ("critic",)) > 1e-6, options
   mdp = _learner_after_update(UPDATE_CFG, TrackingProbe("mdp"), n_step=3)
   assert all(bool(jnp.all(jnp.isfinite(x))) for x in mdp["critic"])
+
+
+def test_distributional_critics_train_the_same_in_batched_and_separate_passes():
+  env = TrackingProbe("constrained")
+  cfg = dataclasses.replace(UPDATE_CFG, fused_critics=True, critic_bins=21, critic_v_min=-20.0,
+                            critic_v_max=20.0)
+  batched = _learner_after_update(cfg, env, update_passes="batched")
+  assert all(bool(jnp.all(jnp.isfinite(x))) for part in batched.values() for x in part)
+  assert _max_diff(batched, _learner_after_update(cfg, env, update_passes="separate")) < 1e-5
+  assert _max_diff(batched, _learner_after_update(UPDATE_CFG, env, fused_critics=True), ("actor",)) > 1e-6
+  from ctc_jax.networks import networks_of
+  networks = networks_of(cfg, env.action_size)
+  _, critic_params = networks.init(jax.random.PRNGKey(0), env.observation_size, env.action_size)
+  obs, action = jnp.zeros((3, env.observation_size)), jnp.zeros((3, env.action_size))
+  assert networks.critic_apply(critic_params, obs, action).shape == (2, 3, 21)
+  q = networks.critic_q(critic_params, obs, action)
+  assert q.shape == (2, 3) and bool(jnp.all((q > -20.0) & (q < 20.0)))
+  with pytest.raises(ValueError, match="critic_bins >= 2 and finite critic_v_min < critic_v_max"):
+    dataclasses.replace(cfg, critic_v_min=30.0).validate()
 
 
 def test_layer_norm_networks_normalise_each_hidden_layer():
