@@ -1,0 +1,138 @@
+"""Learning benchmark: return against env steps and against wall clock, one card, seeds vmapped.
+
+Each (env, mode) is one ``train.py`` process (its seeds trained together, ``--num-seeds``), so
+every time is from that process's start: imports and compilation count. The deterministic
+evaluations of each seed become one row of ``results/learning_<card>.json``:
+
+    {"recipe", "env", "mode", "seed", "num_envs", "card", "options", "evals":
+     [[env_steps, seconds_since_process_start, return, mean_decision_dt], ...]}
+
+where the seconds are when the evaluated policy was taken (the end of the chunk it follows).
+Rows of other (recipe, env, mode) keys already in the file are kept, so envs run in different
+calls collect into one file. ``learning_<card>_<env>.png`` plots return against wall clock.
+
+    python experiments/bench_learning.py --envs hopper --recipe ln_n3 --minutes 3 -- \\
+        --num-envs 1024 --critic-layer-norm --n-step 3
+Options after ``--`` go to train.py as they are (the recipe's name labels them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import shlex
+import subprocess
+import sys
+
+import tyro
+
+from ctc_jax.logger import read_metrics, write_json
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "experiments" / "results"
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+  recipe: str
+  """Name of the options after ``--`` (a row's ``recipe``)."""
+  envs: tuple[str, ...] = ("hopper", "walker2d", "ant")
+  modes: tuple[str, ...] = ("mdp",)
+  num_seeds: int = 3
+  seed: int = 0
+  minutes: float = 10.0
+  """Each run's training budget (train.py --max-minutes; compilation and imports come on top)."""
+  total_env_steps: int = 10_000_000
+  log_dir: str = "runs/bench_learning"
+  out: str = str(RESULTS)
+  card: str = ""
+  """Label of the machine in the file name and rows; empty: the GPU's device kind, e.g. h100."""
+
+
+def card_label(device_kind: str) -> str:
+  """``gpu_h100`` from 'NVIDIA H100 80GB HBM3', ``cpu`` from 'cpu'."""
+  kind = device_kind.lower()
+  for name in ("h200", "h100", "a100", "l4", "a10g"):
+    if name in kind:
+      return f"gpu_{name}"
+  return "cpu" if kind == "cpu" else "gpu_" + "".join(c for c in kind if c.isalnum())[:12]
+
+
+def rows_of(run_dir: pathlib.Path, recipe: str, options: list[str]) -> list[dict]:
+  """One row per seed from a train.py run directory (its config.json and metrics.jsonl)."""
+  config = json.loads((run_dir / "config.json").read_text())
+  derived, args = config["derived"], config["args"]
+  evals: dict[int, list] = {}
+  for record in read_metrics(run_dir, ("eval",))["eval"]:
+    evals.setdefault(int(record.get("seed", args["train"]["seed"])), []).append(
+        [int(record["env_steps"]), float(record["process_seconds"]), float(record["eval_return"]),
+         float(record["eval_decision_dt"])])
+  card = card_label(derived["device_kind"]) if derived["backend"] != "cpu" else "cpu"
+  return [{"recipe": recipe, "env": config["env"], "mode": args["mode"], "seed": seed,
+           "num_envs": config["train"]["num_envs"], "card": card, "options": shlex.join(options),
+           "evals": sorted(points)} for seed, points in sorted(evals.items())]
+
+
+def merge(path: pathlib.Path, rows: list[dict]) -> list[dict]:
+  """The rows of ``path`` whose (recipe, env, mode) ``rows`` do not bring, then ``rows``."""
+  new = {(r["recipe"], r["env"], r["mode"]) for r in rows}
+  kept = json.loads(path.read_text())["rows"] if path.exists() else []
+  return [r for r in kept if (r["recipe"], r["env"], r["mode"]) not in new] + rows
+
+
+def plot(path: pathlib.Path, rows: list[dict], env: str) -> None:
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  fig, ax = plt.subplots(figsize=(7, 4))
+  recipes = sorted({(r["recipe"], r["mode"]) for r in rows if r["env"] == env})
+  for i, (recipe, mode) in enumerate(recipes):
+    for r in (r for r in rows if r["env"] == env and (r["recipe"], r["mode"]) == (recipe, mode)):
+      seconds, returns = [p[1] for p in r["evals"]], [p[2] for p in r["evals"]]
+      ax.plot(seconds, returns, color=f"C{i}", alpha=0.8, label=f"{recipe} ({mode})" if r["seed"] == min(
+          x["seed"] for x in rows if x["env"] == env and (x["recipe"], x["mode"]) == (recipe, mode)) else None)
+  ax.set(xlabel="seconds since process start", ylabel="deterministic return", title=f"{env}")
+  ax.grid(alpha=0.3)
+  ax.legend(fontsize=8)
+  fig.tight_layout()
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+  argv = sys.argv[1:] if argv is None else argv
+  split = argv.index("--") if "--" in argv else len(argv)
+  args, options = tyro.cli(Args, args=argv[:split]), argv[split + 1:]
+  out = pathlib.Path(args.out)
+  out.mkdir(parents=True, exist_ok=True)
+  code = 0
+  for env in args.envs:
+    for mode in args.modes:
+      run_dir = pathlib.Path(args.log_dir) / f"{args.recipe}-{env}-{mode}"
+      command = [sys.executable, str(ROOT / "train.py"), "--env", env, "--mode", mode,
+                 "--num-seeds", str(args.num_seeds), "--seed", str(args.seed),
+                 "--max-minutes", str(args.minutes), "--total-env-steps", str(args.total_env_steps),
+                 "--log-dir", str(run_dir.parent), "--run-name", run_dir.name, "--no-progress",
+                 "--checkpoint-every", "0", *options]
+      print("+", shlex.join(command), flush=True)
+      returned = subprocess.run(command).returncode
+      if not (run_dir / "metrics.jsonl").exists():
+        print(f"bench_learning: {env} {mode} wrote no metrics (exit {returned})", file=sys.stderr)
+        code = code or returned or 1
+        continue
+      rows = rows_of(run_dir, args.recipe, options)
+      card = args.card or rows[0]["card"]
+      path = out / f"learning_{card}.json"
+      merged = merge(path, [{**r, "card": card} for r in rows])
+      write_json(path, {"rows": merged})
+      plot(out / f"learning_{card}_{env}.png", merged, env)
+      for r in rows:
+        last = r["evals"][-1] if r["evals"] else None
+        print(f"{r['recipe']} {env} {mode} seed {r['seed']}: {len(r['evals'])} evals, last {last}", flush=True)
+      code = code or returned
+  return code
+
+
+if __name__ == "__main__":
+  sys.exit(main())
