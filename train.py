@@ -28,11 +28,11 @@ import tyro
 
 import envs
 from envs import physics as physics_profiles
-from envs.config import BACKENDS, LINESEARCH_LOOPS, MATMUL_PRECISIONS, MODES
+from envs.config import BACKENDS, MODES
 from ctc_jax import checkpoint
 from ctc_jax.checkpoint import CheckpointError, SaveError
 from ctc_jax.cli import cli
-from ctc_jax.config import TrainConfig, json_fields, train_config_fields
+from ctc_jax.config import TrainConfig, json_fields
 from ctc_jax.evaluate import make_evaluation_steps
 from ctc_jax.logger import CONFIG_FILE
 from ctc_jax.runner import Setup, run
@@ -56,17 +56,6 @@ class Args:
   backend: Literal[BACKENDS] = "jax"
   """MJX implementation: jax (MJX's own, float32 or float64) or warp (MuJoCo Warp's kernels,
   float32 only; needs the optional warp-lang: pip install -e ".[warp]")."""
-  linesearch: Literal[LINESEARCH_LOOPS] = "auto"
-  """How MJX's solver loops over its line search (jax backend): scan (MJX's own, every step
-  computed), while (the same steps, ending once the batch has converged; the same result),
-  while_active (as while, not waiting for elements whose solver has finished; the same result),
-  closed_form (no loop: the exact minimizer along the search, within MJX's line-search tolerance of
-  the others, not bitwise equal) or auto (while_active on a CPU, closed_form on a GPU or TPU, where
-  it was scan before 2026-12-21). config.json records the loop run."""
-  matmul_precision: Literal[MATMUL_PRECISIONS] = "highest"
-  """Precision of the physics' matrix products: highest (float32 everywhere) or default (JAX's:
-  TensorFloat-32 inputs on NVIDIA GPUs from Ampere on, far from Gymnasium's physics; what GPU runs
-  ran before the option, 2026-12-21). The networks keep JAX's default either way."""
   target_decision_dt: Optional[float] = None
   """Target mean decision time Δ = n·δ (s) of the constrained mode; None: the task's Table 3
   value. Give this or --decisions-per-episode, not both."""
@@ -78,9 +67,9 @@ class Args:
   """Largest physics timestep δ_max (s) the policy may pick; None: Table 3."""
   episode_seconds: Optional[float] = None
   """Physical episode duration H (s) before truncation; None: Table 3."""
-  time_map: Literal["log", "linear"] = "log"
+  time_map: tyro.conf.Suppress[Literal["log", "linear"]] = "log"
   """Time action -> δ: log (centred so the untrained policy takes decisions of Δ) or linear (the
-  paper's affine map, whose midpoint is (δ_min + δ_max)/2)."""
+  paper's affine map, whose midpoint is (δ_min + δ_max)/2); set by --recipe."""
   train: tyro.conf.OmitArgPrefixes[TrainConfig] = dataclasses.field(default_factory=TrainConfig)
   num_seeds: int = 1
   """Seeds trained together in one vmapped run: seed i starts as a one-seed run with --seed
@@ -97,10 +86,6 @@ class Args:
   sized from the measured time per iteration, and evaluations in segments sized the same way, so
   progress shows and Ctrl-C acts within about this long. Results do not depend on it. 0: one call
   per chunk, one per evaluation."""
-  eval_interleaved: bool = True
-  """Run an evaluation's segments between the training calls that follow it, so training goes on,
-  and shows, while the policy of a chunk's end is evaluated (the same record; a checkpoint and the
-  run's end wait for it). --no-eval-interleaved: training waits for each evaluation (as before)."""
   eval_every_env_steps: Optional[int] = None
   """Evaluate every this many env steps instead of --eval-every (rounded up to whole chunks)."""
   checkpoint_every: int = 5
@@ -120,10 +105,14 @@ class Args:
   """Directory of jax's persistent compilation cache: a run whose programs were compiled before
   (same options and shapes, jax and device) loads them instead of compiling them again. None:
   jax's own setting where one is made ($JAX_COMPILATION_CACHE_DIR), else ~/.cache/ctc-jax/jax;
-  "none": no cache (as before this option)."""
+  "none": no cache."""
   preset: Optional[str] = None
   """Named defaults for a scale (``cpu``: Hopper in about 5 minutes on a 2-core CPU); options given
   beside it override the preset's values."""
+  recipe: str = "sac"
+  """The learner's method: ``sac`` (SAC's hyperparameters, a log time map, the dual on the decisions
+  collected, the pooled training guard) or ``paper`` (the paper's: a linear time map, Eq. 14's
+  estimate from the replay batch, no training guard). Options given beside it override it."""
 
 
 # -- parsing -------------------------------------------------------------------------------------
@@ -151,25 +140,46 @@ def _resume_dir(argv: list[str]) -> Optional[str]:
   return _option(argv, "--resume")
 
 
-def _preset_args(name: str) -> "Args":
-  if name not in PRESETS:
-    raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
-  preset = PRESETS[name]
-  return Args(**{k: v for k, v in preset.items() if k != "train"}, preset=name,
-              train=TrainConfig(**preset.get("train", {})))
+RECIPES: dict[str, dict[str, Any]] = {
+    "sac": {},
+    # The paper's method where we resolved it otherwise (SPEC.md): its time map, Eq. 14's estimate
+    # of the mean decision time from the replay batch, and decisions taken as the policy picks them.
+    "paper": {"time_map": "linear", "train": dict(dual_estimator="policy", train_budget_guard="off")},
+}
+
+
+def _with_defaults(args: "Args", values: dict[str, Any]) -> "Args":
+  """``args`` with the options of a preset or recipe (``values``, ``train`` for TrainConfig's)."""
+  return dataclasses.replace(args, **{k: v for k, v in values.items() if k != "train"},
+                             train=dataclasses.replace(args.train, **values.get("train", {})))
+
+
+def _named_defaults(argv: list[str]) -> Optional["Args"]:
+  """The defaults ``--preset`` and ``--recipe`` give (the preset's scale, then the recipe's
+  method), or None where neither is given."""
+  preset, recipe = _option(argv, "--preset"), _option(argv, "--recipe")
+  if preset is None and recipe is None:
+    return None
+  args = Args()
+  if preset is not None:
+    if preset not in PRESETS:
+      raise ValueError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
+    args = dataclasses.replace(_with_defaults(args, PRESETS[preset]), preset=preset)
+  if recipe is not None:
+    if recipe not in RECIPES:
+      raise ValueError(f"unknown recipe {recipe!r}; known: {', '.join(RECIPES)}")
+    args = dataclasses.replace(_with_defaults(args, RECIPES[recipe]), recipe=recipe)
+  return args
 
 
 def _args_from_json(tree: dict[str, Any]) -> Args:
-  return Args(**{**json_fields(Args, tree), "train": TrainConfig(**train_config_fields(tree["train"]))})
+  return Args(**{**json_fields(Args, tree), "train": TrainConfig(**json_fields(TrainConfig, tree["train"]))})
 
 
 def parse_args(argv: list[str]) -> Args:
   """tyro over ``Args``; with ``--resume RUN_DIR`` the run's stored options are the defaults, with
-  ``--preset NAME`` the preset's."""
-  default = None
-  preset = _option(argv, "--preset")
-  if preset is not None:
-    default = _preset_args(preset)
+  ``--preset NAME`` the preset's and with ``--recipe NAME`` the recipe's."""
+  default = _named_defaults(argv)
   resume = _resume_dir(argv)
   if resume is not None:
     path = pathlib.Path(resume) / CONFIG_FILE
@@ -285,7 +295,6 @@ def prepare(args: Args) -> Setup:
   args = dataclasses.replace(args, physics=physics_profiles.resolve(args.env, args.physics,
                                                                      jax.default_backend()))
   env = envs.make(args.env, mode=args.mode, physics=args.physics, backend=args.backend,
-                  linesearch=args.linesearch, matmul_precision=args.matmul_precision,
                   **warp_sizes(args), **env_overrides(args))
   config = args.train.validate(jax.device_count())
   init, train_chunk, _ = make_train(config, env)

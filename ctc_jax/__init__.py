@@ -7,6 +7,7 @@
 
 from ctc_jax.config import TrainConfig
 from ctc_jax.evaluate import make_evaluate
+from ctc_jax.policy import make_policy
 from ctc_jax.train import TrainState, make_train
 
-__all__ = ["TrainConfig", "TrainState", "make_train", "make_evaluate"]
+__all__ = ["TrainConfig", "TrainState", "make_evaluate", "make_policy", "make_train"]

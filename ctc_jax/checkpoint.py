@@ -16,9 +16,8 @@ fails (a full disk, an unwritable directory) is recorded at once (``failure``) a
 ``SaveError`` at the next call, naming the last good checkpoint.
 
 ``restore`` refuses a checkpoint whose stored config differs from the current one in anything
-but ``RESUMABLE_FIELDS``, naming every differing field old -> new (a field added since the
-checkpoint was written counts as its ``added_fields`` value, the behaviour before it existed).
-Because all randomness lives in the state, a restored state runs the next chunk bit-for-bit like
+but ``RESUMABLE_FIELDS``, naming every differing field old -> new, and a checkpoint of another
+``FORMAT``. Because all randomness lives in the state, a restored state runs the next chunk bit-for-bit like
 the uninterrupted run.
 """
 
@@ -37,35 +36,22 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from ctc_jax.config import TrainConfig, added_learner_fields
+from ctc_jax.config import TrainConfig
 from ctc_jax.logger import write_atomic
 
 FORMAT = 4
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
 
 RESUMABLE_FIELDS = frozenset({
-    # None of these shapes the state. The budget only decides how far the host runs the same
-    # sequence of iterations (keys live in the state), and evaluation never touches the train
-    # state. The chunk length decides where records and checkpoints fall, and it is also the
-    # window of the chunk guards (train_budget_guard chunk / chunk_pooled), so changing it on
-    # resume changes the guard from then on. The line search's loop only decides when MJX stops a
-    # converged search (the same result, except closed_form, which takes the exact minimiser where
-    # the loops stop near it: close, not bitwise equal), and the env chunk how many envs one
-    # vmapped step takes (the same result to float32 round-off). So a resume that changes none of
-    # them continues bit-for-bit. The physics' matmul precision changes nothing on a CPU; on a GPU
-    # a resume may move a run from TF32 to float32 products (checkpoints from before the option
-    # have none and ran TF32 there), which only makes the physics closer to Gymnasium's.
-    # ``flat_params`` only decides how the loop over the G steps holds the same parameters (the
-    # state between iterations keeps the trees): the same update to float32 round-off.
+    # None of these shapes the state, so a resume may change them. The budget only decides how far
+    # the host runs the same sequence of iterations (keys live in the state); evaluation never
+    # touches the train state. The chunk length decides where records and checkpoints fall, and is
+    # the pooled training guard's window, so changing it changes the guard from then on. The line
+    # search's loop and the env chunk change the physics at most by float32 round-off (closed_form:
+    # within MJX's line-search tolerance).
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
-    "env_config.linesearch", "train.env_chunk", "env_config.matmul_precision", "train.flat_params",
+    "env_config.linesearch", "train.env_chunk",
 })
-
-def added_fields(stored: dict[str, Any]) -> dict[str, Any]:
-  """Fields added after FORMAT 3 checkpoints were first written: a stored config without one is read
-  as having the value from before it existed (so it resumes with that value, and a run that sets
-  another is refused)."""
-  return {f"train.{name}": value for name, value in added_learner_fields(stored.get("train", {})).items()}
 
 _STATE, _CONFIG = "state", "config"
 
@@ -158,7 +144,6 @@ _MISSING = "<missing>"
 def incompatibilities(stored: dict[str, Any], current: dict[str, Any]) -> list[str]:
   """``field: old -> new`` for every field that differs, except ``RESUMABLE_FIELDS``."""
   old, new = _flatten(_json_roundtrip(stored)), _flatten(_json_roundtrip(current))
-  old.update({name: value for name, value in added_fields(stored).items() if name in new and name not in old})
   return [f"{name}: {old.get(name, _MISSING)!r} -> {new.get(name, _MISSING)!r}"
           for name in sorted(set(old) | set(new))
           if name not in RESUMABLE_FIELDS and old.get(name, _MISSING) != new.get(name, _MISSING)]

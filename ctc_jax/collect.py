@@ -15,8 +15,8 @@ import numpy as np
 from ctc_jax import buffer as replay
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.config import TrainConfig
-from ctc_jax.deployed import deployed_action, training_guard
-from ctc_jax.networks import Networks, sample_tanh_gaussian
+from ctc_jax.deployed import pooled_guard
+from ctc_jax.policy import make_policy
 from ctc_jax.sharding import Placement
 from ctc_jax.state import TrainState
 
@@ -84,11 +84,11 @@ def episode_summary(sums, prefix: str = "") -> dict[str, jax.Array]:
 class Collector:
   """The static pieces of acting; ``collect`` and ``pooled_decision_dt`` are pure."""
 
-  def __init__(self, config: TrainConfig, env, networks: Networks, normalize, placement: Placement,
-               train_guard: bool):
+  def __init__(self, config: TrainConfig, env, placement: Placement, train_guard: bool):
     self.config, self.env, self.env_config = config, env, env.config
-    self.networks, self.normalize, self.placement = networks, normalize, placement
-    self.train_guard = train_guard
+    self.placement, self.train_guard = placement, train_guard
+    self.sampled = make_policy(config, env.config, env.action_size, deterministic=False)
+    self.deployed = make_policy(config, env.config, env.action_size)
     # static: which envs act with the deployed policy (the last ``deterministic_envs``)
     self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
     # jitted (XLA inlines it): the iteration is traced twice, for the loop's zero sums and for
@@ -107,10 +107,10 @@ class Collector:
     key_policy, key_random = jax.random.split(key)
     obs = ts.env_state.obs
     normalizer = obs_norm.update(ts.normalizer, obs) if cfg.normalize_observations else ts.normalizer
-    mean, log_std = self.networks.actor_apply(ts.learner.actor_params, self.normalize(normalizer, obs))
-    policy_action, _ = sample_tanh_gaussian(key_policy, mean, log_std)
+    params = {"normalizer": normalizer, "actor_params": ts.learner.actor_params}
+    policy_action, _ = self.sampled(params, obs, key=key_policy)
     if cfg.deterministic_envs:
-      deployed, _, _ = deployed_action(cfg, env_config, mean, log_std, ts.env_state.episode)
+      deployed, _ = self.deployed(params, obs, ts.env_state.episode)
       policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
     random_action = env_config.random_action(key_random, policy_action.shape)
     action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)
@@ -118,13 +118,12 @@ class Collector:
     intended_dt = env_config.decision_dt(action)
     lengthened = jnp.zeros(intended_dt.shape, bool)
     chunk_credit = ts.chunk_credit
-    per_chunk = cfg.train_budget_guard in ("chunk", "chunk_pooled")
+    per_chunk = cfg.train_budget_guard == "chunk_pooled"
     if per_chunk:
       length = cfg.iterations_per_chunk if chunk_length is None else chunk_length
       chunk_credit = jnp.where(ts.iteration % length == 0, 0.0, chunk_credit)
     if self.train_guard:
-      action, lengthened = training_guard(cfg, env_config, action, ts.env_state.episode, chunk_credit,
-                                          ~self.deterministic)
+      action, lengthened = pooled_guard(env_config, action, chunk_credit[0], ~self.deterministic)
     action = self.placement.split(action)
     next_state = self.placement.split(self.step(ts.env_state, action))
     buffer = self.place_buffer(replay.insert(
@@ -134,9 +133,8 @@ class Collector:
     dual_dt = self._group_means(jnp.where(self.deterministic, next_state.decision_dt, intended_dt))
     if per_chunk:
       spent = next_state.decision_dt.astype(jnp.float32) - env_config.target_decision_dt
-      if cfg.train_budget_guard == "chunk_pooled":  # one credit for the sampling envs, kept in every env's slot
-        spent = jnp.sum(jnp.where(self.deterministic, 0.0, spent))
-      chunk_credit += spent
+      # one credit for the sampling envs, kept in every env's slot
+      chunk_credit += jnp.sum(jnp.where(self.deterministic, 0.0, spent))
     ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
                     env_steps=ts.env_steps + cfg.num_envs,
                     sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),

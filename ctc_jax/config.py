@@ -6,11 +6,10 @@ import dataclasses
 import math
 from typing import Optional
 
+import tyro
+
 DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
-DUAL_UPDATES = ("pid", "log_adam")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
-REPLAY_GATHERS = ("per_step", "per_iteration")
-UPDATE_ORDERS = ("sequential", "simultaneous")
 UPDATE_PASSES = ("auto", "batched", "separate")
 AUTO_ENV_CHUNK = {"ant": 8}
 """``env_chunk=None`` on a CPU: per env, the chunk ``c`` (16 where unlisted). Batches above ``2 * c`` are
@@ -19,7 +18,7 @@ dofs, up to 108 constraint rows) outgrows the caches at fewer envs: at 256 envs 
 in chunks of 8 than of 16, at 32 envs 1.4× faster in chunks of 8 than as one vmap, at 16 envs no faster
 (README, Throughput)."""
 AUTO_ENV_CHUNK_DEFAULT = 16
-TRAIN_BUDGET_GUARDS = ("off", "episode", "chunk", "chunk_pooled")
+TRAIN_BUDGET_GUARDS = ("off", "chunk_pooled")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,7 +31,7 @@ class TrainConfig:
   env_chunk: Optional[int] = None
   """Environments per vmapped physics step: the batch (training's ``num_envs``, evaluation's
   ``eval_envs``) is stepped ``env_chunk`` at a time, one chunk after another (``lax.map``); it
-  must divide the batch. ``0``: the whole batch in one vmap (as before this option). ``None``
+  must divide the batch. ``0``: the whole batch in one vmap. ``None``
   (auto): on a CPU with one device, batches above 32 in the largest chunk of 8–16 envs that
   divides them (for Ant above 16 in chunks of 4–8: ``AUTO_ENV_CHUNK``), the whole batch otherwise
   and on a GPU or TPU. XLA's CPU code runs the vmapped
@@ -49,42 +48,13 @@ class TrainConfig:
   """Transitions per gradient step."""
   updates_per_step: int = 16
   """Gradient steps G per iteration (update-to-data ratio is G / num_envs)."""
-  replay_gather: str = "per_iteration"
-  """How an iteration's G batches are drawn: ``per_iteration`` (all G in one gather before the
-  steps, as Brax's SAC does) or ``per_step`` (one gather per gradient step, the earlier default):
-  the same distribution, another random stream. The learner options below it default to what
-  is fastest on a GPU (README, Throughput: 1.10× Brax's update on an H100, against 0.86× with the
-  earlier defaults, ``--replay-gather per_step --no-fused-critics --update-order sequential
-  --no-flat-optimisers``), and ``update_passes`` to the faster form on each platform."""
-  fused_critics: bool = True
-  """The twin critics as one MLP vmapped over the pair (one batched matmul per layer for both)
-  instead of two MLPs (False, the earlier default): the same function class, another parameter
-  layout and initial draw."""
-  update_order: str = "simultaneous"
-  """``simultaneous``: critics, actor and α all from the step's starting parameters, as Brax's SAC
-  does; ``sequential`` (the earlier default): critics, then the actor on the updated critics, then
-  α. Each its own gradient, except as ``update_passes`` says."""
   update_passes: str = "auto"
-  """How a ``simultaneous`` step runs its networks: ``batched`` (one gradient of one joint loss; the
-  actor runs once on [obs; next_obs], the critics, frozen copies of them and the targets as one
-  ensemble: fewest kernels, but it also computes gradients it drops; needs ``fused_critics``),
-  ``separate`` (one pass and gradient per loss, no work dropped), or ``auto``: ``batched`` on a GPU
-  or TPU, where launches bound the step, ``separate`` on a CPU, where compute does (README,
-  Throughput). The same update either way, up to float rounding. ``sequential`` runs separate."""
+  """How a gradient step runs its networks, the same update either way: ``batched`` (one gradient
+  of one joint loss, fewest kernels), ``separate`` (one pass per loss, no work dropped) or ``auto``
+  (batched on a GPU or TPU, separate on a CPU)."""
   learner_unroll: int = 1
-  """Gradient steps per iteration of the compiled loop over the G steps (``lax.scan``'s
-  ``unroll``): the same steps in the same order, fewer loop trips for a longer compile (on an
-  H100, 4 and 8 were slower than 1: README, Throughput)."""
-  flat_optimisers: bool = True
-  """Adam on each network's parameters raveled into one vector (``optax.flatten``): the same
-  update as per parameter array (False, the earlier default), in one fused kernel per optimiser."""
-  flat_params: bool = True
-  """Within an iteration's G gradient steps, carry each network's parameters (and the target
-  critics') raveled into one vector, unraveled where the networks run, so that Adam, the parameter
-  update and the Polyak average form one kernel per network instead of one or more per parameter
-  array; the state between iterations keeps the trees. The same update (False: the trees
-  throughout, the earlier default). Only with ``flat_optimisers``, whose Adam state is the raveled
-  vector's; without it the trees are kept (``carries_flat_params``)."""
+  """Gradient steps per trip of the compiled loop over the G steps (``lax.scan``'s ``unroll``):
+  the same steps, fewer loop trips for a longer compile."""
   buffer_size: int = 1_000_000
   """Replay capacity in transitions (split evenly into one ring per environment)."""
   learning_starts: int = 10_000
@@ -95,20 +65,15 @@ class TrainConfig:
   """Adam learning rate of the twin critics."""
   alpha_lr: float = 3e-4
   """Adam learning rate of log α (entropy temperature)."""
-  dual_update: str = "pid"
-  """Update of λ ≥ 0 (Lagrange multiplier of the decision-time constraint, Eq. 14), see
-  ctc_jax/dual.py. ``pid``: λ kept directly, projected on λ ≥ 0; ``log_adam``: Adam on log λ
-  (the earlier default; its step shrinks with λ, so it freezes once λ has decayed)."""
   dual_lr: float = 3e-3
-  """``pid``: integral gain K_i, λ's change per gradient step per unit relative violation
-  e = 1 + m − n·δ̄/Δ, m = ``dual_margin``; ``log_adam``: Adam learning rate of log λ (the earlier
-  default was 3e-3)."""
+  """Integral gain K_i of λ's PID update (ctc_jax/dual.py): λ's change per gradient step per unit
+  relative violation e = 1 + m − n·δ̄/Δ, m = ``dual_margin``."""
   dual_kp: float = 10.0
-  """``pid``: proportional gain K_p on the relative violation (0: plain projected descent)."""
+  """Proportional gain K_p of λ on the relative violation (0: plain projected descent)."""
   dual_kd: float = 0.0
-  """``pid``: derivative gain K_d on the rise of the violation between gradient steps (0: none)."""
+  """Derivative gain K_d of λ on the rise of the violation between gradient steps (0: none)."""
   dual_kp_slack: Optional[float] = None
-  """``pid``: proportional gain while the mean is above the target (slack); None: ``dual_kp``
+  """Proportional gain of λ while the mean is above the target (slack); None: ``dual_kp``
   (symmetric). 0: the P term acts on violations only, so slack lowers λ through the integral
   alone instead of dropping it to 0 at once."""
   gamma: float = 0.99
@@ -125,13 +90,13 @@ class TrainConfig:
   """Whether the Lagrange multiplier λ holds the mean decision time at ≥ Δ (the env config's
   ``target_decision_dt``). None: as the env's mode says (on for ``constrained``, off for ``ctc``);
   True needs a time action (not ``mdp``)."""
-  dual_estimator: str = "collected"
+  dual_estimator: tyro.conf.Suppress[str] = "collected"
   """Mean decision time the dual sees: ``collected`` = the decisions just taken, pooled over the
   last ``dual_window`` iterations (on-policy, decision-weighted); ``recent`` = the current policy's
   δ on states of the last ``dual_window`` iterations, the shorter of the sampled mean and the
   deployed rule's (Eq. 14 on on-policy states: no collection lag, covers the deployed policy);
   ``policy`` = δ sampled from π on
-  the replay batch (the paper's Eq. 14, the earlier default); ``episodes`` = EMA of finished
+  the replay batch (the paper's Eq. 14); ``episodes`` = EMA of finished
   episodes' mean decision time (Eq. 7's per-episode ratio)."""
   dual_window: int = 20
   """Iterations of decisions pooled by ``dual_estimator=collected``, or whose states ``recent``
@@ -139,7 +104,7 @@ class TrainConfig:
   dual_margin: float = 0.08
   """The dual holds the mean decision time at (1 + margin)·Δ instead of Δ: headroom for the
   chunk-to-chunk spread around the mean, so that single chunks stay above Δ too (0: hold the
-  mean at Δ exactly, the earlier behaviour; experiments/RESULTS.md compares the two)."""
+  mean at Δ exactly)."""
   episode_ema_rate: float = 0.05
   """Weight of each iteration's finished episodes in the EMA of episode mean decision time."""
   actor_hidden: tuple[int, ...] = (256, 256)
@@ -176,21 +141,15 @@ class TrainConfig:
   eval_time_action: str = "tanh_mean"
   """Time action of the deterministic policy: ``expected`` = the stochastic policy's expected δ
   at that state (what the constraint covers), ``tanh_mean`` = tanh of the mean, like the torques."""
-  eval_budget_guard: bool = True
-  """Constrained mode: the deployed policy (evaluation, ``deterministic_envs``) lengthens a
-  decision whenever its episode's mean decision time would otherwise fall below Δ, so each
-  deployed episode keeps the budget (ctc_jax/deployed.budget_guard). False: the learned policy
-  alone (the earlier behaviour)."""
-  train_budget_guard: str = "chunk_pooled"
+  train_budget_guard: tyro.conf.Suppress[str] = "chunk_pooled"
   """Constrained mode: a guard that lengthens decisions collected in training (warm-up and
   sampled) so their mean decision time stays ≥ Δ over a scope. The replay holds the decisions
   taken; the dual sees the policy's own δ (before the guard), so λ still teaches the policy the
   budget. ``chunk_pooled``: one credit per chunk (``iterations_per_chunk`` iterations), pooled
   over the sampling envs, so every chunk's collected mean is ≥ Δ; a step is guarded only when it
   would take that mean below Δ, and then its shortest decisions are raised to one common floor,
-  the lowest that keeps it (ctc_jax/deployed.pooled_guard). ``chunk``: per env, both its
-  decisions since the chunk began and its episode's. ``episode``: each training episode's.
-  ``off``: the policy's decisions alone (the paper's method, the default before chunk_pooled)."""
+  the lowest that keeps it (ctc_jax/deployed.pooled_guard). ``off``: the policy's decisions
+  alone (the paper's method)."""
   normalize_observations: bool = True
   """Normalise observations with running mean/var (kept in the train state)."""
   reward_scale: float = 1.0
@@ -239,17 +198,11 @@ class TrainConfig:
       return float(self.target_entropy)
     return -5.0 if learns_dt else -float(action_size)
 
-  @property
-  def carries_flat_params(self) -> bool:
-    """Whether the loop over the G steps carries raveled parameters (``flat_params``)."""
-    return self.flat_params and self.flat_optimisers
-
   def resolved_update_passes(self, platform: str) -> str:
     """``update_passes`` on ``platform`` (``jax.default_backend()``): ``batched`` or ``separate``."""
     if self.update_passes != "auto":
       return self.update_passes
-    batched = self.update_order == "simultaneous" and self.fused_critics and platform != "cpu"
-    return "batched" if batched else "separate"
+    return "separate" if platform == "cpu" else "batched"
 
   def resolved_env_chunk(self, batch: int, platform: str, num_devices: int = 1, backend: str = "jax",
                          env_name: str = "") -> int:
@@ -284,16 +237,10 @@ class TrainConfig:
       sizes = getattr(self, name)
       if not sizes or any(not isinstance(n, int) or n < 1 for n in sizes):
         raise ValueError(f"{name} must be one or more layer sizes >= 1, got {sizes}")
-    for name, choices in (("dual_estimator", DUAL_ESTIMATORS), ("dual_update", DUAL_UPDATES),
-                          ("eval_time_action", EVAL_TIME_ACTIONS), ("replay_gather", REPLAY_GATHERS),
-                          ("train_budget_guard", TRAIN_BUDGET_GUARDS), ("update_order", UPDATE_ORDERS),
-                          ("update_passes", UPDATE_PASSES)):
+    for name, choices in (("dual_estimator", DUAL_ESTIMATORS), ("eval_time_action", EVAL_TIME_ACTIONS),
+                          ("train_budget_guard", TRAIN_BUDGET_GUARDS), ("update_passes", UPDATE_PASSES)):
       if getattr(self, name) not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
-    if self.update_passes == "batched" and not (self.update_order == "simultaneous" and self.fused_critics):
-      raise ValueError("update_passes='batched' needs update_order='simultaneous' and fused_critics=True "
-                       f"(its critic pass is one evaluation of the stacked critics), got "
-                       f"update_order={self.update_order!r}, fused_critics={self.fused_critics}")
     if self.env_chunk is not None:
       if self.env_chunk < 0:
         raise ValueError(f"env_chunk must be >= 0 (0: the whole batch at once), got {self.env_chunk}")
@@ -312,10 +259,8 @@ class TrainConfig:
     for name in ("init_alpha", "reward_scale"):
       if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
         raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)}")
-    if not (math.isfinite(self.init_lambda) and
-            (self.init_lambda > 0 if self.dual_update == "log_adam" else self.init_lambda >= 0)):
-      raise ValueError(f"init_lambda must be >= 0 (> 0 with dual_update=log_adam) and finite, "
-                       f"got {self.init_lambda}")
+    if not (math.isfinite(self.init_lambda) and self.init_lambda >= 0):
+      raise ValueError(f"init_lambda must be a finite number >= 0, got {self.init_lambda}")
     if self.target_entropy is not None and not math.isfinite(self.target_entropy):
       raise ValueError(f"target_entropy must be a finite number (or None: the default), "
                        f"got {self.target_entropy}")
@@ -340,36 +285,3 @@ def json_fields(cls, values: dict) -> dict:
   that are not its fields dropped."""
   names = {f.name for f in dataclasses.fields(cls)}
   return {k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in names}
-
-
-ADDED_LEARNER_FIELDS = {
-    # Learner options added after runs were first recorded, each with the value that reproduces
-    # the code from before it existed: a saved config without the field ran with that value.
-    "replay_gather": "per_step", "fused_critics": False, "dual_kp_slack": None, "learner_unroll": 1,
-    "flat_optimisers": False, "update_order": "sequential", "flat_params": False,
-}
-
-
-def added_learner_fields(stored: dict) -> dict:
-  """``ADDED_LEARNER_FIELDS`` for a saved ``train_config``, and ``update_passes``, which came after
-  ``update_order``: a simultaneous run saved without it ran ``batched``."""
-  order = stored.get("update_order", ADDED_LEARNER_FIELDS["update_order"])
-  return {**ADDED_LEARNER_FIELDS, "update_passes": "batched" if order == "simultaneous" else "auto"}
-
-
-def train_config_fields(values: dict) -> dict:
-  """TrainConfig's keyword arguments from a saved ``train_config`` (``json_fields``). Records from
-  before the training guard was one setting keep it as booleans (``train_budget_guard``,
-  ``train_budget_per_chunk``, ``train_budget_pooled``), and records from before it existed have
-  none: both are read as the guard they ran with. A missing learner option
-  (``added_learner_fields``) is read as the value it ran with."""
-  fields = {**added_learner_fields(values), **json_fields(TrainConfig, values)}
-  guard = values.get("train_budget_guard", False)
-  if isinstance(guard, bool):
-    if not guard:
-      fields["train_budget_guard"] = "off"
-    elif not values.get("train_budget_per_chunk", False):
-      fields["train_budget_guard"] = "episode"
-    else:
-      fields["train_budget_guard"] = "chunk_pooled" if values.get("train_budget_pooled") else "chunk"
-  return fields

@@ -84,27 +84,12 @@ def pooled_guard(env_config, action: jax.Array, credit: jax.Array,
   return _lengthen(env_config, action, floor / n, lengthened), lengthened
 
 
-def training_guard(config: TrainConfig, env_config, action: jax.Array, episode, chunk_credit: jax.Array,
-                   sampling: np.ndarray):
-  """The guard on the decisions of the ``sampling`` envs (the others act with the deployed policy),
-  by ``train_budget_guard``: ``episode`` keeps the episode's credit ≥ 0; ``chunk`` also the env's
-  credit since the chunk began (``chunk_credit``); ``chunk_pooled`` the chunk's credit pooled over
-  the sampling envs (``pooled_guard``). Returns (action, lengthened)."""
-  if config.train_budget_guard == "chunk_pooled":
-    return pooled_guard(env_config, action, chunk_credit[0], sampling)
-  credit = time_credit(env_config, episode)
-  if config.train_budget_guard == "chunk":
-    credit = jnp.minimum(credit, chunk_credit)
-  guarded, lengthened = budget_guard(env_config, action, credit)
-  return jnp.where(sampling[:, None], guarded, action), lengthened & sampling
-
-
 def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: jax.Array, episode):
   """The action the deployed policy takes (evaluation and ``deterministic_envs``): the time rule of
-  ``deterministic_policy_action``, then the budget guard where it is on (``eval_budget_guard``
-  with λ on). Returns (action, n·δ under each time rule, lengthened by the guard)."""
+  ``deterministic_policy_action``, then, with λ on, the budget guard on the episode's running
+  totals. Returns (action, n·δ under each time rule, lengthened by the guard)."""
   action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
-  if config.eval_budget_guard and config.lambda_on(env_config):
+  if config.lambda_on(env_config):
     action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode))
   else:
     lengthened = jnp.zeros(rules.shape[1:], bool)

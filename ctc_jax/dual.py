@@ -1,21 +1,18 @@
 """The Lagrange multiplier λ ≥ 0 of the decision-time constraint (paper Eq. 14) and its update.
 
-``pid`` (default): λ = max(0, K_p·e + I + K_d·max(0, e − e_prev)) with I ← max(0, I + K_i·e), where
+λ = max(0, K_p·e + I + K_d·max(0, e − e_prev)) with I ← max(0, I + K_i·e), where
 e = 1 + m − n·δ̄/Δ is the relative violation of the target (1 + m)·Δ, m = ``dual_margin`` (Stooke
 et al. 2020); ``dual_kp_slack`` sets a separate K_p for e < 0 (0: the P term on violations only).
 With K_p = K_d = 0 it is projected gradient descent on Eq. 14's λ·(n·δ̄/Δ − 1): each step moves
-λ by K_i·|e|, whatever λ is, so λ re-engages from 0 within |Δλ|/(K_i·|e|) steps. ``log_adam`` is the earlier update (Adam on log λ),
-whose step is proportional to λ and so freezes once λ has decayed (kept to reproduce that).
+λ by K_i·|e|, whatever λ is, so λ re-engages from 0 within |Δλ|/(K_i·|e|) steps
+(unlike Adam on log λ, whose step is proportional to λ and freezes once λ has decayed).
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import flax.struct
 import jax
 import jax.numpy as jnp
-import optax
 
 
 @flax.struct.dataclass
@@ -23,30 +20,16 @@ class DualState:
   lam: jax.Array  # λ ≥ 0 as the losses use it
   integral: jax.Array  # I of the PID form (λ itself when K_p = K_d = 0)
   prev_error: jax.Array  # e of the previous step (derivative term)
-  log_lam: jax.Array  # log_adam only
-  opt_state: Any  # log_adam only
-
-
-def _adam(config) -> optax.GradientTransformation:
-  return optax.adam(config.dual_lr)
 
 
 def init(config) -> DualState:
   lam = jnp.asarray(config.init_lambda, jnp.float32)
-  log_lam = jnp.log(lam)
-  return DualState(lam=lam, integral=lam, prev_error=jnp.zeros((), jnp.float32), log_lam=log_lam,
-                   opt_state=_adam(config).init(log_lam))
+  return DualState(lam=lam, integral=lam, prev_error=jnp.zeros((), jnp.float32))
 
 
 def update(config, dual: DualState, mean_penalty: jax.Array) -> DualState:
   """One step of λ on the measured mean penalty n·δ̄/Δ − 1 (below ``dual_margin`` = violated)."""
   mean_penalty = jax.lax.stop_gradient(mean_penalty).astype(jnp.float32)
-  if config.dual_update == "log_adam":
-    # d/dlogλ of λ·penalty: the gradient carries a factor λ (why it freezes at small λ).
-    grad = dual.lam * (mean_penalty - config.dual_margin)
-    updates, opt_state = _adam(config).update(grad, dual.opt_state)
-    log_lam = optax.apply_updates(dual.log_lam, updates)
-    return dual.replace(lam=jnp.exp(log_lam), log_lam=log_lam, opt_state=opt_state)
   error = config.dual_margin - mean_penalty  # > 0: below (1 + margin)·Δ
   integral = jnp.maximum(0.0, dual.integral + config.dual_lr * error)
   kp_slack = config.dual_kp if config.dual_kp_slack is None else config.dual_kp_slack

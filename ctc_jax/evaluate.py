@@ -1,5 +1,5 @@
 """Deterministic evaluation, one full episode per evaluation env, acting with the deployed policy
-(ctc_jax/deployed.py: tanh(mean) torques, the time rule, the budget guard in the constrained mode)."""
+(``make_policy``: tanh(mean) torques, the time rule, the budget guard in the constrained mode)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,9 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ctc_jax import normalizer as obs_norm
 from ctc_jax.collect import placed_step
 from ctc_jax.config import TrainConfig
-from ctc_jax.deployed import deployed_action
-from ctc_jax.networks import networks_of
+from ctc_jax.policy import deployed_policy, make_policy
 from ctc_jax.sharding import Placement
 
 
@@ -22,15 +20,9 @@ def evaluation_limit(config: TrainConfig, env_config) -> int:
   (+ 1), or, under the budget guard, H / Δ (+ 2 for rounding), since a guarded episode's mean
   decision time never falls below Δ. Ant's exact bound drops from 5 001 to 1 002 that way."""
   limit = env_config.max_decisions
-  if config.eval_budget_guard and config.lambda_on(env_config):
+  if config.lambda_on(env_config):
     limit = min(limit, int(math.ceil(env_config.episode_seconds / env_config.target_decision_dt)) + 2)
   return limit
-
-
-def deployed_policy(train_state) -> dict:
-  """What the deterministic policy needs from a train state (and what experiments save):
-  ``{"normalizer", "actor_params"}``."""
-  return {"normalizer": train_state.normalizer, "actor_params": train_state.learner.actor_params}
 
 
 def make_evaluate(config: TrainConfig, env, devices=None) -> Callable:
@@ -63,17 +55,9 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
   placement = Placement(devices)
   config.validate(placement.num_devices)
   step = placed_step(config, env, config.eval_envs, placement)
-  networks = networks_of(config, env.action_size)
   env_config = env.config
   limit = evaluation_limit(config, env_config)
-
-  def act(policy, env_state):
-    """``deployed_action`` at the elements' observations and running episodes."""
-    obs = env_state.obs
-    if config.normalize_observations:
-      obs = obs_norm.normalize(policy["normalizer"], obs)
-    mean, log_std = networks.actor_apply(policy["actor_params"], obs.astype(jnp.float32))
-    return deployed_action(config, env_config, mean, log_std, env_state.episode)
+  deployed = make_policy(config, env_config, env.action_size)
 
   def start(key: jax.Array):
     env_state = placement.split(jax.vmap(env.reset)(jax.random.split(key, config.eval_envs)))
@@ -90,8 +74,9 @@ def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationS
 
     def body(carry):
       t, env_state, finished, first, rule_sums = carry
-      action, rules, lengthened = act(policy, env_state)
-      rules = jnp.concatenate([rules, jnp.ones_like(rules[:1]), lengthened[None].astype(rules.dtype)])
+      action, info = deployed(policy, env_state.obs, env_state.episode)
+      rules = info["rule_decision_dt"]
+      rules = jnp.concatenate([rules, jnp.ones_like(rules[:1]), info["lengthened"][None].astype(rules.dtype)])
       rule_sums = rule_sums + jnp.sum(jnp.where(finished, 0.0, rules), axis=-1)
       env_state = placement.split(step(env_state, action))
       newly = env_state.done & ~finished

@@ -82,23 +82,19 @@ class ValueHead:
 
 class TwinCritic(nn.Module):
   """(obs, action) -> the critics' outputs, (num_critics, ...) (a scalar head's Q) or (num_critics,
-  ..., bins) (logits; ``ValueHead``). ``fused``: one MLP vmapped over the critics (parameters
-  stacked on a leading axis, one batched matmul per layer) instead of separate MLPs."""
+  ..., bins) (logits; ``ValueHead``): one MLP vmapped over the critics, its parameters stacked on
+  a leading axis, so each layer is one batched matmul for all of them."""
   hidden: Sequence[int]
   num_critics: int = 2
-  fused: bool = False
   layer_norm: bool = False
   head: ValueHead = ValueHead()
 
   @nn.compact
   def __call__(self, obs, action):
     x = jnp.concatenate([obs, action], axis=-1)
-    if self.fused:
-      ensemble = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
-                         out_axes=0, axis_size=self.num_critics)
-      return self.head.read(ensemble(self.hidden, self.head.outputs, self.layer_norm)(x))
-    return jnp.stack([self.head.read(MLP(self.hidden, self.head.outputs, self.layer_norm)(x))
-                      for _ in range(self.num_critics)], axis=0)
+    ensemble = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
+                       out_axes=0, axis_size=self.num_critics)
+    return self.head.read(ensemble(self.hidden, self.head.outputs, self.layer_norm)(x))
 
 
 def sample_tanh_gaussian(key: jax.Array, mean: jax.Array, log_std: jax.Array):
@@ -149,7 +145,7 @@ class Networks:
     return self.head.q(self.critic_apply(critic_params, obs, action))
 
   def ensemble_apply(self, critic_params, x: jax.Array) -> jax.Array:
-    """The fused critics' MLP on parameters stacked on a leading axis E (the critics' own, or
+    """The critics' MLP on parameters stacked on a leading axis E (the critics' own, or
     several sets concatenated) and inputs ``x`` (E, B, d): raw outputs (E, B) or (E, B, bins),
     member e on ``x[e]``."""
     mlp = MLP(self.critic.hidden, self.head.outputs, self.critic.layer_norm)
@@ -158,15 +154,14 @@ class Networks:
 
 
 def make_networks(action_size: int, actor_hidden: Sequence[int], critic_hidden: Sequence[int],
-                  fused_critics: bool = False, actor_layer_norm: bool = False,
-                  critic_layer_norm: bool = False, head: ValueHead = ValueHead()) -> Networks:
+                  actor_layer_norm: bool = False, critic_layer_norm: bool = False,
+                  head: ValueHead = ValueHead()) -> Networks:
   return Networks(actor=Actor(tuple(actor_hidden), action_size, actor_layer_norm),
-                  critic=TwinCritic(tuple(critic_hidden), fused=fused_critics, layer_norm=critic_layer_norm,
-                                    head=head))
+                  critic=TwinCritic(tuple(critic_hidden), layer_norm=critic_layer_norm, head=head))
 
 
 def networks_of(config, action_size: int) -> Networks:
   """The networks a ``TrainConfig`` describes, for an action of ``action_size``."""
-  return make_networks(action_size, config.actor_hidden, config.critic_hidden, config.fused_critics,
+  return make_networks(action_size, config.actor_hidden, config.critic_hidden,
                        config.actor_layer_norm, config.critic_layer_norm,
                        ValueHead(config.critic_bins, config.critic_v_min, config.critic_v_max))

@@ -16,7 +16,6 @@ import time
 from typing import Any, Callable, Optional
 
 import jax
-import numpy as np
 
 
 _IMPORTED = time.monotonic()

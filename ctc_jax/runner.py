@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from ctc_jax import checkpoint, collect
 from ctc_jax.config import TrainConfig
-from ctc_jax.evaluate import deployed_policy
+from ctc_jax.policy import deployed_policy
 from ctc_jax.logger import RunLogger, time_to_returns, write_atomic
 from ctc_jax.pacing import Interrupts, Pacer, process_seconds, timed
 from ctc_jax.plot import plot_run
@@ -186,16 +186,14 @@ class Runner:
     return time.perf_counter() - start
 
   def start_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
-    """Begins the evaluation of ``state``'s policy (after finishing the one in progress). With
-    ``--eval-interleaved`` (the default) its segments then run between training calls
-    (``advance_eval``), so training progress shows from the first call; else it runs to its end."""
+    """Begins the evaluation of ``state``'s policy (after finishing the one in progress); its
+    segments then run between training calls (``advance_eval``), so training goes on, and shows,
+    while it runs."""
     self.finish_eval(interrupts, bar)
     start = time.perf_counter()
     self.pending = _Evaluation(env_steps, self._kept(deployed_policy(state)),
                                self.eval_start(self._eval_key(env_steps)), process_seconds())
     self.pending.seconds = time.perf_counter() - start
-    if not self.setup.args.eval_interleaved:
-      self.finish_eval(interrupts, bar)
 
   def advance_eval(self, interrupts: Interrupts, bar) -> None:
     """One paced segment of the evaluation in progress, if any; logs it (and saves its policy)
@@ -315,8 +313,6 @@ def _physics_label(env_config) -> str:
   label = f"{env_config.physics} physics"
   if env_config.backend == "jax":
     label += f", {env_config.linesearch} line search"
-    if env_config.matmul_precision != "highest":
-      label += f", {env_config.matmul_precision} matmul precision"
   return label
 
 

@@ -25,10 +25,9 @@ import numpy as np
 
 import envs
 from ctc_jax import normalizer as obs_norm
-from ctc_jax.config import TrainConfig, train_config_fields
-from ctc_jax.deployed import deployed_action
+from ctc_jax.config import TrainConfig, json_fields
 from ctc_jax.logger import CONFIG_FILE
-from ctc_jax.networks import networks_of
+from ctc_jax.policy import make_policy
 
 POLICY_FILE = "policy.msgpack"
 """The deployed policy (``{"normalizer", "actor_params"}``, seeds stacked on a leading axis when
@@ -52,12 +51,7 @@ def with_seed_axis(policy, num_seeds: int):
 def policy_action(config: TrainConfig, env, policy: dict, obs: jax.Array, episode) -> jax.Array:
   """The deployed action of one seed's ``policy`` at ``obs`` (the env's full action: torques, then
   the time action in the CTC modes)."""
-  if config.normalize_observations:
-    obs = obs_norm.normalize(policy["normalizer"], obs)
-  networks = networks_of(config, env.action_size)
-  mean, log_std = networks.actor_apply(policy["actor_params"], obs)
-  action, _, _ = deployed_action(config, env.config, mean, log_std, episode)
-  return action
+  return make_policy(config, env.config, env.action_size)(policy, obs, episode)[0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,5 +88,6 @@ def load(run_dir: str | pathlib.Path, env=None) -> SavedRun:
     raise ValueError(f"{run_dir} has no {POLICY_FILE} yet (written after each evaluation and at the "
                      "end of a run)")
   policy = with_seed_axis(load_policy(path), record["derived"].get("num_seeds", 1))
-  env = envs.make(record["env"], **record["env_config"]) if env is None else env
-  return SavedRun(run_dir, record, env, TrainConfig(**train_config_fields(record["train"])), policy)
+  if env is None:  # the run's own env; fields of EnvConfig it no longer has are dropped
+    env = envs.make(record["env"], **json_fields(envs.EnvConfig, record["env_config"]))
+  return SavedRun(run_dir, record, env, TrainConfig(**json_fields(TrainConfig, record["train"])), policy)

@@ -57,7 +57,7 @@ class _Trainer:
     self.gradient_step = make_gradient_step(self.config, self.terms, self.networks, self.opt,
                                             self.target_entropy, self.placement)
     self.sample = make_sampler(self.config, self.terms, self.placement)
-    self.collector = Collector(self.config, env, self.networks, self.terms.normalize, self.placement,
+    self.collector = Collector(self.config, env, self.placement,
                                train_guard=config.train_budget_guard != "off" and self.constrained)
 
   # -- init -------------------------------------------------------------------------------------
@@ -105,13 +105,9 @@ class _Trainer:
     cfg = self.config
 
     def run(learner):
-      layout = ParamLayout()
-      if cfg.carries_flat_params:  # the G steps carry each network's parameters as one vector
-        layout, learner = ParamLayout.flatten(learner)
-      step_key, batches = key, None  # per_step: each step draws its own batch
-      if cfg.replay_gather == "per_iteration":  # all G batches in one gather, then the steps
-        key_batches, step_key = jax.random.split(key)
-        batches = self.sample(ts.buffer, key_batches, cfg.updates_per_step)
+      layout, learner = ParamLayout.flatten(learner)  # the G steps carry each network's as one vector
+      key_batches, step_key = jax.random.split(key)  # all G batches in one gather, as Brax's SAC
+      batches = self.sample(ts.buffer, key_batches, cfg.updates_per_step)
       keys = jax.vmap(step_keys)(jax.random.split(step_key, cfg.updates_per_step))
       indices = ts.grad_steps + jnp.arange(cfg.updates_per_step, dtype=jnp.int32)
 

@@ -36,18 +36,18 @@ class Optimisers:
 
   @classmethod
   def of(cls, config: TrainConfig) -> "Optimisers":
-    wrap = optax.flatten if config.flat_optimisers else (lambda opt: opt)
+    # on each network's parameters raveled into one vector: one fused kernel per optimiser
     adam = lambda lr: optax.adamw(lr, weight_decay=config.weight_decay) if config.weight_decay else optax.adam(lr)
-    return cls(actor=wrap(adam(config.actor_lr)), critic=wrap(adam(config.critic_lr)),
+    return cls(actor=optax.flatten(adam(config.actor_lr)), critic=optax.flatten(adam(config.critic_lr)),
                alpha=optax.adam(config.alpha_lr))
 
 
 @dataclasses.dataclass(frozen=True)
 class ParamLayout:
-  """How the learner inside the loop over G steps holds the networks' parameters: as the trees
-  (``flat=False``), or each network's (and the target critics') raveled into one vector, whose
-  Adam step, update and Polyak average then fuse into one kernel per network (``flat_params``).
-  ``critic``/``actor`` give a tree from either form."""
+  """How the learner holds the networks' parameters: as the trees (``flat=False``, between
+  iterations), or, inside the loop over the G steps, each network's (and the target critics')
+  raveled into one vector, whose Adam step, update and Polyak average then fuse into one kernel
+  per network. ``critic``/``actor`` give a tree from either form."""
   critic: Callable = lambda p: p
   actor: Callable = lambda p: p
   flat: bool = False
@@ -207,21 +207,20 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
   return joint_loss
 
 
-def make_separate_update(config: TrainConfig, opt: Optimisers, loss: Losses) -> Callable:
+def make_separate_update(opt: Optimisers, loss: Losses) -> Callable:
   """``update(learner, batch, obs, next_obs, key_next, key_actor, layout) -> (learner, (losses…,
-  log_prob, penalty))``: critics, then the actor (``sequential``: on the updated critics;
-  ``simultaneous``: on the step's starting ones), then α on the actor's log-probs; one pass and
-  gradient per loss. ``layout``: how ``learner`` holds its parameters (``ParamLayout``)."""
+  log_prob, penalty))``: critics, actor and α, each from the step's starting parameters (as
+  Brax's SAC), α on the actor's log-probs; one pass and gradient per loss. ``layout``: how
+  ``learner`` holds its parameters (``ParamLayout``)."""
 
   def update(learner: Learner, batch, obs, next_obs, key_next, key_actor, layout: ParamLayout):
     c_loss, _, critic_params, critic_opt = gradient_update(
         lambda p, *args: loss.critic(layout.critic(p), *args), opt.critic, learner.critic_params,
         learner.critic_opt_state, layout.trees(learner), batch, obs, next_obs, key_next)
     updated = learner.replace(critic_params=critic_params, critic_opt_state=critic_opt)
-    seen = updated if config.update_order == "sequential" else learner
     a_loss, (log_prob, penalty), actor_params, actor_opt = gradient_update(
         lambda p, *args: loss.actor(layout.actor(p), *args), opt.actor, learner.actor_params,
-        learner.actor_opt_state, layout.trees(seen), obs, key_actor)
+        learner.actor_opt_state, layout.trees(learner), obs, key_actor)
     t_loss, _, log_alpha, alpha_opt = gradient_update(
         loss.alpha, opt.alpha, learner.log_alpha, learner.alpha_opt_state, log_prob)
     return updated.replace(actor_params=actor_params, actor_opt_state=actor_opt, log_alpha=log_alpha,
@@ -231,8 +230,8 @@ def make_separate_update(config: TrainConfig, opt: Optimisers, loss: Losses) -> 
 
 
 def make_batched_update(opt: Optimisers, joint_loss: Callable) -> Callable:
-  """The same signature as ``make_separate_update``'s: ``simultaneous``'s three updates from one
-  gradient of ``joint_loss``."""
+  """The same signature and update as ``make_separate_update``'s, from one gradient of
+  ``joint_loss``."""
 
   def update(learner: Learner, batch, obs, next_obs, key_next, key_actor, layout: ParamLayout):
     params = (learner.critic_params, learner.actor_params, learner.log_alpha)
@@ -301,32 +300,29 @@ def make_sampler(config: TrainConfig, terms: Terms, placement: Placement) -> Cal
 
 
 def step_keys(key: jax.Array) -> jax.Array:
-  """A gradient step's four keys (replay sample, next-state action, actor, ``recent``) from its key."""
-  return jax.random.split(key, 4)
+  """A gradient step's keys (next-state action, actor, ``recent``) from its key. Split four ways,
+  the first unused, so that a seed draws the streams of the recorded runs."""
+  return jax.random.split(key, 4)[1:]
 
 
 def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, opt: Optimisers,
                        target_entropy: float, placement: Placement) -> Callable:
   """``step(learner, normalizer, batch, buffer, measured_decision_dt, keys, layout=ParamLayout())
-  -> (learner, metrics)`` on one replay ``batch`` (None: drawn here from ``buffer``, which also
-  serves ``recent``); ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π
-  itself; ``keys``: the step's four, ``step_keys(key)`` (split before the loop over the G steps,
+  -> (learner, metrics)`` on one replay ``batch`` (``buffer`` serves ``recent``);
+  ``measured_decision_dt`` feeds the dual unless ``dual_estimator`` samples π
+  itself; ``keys``: the step's three, ``step_keys(key)`` (split before the loop over the G steps,
   which leaves the loop's body two kernels fewer, counted for an H100); ``layout``: how
   ``learner`` holds its parameters, trees or raveled (``ParamLayout``); ``index``: the gradient
   step's number in the run (int32), which ``policy_delay`` reads."""
   if config.resolved_update_passes(placement.devices[0].platform) == "batched":
     update_networks = make_batched_update(opt, make_joint_loss(config, terms, networks, target_entropy))
   else:
-    update_networks = make_separate_update(config, opt, make_losses(config, terms, networks,
-                                                                    target_entropy))
+    update_networks = make_separate_update(opt, make_losses(config, terms, networks, target_entropy))
   recent_penalty = make_recent_penalty(config, terms, networks, placement)
-  sample = make_sampler(config, terms, placement)
 
   def step(learner: Learner, normalizer, batch, buffer, measured_decision_dt, keys,
            layout: ParamLayout = ParamLayout(), index=None):
-    key_sample, key_next, key_actor, key_recent = keys
-    if batch is None:
-      batch = jax.tree.map(lambda x: x[0], sample(buffer, key_sample, 1))
+    key_next, key_actor, key_recent = keys
     batch = placement.split(batch)
     obs, next_obs = terms.normalize(normalizer, batch.obs), terms.normalize(normalizer, batch.next_obs)
     before = learner

@@ -20,7 +20,6 @@ MODES = ("mdp", "ctc", "constrained")
 TIME_MAPS = ("log", "linear")
 BACKENDS = ("jax", "warp")
 LINESEARCH_LOOPS = ("auto", *mjx_linesearch.LOOPS)
-MATMUL_PRECISIONS = ("highest", "default")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,13 +54,6 @@ class EnvConfig:
   zoom search's tolerance of its result, so not bitwise equal). ``auto``: per platform
   (``mjx_linesearch.AUTO_ON``: ``while_active`` on a CPU, ``closed_form`` on a GPU or TPU);
   ``envs.make`` resolves it."""
-  matmul_precision: str = "highest"
-  """``jax.default_matmul_precision`` of the physics' matrix products (the networks keep JAX's
-  default). ``highest``: float32 (or float64) products on every platform. ``default``: JAX's
-  default, which on NVIDIA GPUs from Ampere on (A100, H100, H200) lets XLA round the inputs of
-  float32 products to TensorFloat-32 (10 mantissa bits); the physics then leaves Gymnasium by
-  38-1150x the one-decision parity tolerance (emulated on a CPU, experiments/tf32_physics.py).
-  A CPU computes float32 either way. Every GPU run recorded before the option (2026-12-21) ran ``default``."""
   max_worlds: int = 1024
   """``warp`` only: the most elements stepped in one ``vmap``. MuJoCo Warp keeps one contact list
   for all worlds, sized by this; a larger batch overflows it, and every element of that decision
@@ -72,11 +64,10 @@ class EnvConfig:
   ``linear``: the paper's affine map (u = 0 gives (δ_min + δ_max)/2), warm-up draws u uniformly."""
 
   def physics_precision(self) -> contextlib.AbstractContextManager:
-    """The context to trace the physics in: ``matmul_precision`` for its matrix products, or for
-    ``default`` none at all (JAX's own default, or whatever the user set for the process)."""
-    if self.matmul_precision == "default":
-      return contextlib.nullcontext()
-    return jax.default_matmul_precision(self.matmul_precision)
+    """The context to trace the physics in: float32 (or float64) matrix products on every platform,
+    where JAX's default lets NVIDIA GPUs round their inputs to TensorFloat-32, far from Gymnasium's
+    physics (the networks keep JAX's default)."""
+    return jax.default_matmul_precision("highest")
 
   @property
   def learns_dt(self) -> bool:
@@ -135,9 +126,6 @@ class EnvConfig:
       raise ValueError(f"unknown backend {self.backend!r}; expected one of {', '.join(BACKENDS)}")
     if self.linesearch not in LINESEARCH_LOOPS:
       raise ValueError(f"unknown linesearch {self.linesearch!r}; expected one of {', '.join(LINESEARCH_LOOPS)}")
-    if self.matmul_precision not in MATMUL_PRECISIONS:
-      raise ValueError(f"unknown matmul_precision {self.matmul_precision!r}; expected one of "
-                       f"{', '.join(MATMUL_PRECISIONS)}")
     if not (isinstance(self.max_worlds, int) and self.max_worlds >= 1):
       raise ValueError(f"max_worlds must be a positive integer, got {self.max_worlds!r}")
     if self.backend == "warp":

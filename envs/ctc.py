@@ -61,7 +61,7 @@ class MjxDynamics:
       return mjx.step(model, d), None
 
     # Both are read while the scan traces mjx.step: the line search's loop, and the precision of
-    # every matrix product (EnvConfig.matmul_precision: float32, not TF32, on a GPU).
+    # every matrix product (EnvConfig.physics_precision: float32, not TF32, on a GPU).
     with (mjx_linesearch.use(self.config.linesearch),
           self.config.physics_precision()):
       data, _ = jax.lax.scan(frame, data, None, length=self.config.frame_skip)

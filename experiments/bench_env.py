@@ -33,7 +33,7 @@ import jax.numpy as jnp
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs import mjx_linesearch, physics  # noqa: E402
-from envs.config import BACKENDS, LINESEARCH_LOOPS, MATMUL_PRECISIONS  # noqa: E402
+from envs.config import BACKENDS, LINESEARCH_LOOPS  # noqa: E402
 from mujoco import mjx  # noqa: E402  (after envs, which keeps MJX's "Failed to import warp" lines quiet)
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.collect import batched_step  # noqa: E402
@@ -59,21 +59,19 @@ class Case:
   env_chunk: int = 0
   """Envs per vmapped step (ctc_jax.collect.batched_step; 0: the whole batch); fixed and
   per_element only."""
-  matmul_precision: str = "highest"
 
   @property
   def label(self) -> str:
     backend = "" if self.backend == "jax" else f"{self.backend}/"
     loop = "" if self.linesearch == "auto" else f"/ls={self.linesearch}"
     chunk = f"/chunk={self.env_chunk}" if self.env_chunk else ""
-    mm = "" if self.matmul_precision == "highest" else f"/mm={self.matmul_precision}"
-    return f"{self.env_name}/{backend}{self.profile}{loop}{mm}/B={self.batch}{chunk}/{self.variant}"
+    return f"{self.env_name}/{backend}{self.profile}{loop}/B={self.batch}{chunk}/{self.variant}"
 
 
 def _env_for(case: Case):
   mode = "mdp" if case.variant in ("fixed", "ceiling") else "ctc"
   return envs.make(case.env_name, mode=mode, physics=case.profile, backend=case.backend,
-                   linesearch=case.linesearch, matmul_precision=case.matmul_precision)
+                   linesearch=case.linesearch)
 
 
 def _random_actions(key, batch, size):
@@ -143,7 +141,7 @@ def result_row(case: Case) -> dict:
   return dict(env=case.env_name, physics=case.profile, backend=case.backend, batch=case.batch,
               variant=case.variant,
               linesearch=mjx_linesearch.resolve(case.linesearch, jax.default_backend()),
-              env_chunk=case.env_chunk, matmul_precision=case.matmul_precision,
+              env_chunk=case.env_chunk, matmul_precision="highest",
               decisions_per_s=decisions_per_s, physics_steps_per_s=decisions_per_s * cfg.frame_skip,
               ms_per_decision=1e3 * case.seconds_per_call / case.decisions,
               first_call_seconds=case.first_call_seconds)
@@ -155,7 +153,7 @@ def _physics_label(row: dict) -> str:
   backend = row.get("backend", "jax")
   label = row["physics"] if backend == "jax" else f"{backend}/{row['physics']}"
   label = f"{label}/ls={row['linesearch']}" if row.get("linesearch") else label
-  # Rows from before the option have none; on a GPU they ran JAX's default (TF32) products.
+  # Committed GPU rows without one ran JAX's default (TF32) products.
   precision = row.get("matmul_precision", "highest")
   return label if precision == "highest" else f"{label}/mm={precision}"
 
@@ -208,8 +206,6 @@ class Args:
   """MJX implementations (warp needs the optional warp-lang)."""
   linesearch: tuple[Literal[LINESEARCH_LOOPS], ...] = ("auto",)
   """MJX's line-search loops to run (envs.mjx_linesearch); each is a case of its own."""
-  matmul_precisions: tuple[Literal[MATMUL_PRECISIONS], ...] = ("highest",)
-  """The physics' matmul precisions (EnvConfig.matmul_precision); each is a case of its own."""
   batch_sizes: tuple[int, ...] = (1, 4, 16, 64, 256)
   env_chunks: tuple[int, ...] = (0,)
   """Envs per vmapped step (TrainConfig.env_chunk; 0: the whole batch), each a case of its own for
@@ -245,9 +241,8 @@ def main(argv=None):
   device_name = f"{device.platform}:{getattr(device, 'device_kind', '?')}"
   if device.platform == "cpu":
     device_name += f" ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
-  cases = [Case(e, prof, b, v, args.decisions, backend=backend, linesearch=loop, env_chunk=c,
-                matmul_precision=mm)
-           for backend in args.backends for loop in args.linesearch for mm in args.matmul_precisions
+  cases = [Case(e, prof, b, v, args.decisions, backend=backend, linesearch=loop, env_chunk=c)
+           for backend in args.backends for loop in args.linesearch
            for e in args.envs for prof in (args.physics or sorted(physics.PROFILES[e]))
            for b in args.batch_sizes for c in args.env_chunks for v in args.variants
            if c == 0 or (v != "ceiling" and c < b and b % c == 0)]

@@ -9,8 +9,7 @@ statistics.
 
 - ``ours``: ``ctc_jax.train.make_update`` (the G gradient steps of one iteration, as train_chunk runs
   them), jitted with the state donated, under TrainConfig's defaults; the ``ours_*`` variants set
-  the learner options (``replay_gather``, ``fused_critics``, ``update_order``, ``flat_optimisers``,
-  ``learner_unroll``; see ``VARIANTS``).
+  the speed knobs that compute the same update (``learner_unroll``, ``update_passes``; ``VARIANTS``).
 - ``brax``: Brax 0.14's SAC update assembled from its public pieces the way its ``train.py``
   assembles it (``make_sac_networks``, ``sac_losses.make_losses``, ``gradients.gradient_update_fn``,
   ``UniformSamplingQueue``): one sample of ``batch_size·G`` transitions, then a ``lax.scan`` of
@@ -62,18 +61,10 @@ class Args:
   min_seconds: float = 5.0
   calls_per_sync: int = 1
   """Calls dispatched back to back per timed unit, with one wait for the last (1: every call
-  waited for, as before)."""
+  waited for)."""
   which: tuple[str, ...] = ("ours", "brax")
-  """``brax`` or one of ``VARIANTS``: ``ours`` (TrainConfig's defaults), ``ours_sequential`` (the
-  defaults before 2026-12-17: what ``ours`` measured in the JSON committed before then, including
-  ``bench_learner_gpu_h100*.json``), and from it ``ours_gather`` (``replay_gather=per_iteration``),
-  ``ours_fused`` (``fused_critics``), ``ours_both`` (the two), and on top of ``ours_both``:
-  ``ours_flat`` (``flat_optimisers``), ``ours_unroll<k>`` (``learner_unroll=k``),
-  ``ours_flat_unroll<k>``, ``ours_sim`` (``update_order=simultaneous``, ``update_passes=batched``),
-  ``ours_sim_flat`` (the defaults on a GPU from 2026-12-17 to 2026-12-21, before ``flat_params``),
-  ``ours_sim_flat_unroll<k>``, and the simultaneous order in separate passes:
-  ``ours_sim_separate``, ``ours_sim_flat_separate`` (the CPU's defaults then). Every variant but
-  ``ours`` keeps the parameter trees in the loop (``flat_params=False``)."""
+  """``brax`` or one of ``VARIANTS``: ``ours`` (TrainConfig's defaults), ``ours_unroll<k>``
+  (``learner_unroll=k``), ``ours_batched`` / ``ours_separate`` (``update_passes``)."""
   seed: int = 0
   out: Optional[str] = None
 
@@ -118,23 +109,9 @@ def time_interleaved(programs: dict, a: Args) -> dict:
   return out
 
 
-SEQUENTIAL = {"replay_gather": "per_step", "fused_critics": False, "update_order": "sequential",
-              "flat_optimisers": False, "flat_params": False}  # the learner's defaults before 2026-12-17
-BOTH = {**SEQUENTIAL, "replay_gather": "per_iteration", "fused_critics": True}
-VARIANTS = {"ours": {}, "ours_sequential": SEQUENTIAL,
-            "ours_gather": {**SEQUENTIAL, "replay_gather": "per_iteration"},
-            "ours_fused": {**SEQUENTIAL, "fused_critics": True}, "ours_both": BOTH,
-            "ours_flat": {**BOTH, "flat_optimisers": True},
-            **{f"ours_unroll{k}": {**BOTH, "learner_unroll": k} for k in (2, 4, 8)},
-            **{f"ours_flat_unroll{k}": {**BOTH, "flat_optimisers": True, "learner_unroll": k} for k in (4, 8)},
-            "ours_sim": {**BOTH, "update_order": "simultaneous", "update_passes": "batched"},
-            "ours_sim_flat": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True,
-                              "update_passes": "batched"},
-            **{f"ours_sim_flat_unroll{k}": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True,
-                                            "update_passes": "batched", "learner_unroll": k} for k in (4, 8)},
-            "ours_sim_separate": {**BOTH, "update_order": "simultaneous", "update_passes": "separate"},
-            "ours_sim_flat_separate": {**BOTH, "update_order": "simultaneous", "flat_optimisers": True,
-                                       "update_passes": "separate"}}
+VARIANTS = {"ours": {},
+            **{f"ours_unroll{k}": {"learner_unroll": k} for k in (2, 4, 8)},
+            "ours_batched": {"update_passes": "batched"}, "ours_separate": {"update_passes": "separate"}}
 
 
 def learner_config(a: Args, **overrides) -> TrainConfig:

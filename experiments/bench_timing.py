@@ -36,7 +36,6 @@ class Settings:
   donate: bool = True
   physics: str | None = None
   linesearch: str | None = None
-  matmul_precision: str | None = None  # the physics' (EnvConfig.matmul_precision); None: the env's
   num_seeds: int = 1  # ours: seeds vmapped in one program, rates summed over them
 
   def updates(self, num_envs: int) -> int:

@@ -64,7 +64,7 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 sys.path.insert(0, HERE)
 import envs  # noqa: E402
-from envs.config import LINESEARCH_LOOPS, MATMUL_PRECISIONS  # noqa: E402
+from envs.config import LINESEARCH_LOOPS  # noqa: E402
 import brax_adapter  # noqa: E402
 from bench_timing import LEARNING_STARTS_NEVER, Settings, measure_ceiling, measure_ours  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
@@ -158,9 +158,6 @@ class Args:
   """Physics profile of envs.make; None: the env's."""
   linesearch: Optional[Literal[LINESEARCH_LOOPS]] = None
   """MJX's line search (envs.mjx_linesearch); None: the env's default (auto)."""
-  matmul_precision: Optional[Literal[MATMUL_PRECISIONS]] = None
-  """Precision of the physics' matrix products (EnvConfig.matmul_precision); None: the env's
-  default (highest); default: JAX's, TF32 on a recent GPU, as every GPU row before the option (2026-12-21)."""
   donate: bool = True
   """Donate state buffers to our jits (--no-donate: do not)."""
   seed: int = 0
@@ -184,7 +181,7 @@ def main(argv=None):
                min_seconds=args.min_seconds if args.min_seconds is not None else (2.0 if small else 3.0),
                max_calls=args.max_calls, brax_max_epochs=args.brax_max_epochs,
                brax_min_replay=args.brax_min_replay, seed=args.seed, donate=args.donate,
-               physics=args.physics, linesearch=args.linesearch, matmul_precision=args.matmul_precision,
+               physics=args.physics, linesearch=args.linesearch,
                num_seeds=args.num_seeds)
   out = args.out or os.path.join(HERE, "results", f"bench_train_{plat}.json")
   device = jax.devices()[0]
@@ -219,8 +216,6 @@ def main(argv=None):
     overrides = {"physics": s.physics} if s.physics else {}
     if s.linesearch:
       overrides["linesearch"] = s.linesearch
-    if s.matmul_precision:
-      overrides["matmul_precision"] = s.matmul_precision
     try:
       env = envs.make(env_name, mode="mdp", **overrides)
     except Exception as exc:  # noqa: BLE001

@@ -31,11 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from ctc_jax import TrainConfig  # noqa: E402
-from ctc_jax import normalizer as obs_norm  # noqa: E402
+from ctc_jax import TrainConfig, make_policy  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
-from ctc_jax.networks import networks_of, sample_tanh_gaussian  # noqa: E402
 from eval_rules import RESULTS, load_run, run_env  # noqa: E402
 
 
@@ -54,18 +52,14 @@ class Args:
 
 def make_rollout(config: TrainConfig, env, num_envs: int, iterations: int):
   """``rollout(policy, key) -> (iterations, num_envs)`` n·δ of every decision."""
-  networks = networks_of(config, env.action_size)
+  sampled = make_policy(config, env.config, env.action_size, deterministic=False)
 
   def rollout(policy, key):
     key_reset, key_act = jax.random.split(key)
     env_state = jax.vmap(env.reset)(jax.random.split(key_reset, num_envs))
 
     def body(env_state, key):
-      obs = env_state.obs
-      if config.normalize_observations:
-        obs = obs_norm.normalize(policy["normalizer"], obs)
-      mean, log_std = networks.actor_apply(policy["actor_params"], obs.astype(jnp.float32))
-      action, _ = sample_tanh_gaussian(key, mean, log_std)
+      action, _ = sampled(policy, env_state.obs, key=key)
       env_state = jax.vmap(env.step)(env_state, action)
       return env_state, env_state.decision_dt.astype(jnp.float32)
 

@@ -31,7 +31,6 @@ import curves  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
-from ctc_jax.config import train_config_fields  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 
 
@@ -73,10 +72,9 @@ def seed_runs(spec: str, mode: str, last: int, results: pathlib.Path) -> tuple[l
 
 
 def settings(config: dict) -> dict:
-  """The training settings that can change a run, as TrainConfig reads them (an older record's
-  guard booleans as the guard, its missing learner options as the values it ran with): the seed
-  dropped, the buffer as much as it holds."""
-  out = {k: v for k, v in train_config_fields(config).items() if k != "seed"}
+  """The training settings that can change a run, as its record holds them: the seed dropped, the
+  buffer as much as it holds."""
+  out = {k: v for k, v in config.items() if k != "seed"}
   if "buffer_size" in out and "total_env_steps" in out:
     out["buffer_size"] = min(out["buffer_size"], out["total_env_steps"])
   return out

@@ -8,42 +8,25 @@
 # the machine the archives come back to (train_modes.py --collect-only names the card the runs
 # trained on), which saves the call about 20 s. EVAL: chunks between evaluations (each late one
 # costs about a minute at this scale with three processes, so the default is 25: 0.5M and 1M).
-# Run from the repository root after unpacking .whl/site.tar.xz (see README, Throughput):
+# Run from the repository root with the wheels installed (see experiments/README.md):
 #   ENV=hopper bash experiments/device_paper.sh      (TAG: gpu_<card>_$SUFFIX, SUFFIX=paper by default)
-# New runs under today's defaults rather than beside the committed ones (e.g. Ant with the GPU's
-# default `exact` physics and float32 products) override the pinned learner and physics:
-#   ENV=ant MODES=mdp PHYSICS=exact LEARNER="--matmul-precision highest" SUFFIX=exact EVAL=50 \
-#     TRAIN_S=555 MINUTES=8 COLLECT=0 bash experiments/device_paper.sh
-# SERIAL=1 runs the modes one after another, each under TRAIN_S and MINUTES of its own. On an H100
-# two processes at once ran 7 s per chunk each against 2.2 s for one alone (Ant, `gpu_h100_exact`,
-# 2026-12-23), so two modes in turn finish sooner than together, evaluations at 1M included:
-#   ENV=ant MODES="ctc constrained" SERIAL=1 PHYSICS=exact LEARNER="--matmul-precision highest" \
-#     SUFFIX=exact EVAL=50 TRAIN_S=270 MINUTES=3.6 COLLECT=0 bash experiments/device_paper.sh
-# Hopper and Walker2d at `fast` (one H200, 2026-12-24, `gpu_h200_f32`): alone, a mode took 120-190 s
-# from its start, evaluations every 10 chunks included (loop 44-59 s, compile 32-66 s), so Hopper's
-# three modes fit one call in turn (394 s, TRAIN_S=185 MINUTES=2.2); Walker2d ctc, whose evaluations
-# run the most decisions, needed more than its 190 s (stopped at 0.8M) and finished alone in a later
-# call (177 s with its evaluations, one warm H200):
-#   ENV=walker2d MODES=ctc SERIAL=1 LEARNER="--matmul-precision highest" SUFFIX=f32 EVAL=10 \
-#     TRAIN_S=450 MINUTES=5.5 COLLECT=0 bash experiments/device_paper.sh
+#   ENV=ant MODES=mdp PHYSICS=exact SUFFIX=exact EVAL=50 TRAIN_S=555 MINUTES=8 COLLECT=0 bash experiments/device_paper.sh
+# SERIAL=1 runs the modes one after another, each under TRAIN_S and MINUTES of its own: on an H100
+# two processes at once ran 7 s per chunk each against 2.2 s for one alone (Ant, exact), so two
+# modes in turn finish sooner than together.
 set -u
 ENV=${ENV:-hopper}
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 | grep -oiE "h100|h200|a100|l40s|b200" | tr "[:upper:]" "[:lower:]")
 TAG=${TAG:-gpu_${CARD:-unknown}_${SUFFIX:-paper}}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
 MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}; PHYSICS=${PHYSICS:-fast}
 SERIAL=${SERIAL:-0}
-# The learner of the committed 1M runs (sequential updates, two critic MLPs, one gather per step),
-# their line search (MJX's scan, auto on a GPU until 2026-12-21) and their physics' matmul
-# precision (JAX's default, TF32 on these cards, before the option), pinned so runs added to them
-# (more seeds) match them whatever the defaults become.
-read -r -a LEARNER <<< "${LEARNER:---replay-gather per_step --no-fused-critics --update-order sequential --no-flat-optimisers --linesearch scan --matmul-precision default}"
-# Training waits for each evaluation, as in the committed runs, so the process clocks of the
-# time-to-return table compare (interleaved evaluations log the same records at other times).
+# LEARNER: options added to every run (e.g. --recipe paper).
+read -r -a LEARNER <<< "${LEARNER:-}"
 # The budget, 998 400 = 50 whole chunks of 78 x 256, is what the committed runs trained when
 # the budget was rounded down to whole chunks; a budget of 1M now also runs a last short chunk.
 COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics "$PHYSICS" --total-env-steps 998400
         --iterations-per-chunk 78 --updates-per-step 32 --eval-every "$EVAL" --tag "$TAG" --log-dir /tmp/runs
-        --no-eval-interleaved "${LEARNER[@]}")
+        "${LEARNER[@]}")
 mkdir -p /tmp/res "$OUT/logs"
 nvidia-smi -L > "$OUT/logs/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3

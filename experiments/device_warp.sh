@@ -47,7 +47,6 @@ python -c "import warp; print('warp', warp.config.version)" > "$R/warp_import.tx
 #   train  the default Ant command on warp (`python train.py --env ant --num-envs 256 --backend
 #          warp`) through experiments/responsiveness.py, interrupted after INTERRUPT_S seconds of
 #          training: compile, first progress, each training call's env steps/s, exit after Ctrl-C
-#          (the same for the JAX backend is device_learner.sh's `ant` step, on the same machine)
 #   bench  experiments/bench_env.py per backend in BACKENDS
 for step in $STEPS; do
   case $step in

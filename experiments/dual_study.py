@@ -33,21 +33,20 @@ from envs.probe import TrackingProbe  # noqa: E402
 PHASES = (("A_violated_from_frozen", 0.1), ("B_slack", 0.07), ("C_violated_again", 0.125))
 
 VARIANTS = {
-    "log_adam (earlier default)": dict(dual_update="log_adam", dual_lr=1e-2),
-    "projected K_i=3e-3": dict(dual_update="pid", dual_lr=3e-3, dual_kp=0.0),
-    "projected K_i=1e-2": dict(dual_update="pid", dual_lr=1e-2, dual_kp=0.0),
-    "projected K_i=3e-2": dict(dual_update="pid", dual_lr=3e-2, dual_kp=0.0),
-    "pid K_i=1e-2 K_p=0.5 K_d=0.5": dict(dual_update="pid", dual_lr=1e-2, dual_kp=0.5, dual_kd=0.5),
-    "projected K_i=1e-3": dict(dual_update="pid", dual_lr=1e-3, dual_kp=0.0),
-    "pid K_i=1e-3 K_p=1": dict(dual_update="pid", dual_lr=1e-3, dual_kp=1.0),
-    "pid K_i=1e-3 K_p=3": dict(dual_update="pid", dual_lr=1e-3, dual_kp=3.0),
-    "pid K_i=3e-3 K_p=3": dict(dual_update="pid", dual_lr=3e-3, dual_kp=3.0),
-    "pid K_i=3e-3 K_p=10": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0),
-    "pid K_i=3e-3 K_p=10, recent states": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0,
+    "projected K_i=3e-3": dict(dual_lr=3e-3, dual_kp=0.0),
+    "projected K_i=1e-2": dict(dual_lr=1e-2, dual_kp=0.0),
+    "projected K_i=3e-2": dict(dual_lr=3e-2, dual_kp=0.0),
+    "pid K_i=1e-2 K_p=0.5 K_d=0.5": dict(dual_lr=1e-2, dual_kp=0.5, dual_kd=0.5),
+    "projected K_i=1e-3": dict(dual_lr=1e-3, dual_kp=0.0),
+    "pid K_i=1e-3 K_p=1": dict(dual_lr=1e-3, dual_kp=1.0),
+    "pid K_i=1e-3 K_p=3": dict(dual_lr=1e-3, dual_kp=3.0),
+    "pid K_i=3e-3 K_p=3": dict(dual_lr=3e-3, dual_kp=3.0),
+    "pid K_i=3e-3 K_p=10": dict(dual_lr=3e-3, dual_kp=10.0),
+    "pid K_i=3e-3 K_p=10, recent states": dict(dual_lr=3e-3, dual_kp=10.0,
                                                dual_estimator="recent"),
-    "pid K_i=3e-3 K_p=10, margin 0.05": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0,
+    "pid K_i=3e-3 K_p=10, margin 0.05": dict(dual_lr=3e-3, dual_kp=10.0,
                                              dual_margin=0.05),
-    "pid K_i=3e-3 K_p=10, margin 0.08 (default)": dict(dual_update="pid", dual_lr=3e-3, dual_kp=10.0,
+    "pid K_i=3e-3 K_p=10, margin 0.08 (default)": dict(dual_lr=3e-3, dual_kp=10.0,
                                                        dual_margin=0.08),
 }
 

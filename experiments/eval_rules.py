@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import saved  # noqa: E402
-from ctc_jax.config import EVAL_TIME_ACTIONS, train_config_fields  # noqa: E402
+from ctc_jax.config import EVAL_TIME_ACTIONS, json_fields  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.saved import load_policy  # noqa: E402
@@ -48,7 +48,7 @@ def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict
   """A ``train_modes.py`` run: its record, its TrainConfig fields (keyword arguments) and its
   saved policy (seeds stacked)."""
   run = json.loads((results / f"run_{env}_{tag}.json").read_text())
-  train = train_config_fields(run["train_config"])
+  train = json_fields(TrainConfig, run["train_config"])
   return run, train, load_policy(results / f"policy_{env}_{mode}_{tag}.msgpack")
 
 
@@ -85,8 +85,9 @@ def main(args: Args) -> dict:
   for rule in EVAL_TIME_ACTIONS:
     for guard in (False, True):
       name = rule + ("+guard" if guard else "")
+      # without the guard: λ off (the learned policy alone)
       config = TrainConfig(**{**train, "eval_envs": args.episodes, "eval_time_action": rule,
-                              "eval_budget_guard": guard})
+                              "constrained": None if guard else False})
       metrics = jax.device_get(jax.jit(jax.vmap(make_evaluate_policy(config, env)))(policy, keys))
       out["rules"][name] = {k: np.asarray(v).round(5).tolist() for k, v in metrics.items()}
       print(f"{args.env}/{args.tag} {name:15s} return {np.round(metrics['eval_return'], 1)} "

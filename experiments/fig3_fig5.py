@@ -39,9 +39,8 @@ from scipy import stats
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
-from ctc_jax import normalizer as obs_norm  # noqa: E402
+from ctc_jax import TrainConfig, make_policy  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
-from ctc_jax.networks import deterministic_action, make_networks  # noqa: E402
 from ctc_jax.saved import load_policy  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
@@ -53,13 +52,14 @@ def foot_on_floor(env, data) -> jax.Array:
 
 def rollout(env, hidden, normalizer, actor_params, key):
   """One deterministic episode; per-decision arrays, ``alive`` marks decisions of that episode."""
-  networks = make_networks(env.action_size, hidden, hidden)
+  # the learned policy's own tanh-mean action: λ off, so no budget guard lengthens its decisions
+  config = TrainConfig(actor_hidden=hidden, critic_hidden=hidden, constrained=False, eval_time_action="tanh_mean")
+  policy = make_policy(config, env.config, env.action_size)
+  params = {"normalizer": normalizer, "actor_params": actor_params}
 
   def decision(carry, _):
     state, alive = carry
-    obs = obs_norm.normalize(normalizer, state.obs)
-    mean, _ = networks.actor_apply(actor_params, obs.astype(jnp.float32))
-    action = deterministic_action(mean)
+    action, _ = policy(params, state.obs)
     record = {"time": state.episode.seconds, "height": state.data.qpos[1], "vz": state.data.qvel[1],
               "contact": foot_on_floor(env, state.data), "sim_dt": env.sim_dt(action), "alive": alive}
     state = env.step(state, action)

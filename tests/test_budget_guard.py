@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from ctc_jax import TrainConfig, make_evaluate, make_train
-from ctc_jax.config import train_config_fields
-from ctc_jax.deployed import budget_guard, pooled_guard, time_credit, training_guard
+from ctc_jax.deployed import budget_guard, pooled_guard, time_credit
 from ctc_jax.evaluate import make_evaluation_steps
 from envs.config import EnvConfig
 from envs.probe import PROBE_CONFIG, TrackingProbe
@@ -64,15 +63,12 @@ def _short_sighted(state, env):
   return _edit_output_layer(state, edit)
 
 
-def test_evaluation_with_the_guard_keeps_the_budget_and_without_it_does_not():
+def test_evaluation_under_the_guard_keeps_the_budget_and_without_lambda_it_does_not():
   env = TrackingProbe("constrained")
   init, _, _ = make_train(TINY, env)
   state = _short_sighted(init(jax.random.PRNGKey(4)), env)
   target = env.config.target_decision_dt
   guarded = jax.jit(make_evaluate(TINY, env))(state, jax.random.PRNGKey(5))
-  raw = jax.jit(make_evaluate(dataclasses.replace(TINY, eval_budget_guard=False), env))(
-      state, jax.random.PRNGKey(5))
-  assert float(raw["eval_decision_dt"]) < 0.2 * target and float(raw["eval_guard_share"]) == 0.0
   assert float(guarded["eval_decision_dt"]) >= target * (1 - 1e-5)
   assert float(guarded["eval_pooled_decision_dt"]) >= target * (1 - 1e-5)
   assert float(guarded["eval_guard_share"]) > 0.5
@@ -101,16 +97,12 @@ def test_deterministic_envs_act_under_the_guard():
 def test_training_guard_keeps_collected_decisions_at_budget_and_the_dual_sees_the_policy():
   env = TrackingProbe("constrained")
   target = env.config.target_decision_dt
-  cfg = dataclasses.replace(TINY, learning_starts=0, train_budget_guard="episode")
+  cfg = dataclasses.replace(TINY, learning_starts=0)
+  assert cfg.train_budget_guard == "chunk_pooled"
   init, train_chunk, _ = make_train(cfg, env)
   state, metrics = jax.jit(train_chunk)(_short_sighted(init(jax.random.PRNGKey(7)), env))
-  # every training episode, finished or running, keeps a mean decision time >= Δ ...
+  # the chunk's decisions, pooled over the envs, keep a mean decision time >= Δ ...
   assert float(metrics["decision_dt"]) >= target * (1 - 1e-5)
-  assert float(metrics["episode_pooled_decision_dt"]) >= target * (1 - 1e-5)
-  episode = jax.device_get(state.env_state.episode)
-  started = np.asarray(episode.decisions) > 0
-  running = np.asarray(episode.seconds)[started] / np.asarray(episode.decisions)[started]
-  assert np.all(running >= target * (1 - 1e-5))
   assert float(metrics["train_guard_share"]) > 0.5
   # ... while the dual sees the policy's own short decisions, so λ rises from its start of 1
   assert float(metrics["policy_decision_dt"]) < 0.25 * target  # δ_min is 0.2·Δ
@@ -128,42 +120,22 @@ def _time_bias(state, env, bias: float):
   return _edit_output_layer(state, edit)
 
 
-def test_per_chunk_guard_keeps_every_chunk_at_budget_where_the_episode_guard_spends_banked_time():
+def test_the_guard_keeps_every_chunk_at_budget_even_after_a_chunk_that_banked_time():
   """A chunk of the longest decisions banks time in each episode; in the next chunk the policy
-  wants the shortest. Per episode only, the guard lets it spend the banked time, so that chunk's
-  collected mean falls far below Δ; with the per-chunk scope every chunk is >= Δ."""
+  wants the shortest. The guard's credit starts again with each chunk, so the banked time is not
+  spent: the second chunk's collected mean is held at Δ, and no higher."""
   env = TrackingProbe("constrained")
   target = env.config.target_decision_dt
-  base = dataclasses.replace(TINY, learning_starts=0, iterations_per_chunk=10, total_env_steps=4 * 10 * 2,
-                             train_budget_guard="episode")
-  means = {}
-  for guard in ("episode", "chunk", "chunk_pooled"):
-    cfg = dataclasses.replace(base, train_budget_guard=guard)
-    init, train_chunk, _ = make_train(cfg, env)
-    step = jax.jit(train_chunk)
-    state, first = step(_time_bias(init(jax.random.PRNGKey(8)), env, 8.0))
-    state, second = step(_time_bias(state, env, -8.0))
-    assert int(np.asarray(jax.device_get(state.env_state.episode.decisions)).min()) > 10  # the episodes span both chunks
-    means[guard] = (float(first["decision_dt"]), float(second["decision_dt"]))
-  assert all(first > 1.5 * target for first, _ in means.values())  # long decisions pass unchanged
-  assert means["episode"][1] < 0.5 * target  # the banked time is spent in the second chunk
-  for guard in ("chunk", "chunk_pooled"):  # per env or pooled over the envs: held at Δ, no more
-    assert means[guard][1] >= target * (1 - 1e-5) and means[guard][1] < 1.1 * target
+  cfg = dataclasses.replace(TINY, learning_starts=0, iterations_per_chunk=10, total_env_steps=4 * 10 * 2)
+  init, train_chunk, _ = make_train(cfg, env)
+  step = jax.jit(train_chunk)
+  state, first = step(_time_bias(init(jax.random.PRNGKey(8)), env, 8.0))
+  state, second = step(_time_bias(state, env, -8.0))
+  assert int(np.asarray(jax.device_get(state.env_state.episode.decisions)).min()) > 10  # the episodes span both chunks
+  assert float(first["decision_dt"]) > 1.5 * target  # long decisions pass unchanged
+  assert target * (1 - 1e-5) <= float(second["decision_dt"]) < 1.1 * target
   with pytest.raises(ValueError, match="train_budget_guard must be one of"):
-    dataclasses.replace(base, train_budget_guard="per_chunk").validate()
-
-
-def test_saved_configs_with_the_older_guard_booleans_read_as_the_guard_they_ran_with():
-  assert TrainConfig().train_budget_guard == "chunk_pooled"
-  cases = [({}, "off"), ({"train_budget_guard": False}, "off"), ({"train_budget_guard": True}, "episode"),
-           ({"train_budget_guard": True, "train_budget_per_chunk": True}, "chunk"),
-           ({"train_budget_guard": True, "train_budget_per_chunk": True, "train_budget_pooled": True},
-            "chunk_pooled"),
-           ({"train_budget_guard": "chunk"}, "chunk")]
-  for saved, guard in cases:
-    fields = train_config_fields({"num_envs": 4, "actor_hidden": [8, 8], "gone_field": 1, **saved})
-    config = TrainConfig(**fields).validate()
-    assert config.train_budget_guard == guard and config.actor_hidden == (8, 8) and config.num_envs == 4
+    dataclasses.replace(cfg, train_budget_guard="episode").validate()
 
 
 @pytest.mark.parametrize("time_map", ["log", "linear"])
@@ -192,18 +164,3 @@ def test_pooled_guard_raises_only_the_shortest_decisions_and_only_as_far_as_need
     floor = after[raised].max()
     np.testing.assert_allclose(after[raised], floor, rtol=1e-4)
     assert np.all(before[raised] < floor) and np.all(before[sampling & ~raised] >= floor * (1 - 1e-4))
-
-
-@pytest.mark.parametrize("guard", ["episode", "chunk"])
-def test_per_env_training_guards_leave_the_deterministic_envs_alone(guard):
-  """The deterministic envs act with the deployed policy (its own guard): the training guard
-  lengthens only the sampling envs' decisions."""
-  cfg = EnvConfig(mode="constrained", **PROBE_CONFIG).validate()
-  sampling = np.array([True, True, False, False])
-  shortest = jnp.stack([jnp.zeros(4), -jnp.ones(4)], axis=1)  # every env asks for δ_min
-  episode = EpisodeStats(decisions=jnp.full((4,), 10, jnp.int32), seconds=jnp.zeros(4), ret=jnp.zeros(4))
-  out, lengthened = training_guard(dataclasses.replace(TINY, train_budget_guard=guard), cfg, shortest,
-                                   episode, jnp.zeros(4), sampling)
-  np.testing.assert_array_equal(np.asarray(lengthened), sampling)
-  np.testing.assert_array_equal(np.asarray(out)[~sampling], np.asarray(shortest)[~sampling])
-  assert np.all(np.asarray(out)[sampling, 1] > -1.0)

@@ -84,53 +84,15 @@ def test_budget_chunking_and_eval_envs_may_change_on_resume():
     check_compatible(stored, resolved_config(TINY, TrackingProbe(target_decision_dt=0.12)))
 
 
-def test_a_config_from_before_a_field_existed_reads_it_as_the_old_behaviour():
+def test_a_checkpoint_of_another_format_or_without_a_field_of_today_is_refused_naming_it():
   env = TrackingProbe("constrained")
-  before = dataclasses.replace(TINY, replay_gather="per_step", fused_critics=False,
-                               update_order="sequential", flat_optimisers=False)
-  stored = resolved_config(before, env)
-  added = ("replay_gather", "fused_critics", "dual_kp_slack", "update_order", "flat_optimisers",
-           "learner_unroll", "update_passes")
-  for name in added:
-    del stored["train"][name]  # as written by the code before these options
-  check_compatible(stored, resolved_config(before, env))
-  with pytest.raises(ValueError, match=r"train.fused_critics: False -> True"):
-    check_compatible(stored, resolved_config(dataclasses.replace(before, fused_critics=True), env))
-  with pytest.raises(ValueError, match=r"train.update_order: 'sequential' -> 'simultaneous'"):
-    check_compatible(stored, resolved_config(TINY, env))  # today's defaults: another learner
-  with pytest.raises(ValueError, match=r"train.dual_kp_slack: None -> 0.0"):
-    check_compatible(stored, resolved_config(dataclasses.replace(TINY, dual_kp_slack=0.0), env))
-  # flat_params came later still; a run saved without it (the trees) resumes under today's default
-  today = resolved_config(TINY, env)
-  del today["train"]["flat_params"]
-  check_compatible(today, resolved_config(TINY, env))
-  assert resolved_config(TINY, env)["train"]["flat_params"] is True
-
-
-def test_a_run_record_without_the_learner_options_reads_as_the_learner_it_ran_with():
-  from ctc_jax.config import train_config_fields
-  saved = dataclasses.asdict(TINY)
-  for name in ("replay_gather", "fused_critics", "update_order", "flat_optimisers", "learner_unroll",
-               "update_passes"):
-    del saved[name]
-  config = TrainConfig(**train_config_fields(saved))
-  assert (config.replay_gather, config.fused_critics, config.update_order, config.flat_optimisers,
-          config.learner_unroll) == ("per_step", False, "sequential", False, 1)
-  stored = {**dataclasses.asdict(TINY), "update_order": "simultaneous", "fused_critics": True}
-  assert TrainConfig(**train_config_fields(stored)).update_order == "simultaneous"
-  del stored["update_passes"]  # a simultaneous run from before update_passes ran the joint loss
-  assert TrainConfig(**train_config_fields(stored)).update_passes == "batched"
-  assert config.update_passes == "auto"  # a sequential one has no batched passes
-
-
-def test_a_simultaneous_checkpoint_from_before_update_passes_resumes_batched_only():
-  env = TrackingProbe("constrained")
-  simultaneous = dataclasses.replace(TINY, update_order="simultaneous", fused_critics=True)
-  stored = resolved_config(dataclasses.replace(simultaneous, update_passes="batched"), env)
-  del stored["train"]["update_passes"]
-  check_compatible(stored, resolved_config(dataclasses.replace(simultaneous, update_passes="batched"), env))
-  with pytest.raises(ValueError, match=r"train.update_passes: 'batched' -> 'auto'"):
-    check_compatible(stored, resolved_config(simultaneous, env))
+  stored = resolved_config(TINY, env)
+  old_format = {**stored, "format": stored["format"] - 1}
+  with pytest.raises(ValueError, match=r"format: 3 -> 4"):
+    check_compatible(old_format, resolved_config(TINY, env))
+  del stored["train"]["critic_bins"]  # written before the option existed
+  with pytest.raises(ValueError, match=r"train.critic_bins: '<missing>' -> 0"):
+    check_compatible(stored, resolved_config(TINY, env))
 
 
 def test_state_of_another_layout_is_refused_naming_the_leaf(trained, tmp_path):

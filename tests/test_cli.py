@@ -263,41 +263,32 @@ def test_physics_auto_runs_exact_on_a_cpu_and_the_table_on_an_accelerator(cli):
   assert physics.resolve("ant", "fast", "cpu") == "fast" and physics.resolve("ant", "exact", "gpu") == "exact"
 
 
-def test_linesearch_auto_is_resolved_before_config_json_and_a_resume_may_change_it(cli):
-  """The line-search loop is recorded as the one run, and (the same result either way) a checkpoint
-  written with one resumes under the other; so does one written with another env chunk."""
+def test_the_line_search_run_is_recorded_and_a_resume_may_change_it_or_the_env_chunk(cli):
+  """config.json records the loop run (the CPU's), and a checkpoint written with another loop or
+  env chunk (the same run to float32 round-off) resumes; the physics' products are float32."""
   from ctc_jax import checkpoint
   auto = cli.prepare(cli.parse_args(["--env", "hopper"]))
   assert auto.env.config.linesearch == "while_active"  # auto on a CPU
-  scan = cli.prepare(cli.parse_args(["--env", "hopper", "--linesearch", "scan"]))
-  assert scan.env.config.linesearch == "scan"
   stored = checkpoint.resolved_config(auto.config, auto.env)
-  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(scan.config, scan.env)) == []
-  del stored["env_config"]["linesearch"]  # a checkpoint from before the option
-  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(scan.config, scan.env)) == []
-  # the env chunk too (the same run to float32 round-off), also from before that option
+  other = {**stored, "env_config": {**stored["env_config"], "linesearch": "closed_form"}}
+  assert checkpoint.incompatibilities(other, stored) == []
   chunked = cli.prepare(cli.parse_args(["--env", "hopper", "--env-chunk", "16"]))
   assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(chunked.config, chunked.env)) == []
-  del stored["train"]["env_chunk"]
-  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(chunked.config, chunked.env)) == []
-  with pytest.raises(SystemExit) as refused:  # tyro names the choices
-    cli.parse_args(["--env", "hopper", "--linesearch", "zoom"])
-  assert refused.value.code == 2
+  assert "matmul_precision" not in stored["env_config"]
 
 
-def test_matmul_precision_is_recorded_and_a_resume_may_change_it(cli):
-  """The physics' products default to float32; a checkpoint written with JAX's default precision
-  (or from before the option) resumes under it (the same on a CPU; closer to Gymnasium on a GPU)."""
-  from ctc_jax import checkpoint
-  highest = cli.prepare(cli.parse_args(["--env", "hopper"]))
-  assert highest.env.config.matmul_precision == "highest"
-  default = cli.prepare(cli.parse_args(["--env", "hopper", "--matmul-precision", "default"]))
-  assert default.env.config.matmul_precision == "default"
-  stored = checkpoint.resolved_config(default.config, default.env)
-  assert stored["env_config"]["matmul_precision"] == "default"  # what config.json records
-  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(highest.config, highest.env)) == []
-  del stored["env_config"]["matmul_precision"]
-  assert checkpoint.incompatibilities(stored, checkpoint.resolved_config(highest.config, highest.env)) == []
+def test_the_paper_recipe_sets_its_method_and_options_beside_it_override_it(cli):
+  paper = cli.parse_args(["--recipe", "paper", "--env", "hopper"])
+  assert (paper.recipe, paper.time_map, paper.train.dual_estimator, paper.train.train_budget_guard) == (
+      "paper", "linear", "policy", "off")
+  ours = cli.parse_args([])
+  assert (ours.recipe, ours.time_map, ours.train.dual_estimator, ours.train.train_budget_guard) == (
+      "sac", "log", "collected", "chunk_pooled")
+  both = cli.parse_args(["--preset", "cpu", "--recipe", "paper", "--num-envs", "16"])
+  assert (both.train.num_envs, both.train.total_env_steps, both.time_map) == (16, 96_000, "linear")
+  setup = cli.prepare(paper)
+  assert setup.env.config.time_map == "linear"
+  assert cli.main(["--recipe", "fastest"]) == 2
 
 
 def test_config_json_records_the_env_chunk_the_env_step_runs(cli):

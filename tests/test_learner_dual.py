@@ -15,7 +15,7 @@ from ctc_jax.config import TrainConfig
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
 import dual_study  # noqa: E402
 
-PROJECTED = TrainConfig(dual_update="pid", dual_lr=1e-3, dual_kp=0.0, init_lambda=1e-10, dual_margin=0.0)
+PROJECTED = TrainConfig(dual_lr=1e-3, dual_kp=0.0, init_lambda=1e-10, dual_margin=0.0)
 
 
 def _run(config, penalties, state=None):
@@ -31,12 +31,6 @@ def test_projected_step_lifts_lambda_from_1e_10_at_a_rate_independent_of_lambda(
   # 20 % violation (penalty -0.2), K_i = 1e-3: λ rises 2e-4 per step, so 0.2 after 1000 steps.
   _, lams = _run(PROJECTED, [-0.2] * 1000)
   np.testing.assert_allclose(lams[[0, 499, 999]], [2e-4, 0.1, 0.2], rtol=1e-3)
-
-
-def test_log_adam_stays_frozen_from_1e_10_under_the_same_violation():
-  config = dataclasses.replace(PROJECTED, dual_update="log_adam", dual_lr=3e-3)
-  _, lams = _run(config, [-0.2] * 10_000)
-  assert lams[-1] < 1e-8  # the failure the projected step fixes: the gradient λ·penalty ~ 2e-11
 
 
 def test_slack_drives_lambda_to_exactly_zero_then_a_violation_reengages_it():
@@ -74,17 +68,12 @@ def test_margin_moves_the_held_target_to_one_plus_margin_times_delta():
   np.testing.assert_allclose(lams[-1], 100 * 1e-3 * 0.05, rtol=1e-4)
   _, lams = _run(config, [0.05] * 100)  # at the target: λ stays where it is
   assert lams.max() == 0.0
-  config = dataclasses.replace(config, dual_update="log_adam", dual_lr=1e-2, init_lambda=1.0)
-  _, lams = _run(config, [0.0] * 100)
-  assert lams[-1] > 1.5  # the earlier update moves toward the same target
 
 
 def test_negative_or_bad_dual_settings_are_refused():
-  for kwargs, message in ((dict(dual_update="sgd"), "dual_update must be one of"),
-                          (dict(dual_lr=-1.0), "dual_lr must be a finite number >= 0"),
-                          (dict(init_lambda=-0.1), "init_lambda must be >= 0"),
-                          (dict(dual_update="log_adam", init_lambda=0.0), "init_lambda must be >= 0"),
-                          (dict(init_lambda=float("inf")), "init_lambda must be >= 0"),
+  for kwargs, message in ((dict(dual_lr=-1.0), "dual_lr must be a finite number >= 0"),
+                          (dict(init_lambda=-0.1), "init_lambda must be a finite number >= 0"),
+                          (dict(init_lambda=float("inf")), "init_lambda must be a finite number >= 0"),
                           (dict(dual_window=0), "dual_window must be >= 1"),
                           (dict(dual_margin=-0.1), "dual_margin must be a finite number >= 0"),
                           (dict(dual_kp_slack=-1.0), "dual_kp_slack must be a finite number >= 0")):
@@ -111,7 +100,7 @@ def test_from_lambda_1e_10_and_decisions_20_percent_short_the_budget_is_restored
   a = scenario["A_violated_from_frozen"]
   assert a["grad_steps_to_reach_0.97"] is not None and a["grad_steps_to_reach_0.97"] <= BOUND
   assert a["pooled_mean_after_reach"] >= MEAN_AFTER * a["target_decision_dt"]
-  assert a["lam_max"] > 0.1  # from 1e-10: λ rose by 9 orders of magnitude (log-Adam: none)
+  assert a["lam_max"] > 0.1  # from 1e-10: λ rose by 9 orders of magnitude (Adam on log λ: none)
 
 
 def test_after_a_slack_phase_a_new_violation_is_answered_within_the_same_bound(scenario):

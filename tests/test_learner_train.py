@@ -186,16 +186,12 @@ def _max_diff(a: dict, b: dict, parts=("actor", "critic", "alpha", "lam")) -> fl
 UPDATE_CFG = dataclasses.replace(TINY, updates_per_step=4, learning_starts=0)
 
 
-def test_unrolled_steps_and_flat_optimisers_compute_the_same_update():
+def test_unrolled_steps_and_batched_passes_compute_the_same_update():
   env = TrackingProbe("constrained")
   base = _learner_after_update(UPDATE_CFG, env)
   initial = jax.tree.leaves(make_train(UPDATE_CFG, env)[0](jax.random.PRNGKey(0)).learner.actor_params)
   assert _max_diff(base, {"actor": initial}, ("actor",)) > 1e-4  # the four steps changed the actor
-  assert UPDATE_CFG.carries_flat_params  # the default carries raveled parameters through the steps
-  for options in ({"learner_unroll": 4}, {"learner_unroll": 3},
-                  {"flat_optimisers": not UPDATE_CFG.flat_optimisers},  # trees too: flat_params needs it
-                  {"flat_params": False}, {"update_passes": "batched"},  # the GPU's form, flat and not
-                  {"flat_params": False, "update_passes": "batched"}):
+  for options in ({"learner_unroll": 4}, {"learner_unroll": 3}, {"update_passes": "batched"}):
     assert _max_diff(base, _learner_after_update(UPDATE_CFG, env, **options)) < 1e-5, options
 
 
@@ -243,7 +239,7 @@ def test_policy_delay_steps_the_actor_and_alpha_on_every_kth_gradient_step_of_th
 def test_n_step_returns_and_weight_decay_change_the_update_and_stay_finite():
   env = TrackingProbe("constrained")
   base = _learner_after_update(UPDATE_CFG, env)
-  for options in ({"n_step": 3}, {"n_step": 3, "update_passes": "batched", "fused_critics": True},
+  for options in ({"n_step": 3}, {"n_step": 3, "update_passes": "batched"},
                   {"weight_decay": 0.1}):
     learner = _learner_after_update(UPDATE_CFG, env, **options)
     assert all(bool(jnp.all(jnp.isfinite(x))) for part in learner.values() for x in part), options
@@ -254,12 +250,11 @@ def test_n_step_returns_and_weight_decay_change_the_update_and_stay_finite():
 
 def test_distributional_critics_train_the_same_in_batched_and_separate_passes():
   env = TrackingProbe("constrained")
-  cfg = dataclasses.replace(UPDATE_CFG, fused_critics=True, critic_bins=21, critic_v_min=-20.0,
-                            critic_v_max=20.0)
+  cfg = dataclasses.replace(UPDATE_CFG, critic_bins=21, critic_v_min=-20.0, critic_v_max=20.0)
   batched = _learner_after_update(cfg, env, update_passes="batched")
   assert all(bool(jnp.all(jnp.isfinite(x))) for part in batched.values() for x in part)
   assert _max_diff(batched, _learner_after_update(cfg, env, update_passes="separate")) < 1e-5
-  assert _max_diff(batched, _learner_after_update(UPDATE_CFG, env, fused_critics=True), ("actor",)) > 1e-6
+  assert _max_diff(batched, _learner_after_update(UPDATE_CFG, env), ("actor",)) > 1e-6
   from ctc_jax.networks import networks_of
   networks = networks_of(cfg, env.action_size)
   _, critic_params = networks.init(jax.random.PRNGKey(0), env.observation_size, env.action_size)
@@ -273,8 +268,7 @@ def test_distributional_critics_train_the_same_in_batched_and_separate_passes():
 
 def test_layer_norm_networks_normalise_each_hidden_layer():
   from ctc_jax.networks import make_networks
-  networks = make_networks(3, (16, 8), (16, 8), fused_critics=True, actor_layer_norm=True,
-                           critic_layer_norm=True)
+  networks = make_networks(3, (16, 8), (16, 8), actor_layer_norm=True, critic_layer_norm=True)
   actor_params, critic_params = networks.init(jax.random.PRNGKey(0), 5, 3)
   assert sum("LayerNorm" in name for name in actor_params["params"]["MLP_0"]) == 2
   assert sum("LayerNorm" in name for name in critic_params["params"]["VmapMLP_0"]) == 2
@@ -287,9 +281,9 @@ def test_layer_norm_networks_normalise_each_hidden_layer():
   assert float(jnp.max(jnp.abs(mean))) < 10.0  # normalised features: no output of the inputs' scale
 
 
-def test_fused_critic_ensemble_pass_is_the_critic_apply():
+def test_critic_ensemble_pass_is_the_critic_apply():
   from ctc_jax.networks import make_networks
-  networks = make_networks(3, (16, 16), (16, 16), fused_critics=True)
+  networks = make_networks(3, (16, 16), (16, 16))
   _, critic_params = networks.init(jax.random.PRNGKey(0), 5, 3)
   obs, action = jax.random.normal(jax.random.PRNGKey(1), (7, 5)), jax.random.normal(jax.random.PRNGKey(2), (7, 3))
   x = jnp.broadcast_to(jnp.concatenate([obs, action], -1), (2, 7, 8))
@@ -302,39 +296,16 @@ def test_fused_critic_ensemble_pass_is_the_critic_apply():
                              rtol=1e-5, atol=1e-6)
 
 
-def test_simultaneous_order_differs_from_sequential_only_in_what_the_actor_sees():
-  """With the critics frozen (lr 0) the two orders train the same actor and α; with the actor
-  frozen, the same critics. So each joint-loss gradient is its own loss's gradient, no more."""
+def test_the_update_is_the_same_in_batched_and_separate_passes():
+  """The joint loss's gradient in each network is that of its own loss, no more: with the critics
+  fast (so that their step shows), one gradient of the sum trains what three separate ones do."""
   env = TrackingProbe("constrained")
-  cfg = dataclasses.replace(UPDATE_CFG, fused_critics=True)
-  passes = lambda order: "batched" if order == "simultaneous" else "auto"  # the joint loss
-  run = lambda order, **lrs: _learner_after_update(cfg, env, update_order=order, update_passes=passes(order),
-                                                   **lrs)
-  frozen_critics = {"critic_lr": 0.0}
-  assert _max_diff(run("sequential", **frozen_critics), run("simultaneous", **frozen_critics)) < 1e-6
-  frozen_actor = {"actor_lr": 0.0}
-  assert _max_diff(run("sequential", **frozen_actor), run("simultaneous", **frozen_actor)) < 1e-6
-  # trained together (critics fast, so that their step shows) the actors differ: it sees the
-  # critics after their step, or before
-  fast_critics = {"critic_lr": 0.05}
-  assert _max_diff(run("sequential", **fast_critics), run("simultaneous", **fast_critics), ("actor",)) > 1e-5
-  with pytest.raises(ValueError, match="needs update_order='simultaneous' and fused_critics=True"):
-    make_train(dataclasses.replace(cfg, update_passes="batched", fused_critics=False), env)
-  with pytest.raises(ValueError, match="needs update_order='simultaneous' and fused_critics=True"):
-    make_train(dataclasses.replace(cfg, update_passes="batched", update_order="sequential"), env)
-
-
-def test_simultaneous_update_is_the_same_in_batched_and_separate_passes():
-  env = TrackingProbe("constrained")
-  cfg = dataclasses.replace(UPDATE_CFG, update_order="simultaneous", fused_critics=True, critic_lr=0.05)
+  cfg = dataclasses.replace(UPDATE_CFG, critic_lr=0.05)
   batched = _learner_after_update(cfg, env, update_passes="batched")
   assert _max_diff(batched, _learner_after_update(cfg, env, update_passes="separate")) < 1e-5
-  assert _max_diff(batched, _learner_after_update(cfg, env, update_order="sequential"), ("actor",)) > 1e-5
-  # auto: batched where launches bound the step, separate on a CPU; separate needs no fused critics
+  assert _max_diff(batched, _learner_after_update(UPDATE_CFG, env, update_passes="batched")) > 1e-4
+  # auto: batched where launches bound the step, separate on a CPU
   assert (cfg.resolved_update_passes("gpu"), cfg.resolved_update_passes("cpu")) == ("batched", "separate")
-  unfused = dataclasses.replace(cfg, fused_critics=False)
-  assert unfused.validate().resolved_update_passes("gpu") == "separate"
-  assert dataclasses.replace(cfg, update_order="sequential").resolved_update_passes("gpu") == "separate"
 
 
 def test_evaluate_runs_one_full_episode_per_env():
@@ -463,10 +434,9 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     init, train_chunk, _ = make_train(cfg, env)
     state, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(0)))
     ev = jax.jit(make_evaluate(cfg, env))(state, jax.random.PRNGKey(1))
-    # the earlier learner: a gather per step, two critic MLPs, sequential updates, Adam per leaf
-    before = dataclasses.replace(cfg, replay_gather="per_step", fused_critics=False,
-                                 update_order="sequential", flat_optimisers=False)
-    init_f, chunk_f, _ = make_train(before, env)
+    # the other form of the update (one joint gradient) and n-step windows across the shards
+    other = dataclasses.replace(cfg, update_passes="batched", n_step=3)
+    init_f, chunk_f, _ = make_train(other, env)
     state_f, metrics_f = jax.jit(chunk_f)(init_f(jax.random.PRNGKey(0)))
     try:
         make_train(dataclasses.replace(cfg, num_envs=3, total_env_steps=60), env)

@@ -1,10 +1,9 @@
-"""The physics' matrix products run at the precision EnvConfig.matmul_precision asks for.
+"""The physics' matrix products run in float32 (``EnvConfig.physics_precision``).
 
 On NVIDIA GPUs from Ampere on, JAX's default precision lets XLA feed float32 products TF32 inputs
-(10 mantissa bits), which takes MJX's physics far from Gymnasium's (experiments/tf32_physics.py).
-A CPU computes float32 either way, so what can be checked here is the trace: every dot_general the
-env step traces carries the precision asked for, and ``default`` leaves it to JAX (no precision
-set, as before the option). Tracing only: nothing is compiled.
+(10 mantissa bits), which takes MJX's physics far from Gymnasium's. A CPU computes float32 either
+way, so what can be checked here is the trace: every dot_general the env step traces carries the
+highest precision, whatever the process's default. Tracing only: nothing is compiled.
 """
 
 import jax
@@ -39,27 +38,14 @@ def traced_step_precisions(env_name: str, **overrides) -> list:
 
 
 @pytest.mark.parametrize("env_name", ["hopper", "ant"])
-def test_every_physics_product_is_traced_at_the_precision_asked(env_name):
+def test_every_physics_product_is_traced_at_the_highest_precision(env_name):
   """Ant also covers the products of mj_rnePostConstraint (its cfrc_ext), traced after the frames."""
-  highest = traced_step_precisions(env_name)  # the default
+  highest = traced_step_precisions(env_name)
   assert len(highest) > 50, len(highest)  # MJX's solver, mass matrix and kinematics
   assert set(highest) == {(jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)}
-  if env_name == "hopper":  # (one env is enough for the other setting)
-    default = traced_step_precisions(env_name, matmul_precision="default")
-    assert len(default) == len(highest) and set(default) == {None}
 
 
-def test_default_precision_follows_the_process_setting():
-  """``default`` sets nothing, so a user's JAX_DEFAULT_MATMUL_PRECISION (here: the context) holds."""
-  with jax.default_matmul_precision("highest"):
-    precisions = traced_step_precisions("hopper", matmul_precision="default")
+def test_a_process_default_of_lower_precision_does_not_reach_the_physics():
+  with jax.default_matmul_precision("bfloat16"):
+    precisions = traced_step_precisions("hopper")
   assert set(precisions) == {(jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)}
-
-
-def test_unknown_precision_is_refused_before_compiling(capsys):
-  with pytest.raises(ValueError, match="unknown matmul_precision 'tf32'; expected one of highest, default"):
-    envs.make("hopper", matmul_precision="tf32")
-  import train
-  with pytest.raises(SystemExit) as refused:  # tyro names the choices
-    train.main(["--env", "hopper", "--matmul-precision", "tf32"])
-  assert refused.value.code == 2

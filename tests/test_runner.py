@@ -115,9 +115,9 @@ def test_a_wall_budget_stops_after_the_chunk_that_crosses_it_evaluated_and_saved
 
 
 def test_the_bar_rate_starts_with_training_not_with_the_first_evaluation(tmp_path, monkeypatch):
-  """The untrained policy's evaluation, where training waits for it (--no-eval-interleaved), runs
-  before any training step. Ant's took 75 s on the 2-core CPU and, counted in the bar's first
-  rate, showed 12.6 steps/s and an ETA of 22 h while the first chunks ran at about 170 decisions/s."""
+  """The start of the untrained policy's evaluation comes before any training step. Ant's took 75 s
+  on the 2-core CPU and, counted in the bar's first rate, showed 12.6 steps/s and an ETA of 22 h
+  while the first chunks ran at about 170 decisions/s."""
   from ctc_jax import runner as runner_module
   pause, rates, evaluate = 1.0, [], runner_module.Runner.start_eval
 
@@ -137,7 +137,7 @@ def test_the_bar_rate_starts_with_training_not_with_the_first_evaluation(tmp_pat
   monkeypatch.setattr(runner_module.Runner, "start_eval", slow_first_eval)
   monkeypatch.setattr(runner_module, "tqdm", Bar)
   setup = _setup(tmp_path)
-  setup.args = dataclasses.replace(setup.args, progress=True, eval_interleaved=False)
+  setup.args = dataclasses.replace(setup.args, progress=True)
   assert run(setup) == 0
   first = next(r for r in rates if r is not None)
   assert first > 2 * TINY.num_envs * TINY.iterations_per_chunk / pause  # one chunk's steps over far less than the pause
@@ -159,7 +159,7 @@ class _TwoPerCall:
     pass
 
 
-def _first_updates_see(run_dir, monkeypatch, interleaved: bool):
+def _first_updates_see(run_dir, monkeypatch):
   """Runs TINY in calls of 2 iterations and evaluation segments of 2 decisions (the probe's
   evaluation takes 21 of them); returns, per bar update, whether an evaluation was logged by then,
   and the postfixes shown."""
@@ -179,18 +179,18 @@ def _first_updates_see(run_dir, monkeypatch, interleaved: bool):
   monkeypatch.setattr(runner_module, "Pacer", _TwoPerCall)
   monkeypatch.setattr(runner_module, "tqdm", Bar)
   setup = _setup(run_dir)
-  setup.args = dataclasses.replace(setup.args, progress=True, eval_interleaved=interleaved)
+  setup.args = dataclasses.replace(setup.args, progress=True)
   assert run(setup) == 0
   return seen, postfixes
 
 
 def test_training_shows_progress_while_the_first_evaluation_runs_and_logs_the_same(tmp_path, monkeypatch):
-  """Interleaved (the default), the first training call comes before the untrained policy's
-  evaluation has ended; waiting for it, after. Both log the same chunks and evaluations. From the
-  first training call on, the bar shows that call's own rate (the bar's rate counts evaluations)."""
-  interleaved, postfixes = _first_updates_see(tmp_path / "interleaved", monkeypatch, True)
-  blocking, _ = _first_updates_see(tmp_path / "blocking", monkeypatch, False)
-  assert interleaved[0] is False and blocking[0] is True
+  """In calls of 2 iterations and 2 decisions, the first training call comes before the untrained
+  policy's evaluation has ended, and the run logs what one call per chunk and per evaluation logs.
+  From the first training call on, the bar shows that call's own rate (the bar's counts evaluations)."""
+  interleaved, postfixes = _first_updates_see(tmp_path / "interleaved", monkeypatch)
+  assert run(_setup(tmp_path / "blocking")) == 0  # chunk_seconds 0: one call each
+  assert interleaved[0] is False
   rates = [re.search(r" train=([0-9.]+)([kMG]?)step/s", p) for p in postfixes]
   assert postfixes and all(r and float(r.group(1)) > 0 for r in rates), [p for p, r in zip(postfixes, rates) if not r]
   mine, theirs = read_metrics(tmp_path / "interleaved"), read_metrics(tmp_path / "blocking")
