@@ -77,17 +77,15 @@ class Args:
   max_minutes: Optional[float] = None
   """Wall-clock budget of the training loop (compilation excluded): the run stops after the chunk
   that crosses it, evaluates, saves a checkpoint and exits 0 (the event says so)."""
-  eval_every: int = 1
-  """Evaluate the deterministic policy every this many chunks, and at the start and end of the
-  run (0: never, which also skips compiling the evaluation)."""
+  eval_every_env_steps: Optional[int] = None
+  """Evaluate the deterministic policy every this many env steps (rounded up to whole iterations),
+  and at the start and end of the run; None: a tenth of the budget; 0: never (nothing compiled for it)."""
   chunk_seconds: float = 5.0
   """Wall-clock seconds one compiled call should take: the host runs each chunk of
-  --iterations-per-chunk iterations (the unit of --eval-every and --checkpoint-every) in calls
+  --iterations-per-chunk iterations (the unit of --checkpoint-every) in calls
   sized from the measured time per iteration, and evaluations in segments sized the same way, so
   progress shows and Ctrl-C acts within about this long. Results do not depend on it. 0: one call
   per chunk, one per evaluation."""
-  eval_every_env_steps: Optional[int] = None
-  """Evaluate every this many env steps instead of --eval-every (rounded up to whole chunks)."""
   checkpoint_every: int = 5
   """Save a checkpoint every this many chunks (the end of the run and Ctrl-C always save)."""
   keep_checkpoints: int = 3
@@ -120,7 +118,7 @@ class Args:
 
 PRESETS: dict[str, dict[str, Any]] = {
     # About 5 minutes of Hopper on a 2-core CPU: small nets, a short budget, frequent evaluation.
-    "cpu": {"eval_every": 2, "train": dict(
+    "cpu": {"eval_every_env_steps": 16_000, "train": dict(
         num_envs=32, total_env_steps=96_000, iterations_per_chunk=250, updates_per_step=8,
         learning_starts=5000, buffer_size=100_000, actor_hidden=(128, 128), critic_hidden=(128, 128),
         eval_envs=8)},
@@ -276,13 +274,12 @@ def prepare(args: Args) -> Setup:
   """Builds and validates env, config and run directory (a ``ctc_jax.runner.Setup``); raises
   ValueError on bad input."""
 
-  for name in ("eval_every", "checkpoint_every"):
-    if getattr(args, name) < 0:
-      raise ValueError(f"{name} must be >= 0, got {getattr(args, name)}")
+  if args.checkpoint_every < 0:
+    raise ValueError(f"checkpoint_every must be >= 0, got {args.checkpoint_every}")
   if not (math.isfinite(args.chunk_seconds) and args.chunk_seconds >= 0):
     raise ValueError(f"chunk_seconds must be a finite number >= 0, got {args.chunk_seconds}")
-  if args.eval_every_env_steps is not None and args.eval_every_env_steps < 1:
-    raise ValueError(f"eval_every_env_steps must be >= 1, got {args.eval_every_env_steps}")
+  if args.eval_every_env_steps is not None and args.eval_every_env_steps < 0:
+    raise ValueError(f"eval_every_env_steps must be >= 0 (0: never), got {args.eval_every_env_steps}")
   if args.keep_checkpoints < 1:
     raise ValueError(f"keep_checkpoints must be >= 1, got {args.keep_checkpoints}")
   if args.num_seeds < 1:
@@ -320,11 +317,12 @@ def prepare(args: Args) -> Setup:
   _check_disk_space(run_dir, init, args.num_seeds)
 
   steps_per_chunk = config.num_envs * config.iterations_per_chunk
-  eval_every = args.eval_every
-  if args.eval_every_env_steps is not None:
-    eval_every = max(1, math.ceil(args.eval_every_env_steps / steps_per_chunk))
+  if args.eval_every_env_steps is None:  # ten evaluations after the untrained policy's
+    eval_every = max(1, config.iterations // 10)
+  else:
+    eval_every = math.ceil(args.eval_every_env_steps / config.num_envs)
   return Setup(args=args, env=env, config=config, run_dir=run_dir, resuming=resuming,
-               steps_per_chunk=steps_per_chunk, eval_every_chunks=eval_every,
+               steps_per_chunk=steps_per_chunk, eval_every_iterations=eval_every,
                make_fns=(init, train_chunk, evaluation), num_seeds=args.num_seeds,
                max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
 

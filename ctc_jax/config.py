@@ -29,16 +29,9 @@ class TrainConfig:
   num_envs: int = 64
   """Environments stepped in parallel; one iteration takes one decision from each."""
   env_chunk: Optional[int] = None
-  """Environments per vmapped physics step: the batch (training's ``num_envs``, evaluation's
-  ``eval_envs``) is stepped ``env_chunk`` at a time, one chunk after another (``lax.map``); it
-  must divide the batch. ``0``: the whole batch in one vmap. ``None``
-  (auto): on a CPU with one device, batches above 32 in the largest chunk of 8–16 envs that
-  divides them (for Ant above 16 in chunks of 4–8: ``AUTO_ENV_CHUNK``), the whole batch otherwise
-  and on a GPU or TPU. XLA's CPU code runs the vmapped
-  solver op by op, and past 16–32 envs its arrays outgrow the caches: on the 2-core CPU here
-  256 envs of `exact` physics step 1.5× (Ant) to 2.1× (Hopper, Walker2d) faster in chunks of 16
-  (README, Throughput). The same physics up to float32 round-off, which a chaotic system then
-  amplifies, as any change of batch size does."""
+  """Envs per vmapped physics step (``lax.map`` over chunks; it must divide the batch). 0: the whole
+  batch at once; None: per platform and env (``AUTO_ENV_CHUNK``: chunks of 8-16 on a CPU, where
+  large vmapped batches outgrow the caches; the whole batch on a GPU)."""
   total_env_steps: int = 1_000_000
   """Budget of decisions (summed over environments) for ``train``: whole iterations of ``num_envs``
   decisions, so a remainder below ``num_envs`` is not run; the last chunk may be shorter."""
@@ -132,15 +125,13 @@ class TrainConfig:
   weight_decay: float = 0.0
   """Decoupled weight decay of the actor's and critics' Adam (AdamW); 0: plain Adam."""
   entropy_per_time: bool = False
-  """Count the entropy bonus −α·logπ per unit of physical time, scaled by n·δ/Δ_ref like the
-  reward, instead of once per decision (critic target and actor; α's own loss is unchanged)."""
+  """Scale the entropy bonus −α·logπ by n·δ/Δ_ref like the reward, instead of once per decision."""
   deterministic_envs: int = 0
-  """The last this many of the ``num_envs`` act with the deployed (deterministic) policy instead
-  of sampling: their finished episodes are an online evaluation, and with ``dual_estimator=
-  collected`` the dual holds the budget for both groups (it sees the shorter pooled decision time)."""
+  """The last this many envs act with the deployed policy: an online evaluation, and the dual then
+  holds the budget for both groups (it sees the shorter pooled decision time)."""
   eval_time_action: str = "tanh_mean"
-  """Time action of the deterministic policy: ``expected`` = the stochastic policy's expected δ
-  at that state (what the constraint covers), ``tanh_mean`` = tanh of the mean, like the torques."""
+  """The deployed time action: ``tanh_mean`` (tanh of the mean, like the torques) or ``expected``
+  (the stochastic policy's expected δ)."""
   train_budget_guard: tyro.conf.Suppress[str] = "chunk_pooled"
   """Constrained mode: a guard that lengthens decisions collected in training (warm-up and
   sampled) so their mean decision time stays ≥ Δ over a scope. The replay holds the decisions

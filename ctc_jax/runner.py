@@ -41,7 +41,8 @@ class Setup:
   run_dir: pathlib.Path
   resuming: bool
   steps_per_chunk: int
-  eval_every_chunks: int
+  eval_every_iterations: int
+  """Iterations between evaluations (at multiples of it, whatever the chunk length); 0: none."""
   make_fns: tuple  # (init, train_chunk, EvaluationSteps), unjitted
   num_seeds: int = 1
   max_seconds: Optional[float] = None  # wall-clock budget of the training loop (compile excluded)
@@ -72,7 +73,7 @@ def resolved(setup: Setup) -> dict[str, Any]:
       "derived": {
           "steps_per_chunk": setup.steps_per_chunk, "num_chunks": config.num_chunks,
           "num_seeds": setup.num_seeds,
-          "eval_every_chunks": setup.eval_every_chunks,
+          "eval_every_iterations": setup.eval_every_iterations,
           "target_entropy": config.resolved_target_entropy(env.action_size, env.config.learns_dt),
           "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
           "observation_size": env.observation_size, "devices": jax.device_count(),
@@ -176,7 +177,7 @@ class Runner:
     start = time.perf_counter()
     with ThreadPoolExecutor(2) as pool:
       chunk = pool.submit(self.chunk.lower(state, jnp.int32(1), jnp.int32(0), self.chunk_length).compile)
-      if self.setup.eval_every_chunks:
+      if self.setup.eval_every_iterations:
         carry = self.eval_start(self.eval_key)
         advance = pool.submit(self.eval_advance.lower(deployed_policy(state), carry, jnp.int32(1)).compile)
         jax.block_until_ready(self.eval_finish(carry))
@@ -249,10 +250,13 @@ class Runner:
     bar.set_postfix_str(text, refresh=True)
 
   def _boundary(self, iteration: int) -> int:
-    """The next iteration a call must stop at: the end of the chunk, or the first gradient step."""
-    cfg = self.config
+    """The next iteration a call must stop at: the end of the chunk, an evaluation, or the first
+    gradient step."""
+    cfg, every = self.config, self.setup.eval_every_iterations
     end = min((iteration // cfg.iterations_per_chunk + 1) * cfg.iterations_per_chunk,
               cfg.iterations)
+    if every:
+      end = min(end, (iteration // every + 1) * every)
     first_update = cfg.prefill_iterations  # the cost per iteration changes there
     return first_update if iteration < first_update < end else end
 
@@ -280,21 +284,22 @@ class Runner:
       self._show(bar, metrics)
       self.advance_eval(interrupts, bar)
       chunk_end = iteration % cfg.iterations_per_chunk == 0
-      if not (chunk_end or interrupts.requested or iteration >= cfg.iterations):
-        continue
-      timing = {"chunk_calls": calls, "chunk_seconds": seconds, "steps_per_second": steps / seconds,
-                "process_seconds": process_seconds()}
-      # the last call's metrics are the chunk's (so far): the state sums a chunk's calls into one
-      record = self.log("train", _first(metrics["env_steps"]), {**metrics, **timing})
-      calls, steps, seconds = 0, 0, 0.0
-      self._show(bar, record)
+      if chunk_end or interrupts.requested or iteration >= cfg.iterations:
+        timing = {"chunk_calls": calls, "chunk_seconds": seconds, "steps_per_second": steps / seconds,
+                  "process_seconds": process_seconds()}
+        # the last call's metrics are the chunk's (so far): the state sums a chunk's calls into one
+        record = self.log("train", _first(metrics["env_steps"]), {**metrics, **timing})
+        calls, steps, seconds = 0, 0, 0.0
+        self._show(bar, record)
+        if not chunk_end:
+          break
+        if setup.max_seconds is not None and time.perf_counter() - loop_start >= setup.max_seconds:
+          self.out_of_time = iteration < cfg.iterations
+      if setup.eval_every_iterations and iteration % setup.eval_every_iterations == 0:
+        self.start_eval(state, _first(metrics["env_steps"]), interrupts, bar)
       if not chunk_end:
-        break
-      if setup.max_seconds is not None and time.perf_counter() - loop_start >= setup.max_seconds:
-        self.out_of_time = iteration < cfg.iterations
+        continue
       chunk_index = iteration // cfg.iterations_per_chunk
-      if setup.eval_every_chunks and chunk_index % setup.eval_every_chunks == 0:
-        self.start_eval(state, record["env_steps"], interrupts, bar)
       if setup.args.checkpoint_every and chunk_index % setup.args.checkpoint_every == 0:
         self.finish_eval(interrupts, bar)  # a checkpoint follows every evaluation of its steps
         self.ckpt.save(self._kept(state))  # written in the background, while the next calls run
@@ -328,20 +333,20 @@ def run(setup: Setup) -> int:
       if setup.resuming:
         print(f"resuming from env step {start_step} (checkpoint {runner.resume_step})", flush=True)
       print(f"compiling (chunks of up to {cfg.iterations_per_chunk} iterations x {cfg.num_envs} envs"
-            f"{', evaluation of ' + str(cfg.eval_envs) + ' episodes' if setup.eval_every_chunks else ''}"
+            f"{', evaluation of ' + str(cfg.eval_envs) + ' episodes' if setup.eval_every_iterations else ''}"
             f"; {_physics_label(setup.env.config)} on {jax.default_backend()})", flush=True)
       compile_seconds = runner.compile(state)
       runner.logger.log("event", start_step, {"event": "compiled", "compile_seconds": compile_seconds})
       print(f"compiled in {compile_seconds:.0f} s", flush=True)
       with tqdm(total=total, initial=min(start_step, total), unit="step", unit_scale=True,
                 dynamic_ncols=True, disable=not setup.args.progress, smoothing=0.3) as bar:
-        if setup.eval_every_chunks and not setup.resuming:
+        if setup.eval_every_iterations and not setup.resuming:
           runner.start_eval(state, start_step, interrupts, bar)  # the untrained policy: the curve's start
           bar.unpause()  # the bar's rate and ETA start with training, not with a blocking evaluation
         state = runner.loop(state, interrupts, bar)
         runner.finish_eval(interrupts, bar)
         env_steps = _first(state.env_steps)
-        if setup.eval_every_chunks and not interrupts.requested \
+        if setup.eval_every_iterations and not interrupts.requested \
             and runner.last_eval.get("env_steps") != env_steps:
           runner.run_eval(state, env_steps, interrupts, bar)
       policy_steps = runner.last_eval.get("env_steps")

@@ -60,15 +60,15 @@ def _lines(run_dir: pathlib.Path) -> list[dict]:
 def runs(tmp_path_factory):
   """One finished tiny run per env: {env: (CompletedProcess-like, run_dir)}.
 
-  Hopper evaluates every chunk; walker2d and ant skip evaluation (--eval-every 0), which spares
+  Hopper evaluates every chunk; walker2d and ant skip evaluation (--eval-every-env-steps 0), which spares
   them a second compile of their env step. Walker2d, whose programs no other test compiles, runs
   with no cache in its environment and its own --compile-cache.
   """
   log_dir = tmp_path_factory.mktemp("runs")
-  plans = {"hopper": ["--total-env-steps", str(REFERENCE_CHUNKS * CHUNK)],
-           "walker2d": ["--total-env-steps", str(3 * CHUNK), "--eval-every", "0",
+  plans = {"hopper": ["--total-env-steps", str(REFERENCE_CHUNKS * CHUNK), "--eval-every-env-steps", str(CHUNK)],
+           "walker2d": ["--total-env-steps", str(3 * CHUNK), "--eval-every-env-steps", "0",
                         "--compile-cache", str(log_dir / "walker2d_cache")],
-           "ant": ["--total-env-steps", str(3 * CHUNK), "--eval-every", "0"]}
+           "ant": ["--total-env-steps", str(3 * CHUNK), "--eval-every-env-steps", "0"]}
   procs = {env: _start("--env", env, *TINY, *extra, "--log-dir", str(log_dir), "--run-name", env,
                        suite_cache=env != "walker2d")
            for env, extra in plans.items()}
@@ -219,7 +219,7 @@ def test_flowing_help_joins_lines_keeps_paragraphs_and_reaches_nested_dataclasse
     (["--actor-lr", "nan"], "actor_lr must be a finite number >= 0"),
     (["--episode-ema-rate", "5"], "episode_ema_rate must be in (0, 1]"),
     (["--target-decision-dt", "0.025"], "= 0.027 s, longer than the longest decision"),
-    (["--eval-every-env-steps", "0"], "eval_every_env_steps must be >= 1"),
+    (["--eval-every-env-steps", "-1"], "eval_every_env_steps must be >= 0"),
     (["--env", "ant", "--physics", "nope"], "unknown physics profile 'nope'"),
     (["--chunk-seconds", "-1"], "chunk_seconds must be a finite number >= 0"),
     (["--dual-margin", "-0.1"], "dual_margin must be a finite number >= 0"),
@@ -303,10 +303,10 @@ def test_config_json_records_the_env_chunk_the_env_step_runs(cli):
 
 def test_preset_cpu_sets_the_small_scale_and_explicit_options_override_it(cli):
   args = cli.parse_args(["--env", "hopper", "--preset", "cpu"])
-  assert (args.train.num_envs, args.train.total_env_steps, args.train.actor_hidden, args.eval_every) == (
-      32, 96_000, (128, 128), 2)
-  args = cli.parse_args(["--preset", "cpu", "--num-envs", "16", "--eval-every", "3"])
-  assert (args.train.num_envs, args.train.total_env_steps, args.eval_every) == (16, 96_000, 3)
+  assert (args.train.num_envs, args.train.total_env_steps, args.train.actor_hidden,
+          args.eval_every_env_steps) == (32, 96_000, (128, 128), 16_000)
+  args = cli.parse_args(["--preset", "cpu", "--num-envs", "16", "--eval-every-env-steps", "3000"])
+  assert (args.train.num_envs, args.train.total_env_steps, args.eval_every_env_steps) == (16, 96_000, 3000)
   assert cli.main(["--preset", "gpu"]) == 2
 
 
@@ -316,7 +316,7 @@ def interrupted(runs, tmp_path_factory):
   (no evaluation: it never touches the train state, and skipping it saves a trace)."""
   assert runs["hopper"][0].returncode == 0  # its compiled train chunk is in the cache now
   run_dir = tmp_path_factory.mktemp("interrupted") / "hopper"
-  proc = _start("--env", "hopper", *TINY, "--total-env-steps", str(10**7), "--eval-every", "0",
+  proc = _start("--env", "hopper", *TINY, "--total-env-steps", str(10**7), "--eval-every-env-steps", "0",
                 "--log-dir", str(run_dir.parent), "--run-name", run_dir.name)
   metrics = run_dir / "metrics.jsonl"
   deadline = time.monotonic() + 300
@@ -363,7 +363,8 @@ def test_paced_calls_log_the_same_chunks_as_one_call_per_chunk(runs, tmp_path):
   """--chunk-seconds splits chunks and evaluations into calls sized by wall-clock; the logged
   chunks are the unpaced reference's exactly, and its evaluations up to float rounding."""
   result = _run("--env", "hopper", *TINY, "--total-env-steps", str(REFERENCE_CHUNKS * CHUNK),
-                "--chunk-seconds", "0.001", "--log-dir", str(tmp_path), "--run-name", "paced")
+                "--eval-every-env-steps", str(CHUNK), "--chunk-seconds", "0.001", "--log-dir", str(tmp_path),
+                "--run-name", "paced")
   assert result.returncode == 0, result.stderr[-3000:]
   paced, reference = read_metrics(tmp_path / "paced"), read_metrics(runs["hopper"][1])
   assert max(r["chunk_calls"] for r in paced["train"]) > 1
@@ -382,7 +383,7 @@ def test_sigint_inside_a_long_chunk_stops_within_seconds_and_resumes(runs, tmp_p
   """A chunk of 10^5 iterations run in calls of about 0.3 s: Ctrl-C is answered at the end of the
   call in flight, the part of the chunk done is logged and checkpointed, and --resume finishes it."""
   args = ["--env", "hopper", *TINY, "--iterations-per-chunk", "100000", "--total-env-steps",
-          str(4 * 100_000), "--eval-every", "0", "--chunk-seconds", "0.3"]
+          str(4 * 100_000), "--eval-every-env-steps", "0", "--chunk-seconds", "0.3"]
   proc = _start(*args, "--log-dir", str(tmp_path), "--run-name", "long")
   deadline = time.monotonic() + 300
   line = ""
@@ -413,7 +414,7 @@ def test_sigint_inside_a_long_chunk_stops_within_seconds_and_resumes(runs, tmp_p
 def test_a_run_interrupted_mid_chunk_and_resumed_logs_the_uninterrupted_chunks(runs, tmp_path):
   """SIGINT between paced calls of a chunk: the part done is logged and saved; resumed in calls
   split another way, every chunk's record is the uninterrupted run's, exactly."""
-  proc = _start("--env", "hopper", *TINY, "--total-env-steps", str(10**7), "--eval-every", "0",
+  proc = _start("--env", "hopper", *TINY, "--total-env-steps", str(10**7), "--eval-every-env-steps", "0",
                 "--chunk-seconds", "0.001", "--log-dir", str(tmp_path), "--run-name", "cut")
   metrics = tmp_path / "cut" / "metrics.jsonl"
   deadline = time.monotonic() + 300
@@ -447,6 +448,6 @@ def test_help_documents_the_options():
   assert result.returncode == 0
   for flag in ("--mode", "--seed", "--total-env-steps", "--target-decision-dt",
                "--decisions-per-episode", "--sim-dt-min", "--sim-dt-max", "--actor-lr",
-               "--batch-size", "--updates-per-step", "--buffer-size", "--eval-every",
+               "--batch-size", "--updates-per-step", "--buffer-size", "--eval-every-env-steps", "--recipe",
                "--log-dir", "--checkpoint-every", "--resume", "--compile-cache"):
     assert flag in result.stdout, flag

@@ -140,7 +140,7 @@ def test_a_failed_save_stops_the_run_at_once_with_its_checkpoints_intact(tmp_pat
 
 
 def test_sigterm_saves_prints_the_resume_hint_and_exits_143(tmp_path):
-  proc = _start("--env", "hopper", *TINY_CLI, "--total-env-steps", str(10**7), "--eval-every", "0",
+  proc = _start("--env", "hopper", *TINY_CLI, "--total-env-steps", str(10**7), "--eval-every-env-steps", "0",
                 "--log-dir", str(tmp_path), "--run-name", "term")
   metrics = tmp_path / "term" / "metrics.jsonl"
   deadline = time.monotonic() + 300
@@ -208,7 +208,7 @@ def _tree(directory: pathlib.Path) -> dict[str, bytes]:
 
 
 def test_a_refused_resume_leaves_the_run_directory_byte_identical(tmp_path):
-  result = _run("--env", "hopper", *TINY_CLI, "--total-env-steps", "200", "--eval-every", "0",
+  result = _run("--env", "hopper", *TINY_CLI, "--total-env-steps", "200", "--eval-every-env-steps", "0",
                 "--log-dir", str(tmp_path), "--run-name", "r")
   assert result.returncode == 0, result.stderr[-3000:]
   for step_dir in (tmp_path / "r" / "checkpoints").iterdir():

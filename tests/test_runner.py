@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 import re
 import time
 
@@ -25,12 +26,12 @@ TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=
                    critic_hidden=(16, 16), eval_envs=4)
 
 
-def _setup(run_dir, config=TINY, num_seeds=1, max_seconds=None, eval_every_chunks=1) -> Setup:
+def _setup(run_dir, config=TINY, num_seeds=1, max_seconds=None, eval_every_iterations=TINY.iterations_per_chunk) -> Setup:
   env = TrackingProbe("constrained")
   init, train_chunk, _ = make_train(config, env)
   return Setup(args=Args(train=config, progress=False, chunk_seconds=0.0), env=env, config=config,
                run_dir=run_dir, resuming=False, steps_per_chunk=config.num_envs * config.iterations_per_chunk,
-               eval_every_chunks=eval_every_chunks,
+               eval_every_iterations=eval_every_iterations,
                make_fns=(init, train_chunk, make_evaluation_steps(config, env)),
                num_seeds=num_seeds, max_seconds=max_seconds)
 
@@ -87,6 +88,26 @@ def test_a_run_directory_loads_with_its_config_and_a_seed_axis_and_acts(two_seed
     saved.load(two_seeds, env=env)
 
 
+def test_evaluations_fall_at_their_own_cadence_whatever_the_chunk_length(tmp_path):
+  """Every 15 iterations with chunks of 20: the calls stop at each evaluation point, the chunks
+  are logged where they end, and the records are those of one call per chunk."""
+  assert run(_setup(tmp_path / "every15", eval_every_iterations=15)) == 0
+  metrics = read_metrics(tmp_path / "every15", kinds=("train", "eval"))
+  assert [r["env_steps"] for r in metrics["eval"]] == [0, 60, 120, 180, 240]
+  assert [r["env_steps"] for r in metrics["train"]] == [80, 160, 240]
+  assert max(r["chunk_calls"] for r in metrics["train"]) == 2  # 20 = 15 + 5, 40 = 30 + 10, ...
+  assert run(_setup(tmp_path / "every20")) == 0
+  assert untimed(metrics["train"]) == untimed(read_metrics(tmp_path / "every20", kinds=("train",))["train"])
+
+
+def test_the_default_cadence_is_a_tenth_of_the_budget():
+  import train
+  setup = train.prepare(train.parse_args(["--env", "hopper", "--total-env-steps", "200000", "--num-envs", "64",
+                                          "--log-dir", "/tmp/ctc-never-made"]))
+  assert setup.eval_every_iterations == 200_000 // 64 // 10
+  assert not pathlib.Path("/tmp/ctc-never-made").exists()
+
+
 def test_a_budget_of_part_of_a_chunk_runs_to_the_budget(tmp_path):
   """2 chunks of 20 iterations and 7 more: the last chunk runs the 7, is logged, evaluated, saved."""
   config = dataclasses.replace(TINY, total_env_steps=4 * (2 * 20 + 7) + 3)  # the 3 is not a whole iteration
@@ -98,7 +119,7 @@ def test_a_budget_of_part_of_a_chunk_runs_to_the_budget(tmp_path):
   assert metrics["event"][-1]["event"] == "finished" and metrics["event"][-1]["checkpoint_step"] == 188
   assert metrics["event"][-1]["policy_env_steps"] == 188  # the last evaluation's, of the final state
   # without evaluations the deployed policy is still written, once, at the end
-  assert run(_setup(tmp_path / "unevaluated", config, eval_every_chunks=0)) == 0
+  assert run(_setup(tmp_path / "unevaluated", config, eval_every_iterations=0)) == 0
   assert read_metrics(tmp_path / "unevaluated", kinds=("eval",))["eval"] == []
   assert (tmp_path / "unevaluated" / POLICY_FILE).exists()
   assert read_metrics(tmp_path / "unevaluated", kinds=("event",))["event"][-1]["policy_env_steps"] == 188
