@@ -44,6 +44,8 @@ class Args:
   minutes: float = 10.0
   """Each run's training budget (train.py --max-minutes; compilation and imports come on top)."""
   total_env_steps: int = 10_000_000
+  eval_every_env_steps: int = 100_000
+  """Evaluation cadence (train.py's; its default, a tenth of the budget, is too sparse here)."""
   log_dir: str = "runs/bench_learning"
   out: str = str(RESULTS)
   card: str = ""
@@ -114,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
                  "--num-seeds", str(args.num_seeds), "--seed", str(args.seed),
                  "--max-minutes", str(args.minutes), "--total-env-steps", str(args.total_env_steps),
                  "--log-dir", str(run_dir.parent), "--run-name", run_dir.name, "--no-progress",
-                 "--checkpoint-every", "0", *options]
+                 "--checkpoint-every", "0", "--eval-every-env-steps", str(args.eval_every_env_steps),
+                 *options]
       print("+", shlex.join(command), flush=True)
       returned = subprocess.run(command).returncode
       if not (run_dir / "metrics.jsonl").exists():

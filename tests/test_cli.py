@@ -56,6 +56,19 @@ def _lines(run_dir: pathlib.Path) -> list[dict]:
   return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
+def _signal_after_first_chunk(run_dir: pathlib.Path, sig: int, *args: str) -> subprocess.CompletedProcess:
+  """train.py ``args`` into ``run_dir``, sent ``sig`` once its first chunk is logged; its result."""
+  proc = _start(*args, "--log-dir", str(run_dir.parent), "--run-name", run_dir.name)
+  metrics = run_dir / "metrics.jsonl"
+  deadline = time.monotonic() + 300
+  while not (metrics.exists() and '"kind": "train"' in metrics.read_text()):
+    assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+    time.sleep(0.01)
+  proc.send_signal(sig)
+  out, err = proc.communicate(timeout=300)
+  return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
   """One finished tiny run per env: {env: (CompletedProcess-like, run_dir)}.
@@ -316,16 +329,8 @@ def interrupted(runs, tmp_path_factory):
   (no evaluation: it never touches the train state, and skipping it saves a trace)."""
   assert runs["hopper"][0].returncode == 0  # its compiled train chunk is in the cache now
   run_dir = tmp_path_factory.mktemp("interrupted") / "hopper"
-  proc = _start("--env", "hopper", *TINY, "--total-env-steps", str(10**7), "--eval-every-env-steps", "0",
-                "--log-dir", str(run_dir.parent), "--run-name", run_dir.name)
-  metrics = run_dir / "metrics.jsonl"
-  deadline = time.monotonic() + 300
-  while not (metrics.exists() and '"kind": "train"' in metrics.read_text()):
-    assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
-    time.sleep(0.05)
-  proc.send_signal(signal.SIGINT)
-  out, err = proc.communicate(timeout=300)
-  return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), run_dir
+  return _signal_after_first_chunk(run_dir, signal.SIGINT, "--env", "hopper", *TINY, "--total-env-steps",
+                                   str(10**7), "--eval-every-env-steps", "0"), run_dir
 
 
 def test_sigint_saves_the_last_chunk_and_exits_130(interrupted):
@@ -414,16 +419,9 @@ def test_sigint_inside_a_long_chunk_stops_within_seconds_and_resumes(runs, tmp_p
 def test_a_run_interrupted_mid_chunk_and_resumed_logs_the_uninterrupted_chunks(runs, tmp_path):
   """SIGINT between paced calls of a chunk: the part done is logged and saved; resumed in calls
   split another way, every chunk's record is the uninterrupted run's, exactly."""
-  proc = _start("--env", "hopper", *TINY, "--total-env-steps", str(10**7), "--eval-every-env-steps", "0",
-                "--chunk-seconds", "0.001", "--log-dir", str(tmp_path), "--run-name", "cut")
-  metrics = tmp_path / "cut" / "metrics.jsonl"
-  deadline = time.monotonic() + 300
-  while not (metrics.exists() and '"kind": "train"' in metrics.read_text()):
-    assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
-    time.sleep(0.01)
-  proc.send_signal(signal.SIGINT)
-  _, err = proc.communicate(timeout=300)
-  assert proc.returncode == 130, err[-3000:]
+  cut = _signal_after_first_chunk(tmp_path / "cut", signal.SIGINT, "--env", "hopper", *TINY, "--total-env-steps",
+                                  str(10**7), "--eval-every-env-steps", "0", "--chunk-seconds", "0.001")
+  assert cut.returncode == 130, cut.stderr[-3000:]
   result = _run("--resume", str(tmp_path / "cut"), "--total-env-steps", str(REFERENCE_CHUNKS * CHUNK))
   assert result.returncode == 0, result.stderr[-3000:]
   reference, resumed = read_metrics(runs["hopper"][1])["train"], read_metrics(tmp_path / "cut")["train"]

@@ -15,27 +15,17 @@ import jax
 import numpy as np
 import pytest
 
-from ctc_jax import TrainConfig, checkpoint, make_train
+from ctc_jax import checkpoint
 from ctc_jax.checkpoint import MANIFEST, Checkpointer, SaveError, resolved_config
 from ctc_jax.logger import read_metrics
 from ctc_jax.runner import run
-from envs.probe import TrackingProbe
-from test_cli import TINY as TINY_CLI, _lines, _run, _start
+from test_checkpoint import TINY, trained  # noqa: F401 - the fixture, one compilation for both
+from test_cli import TINY as TINY_CLI, _lines, _run, _signal_after_first_chunk
 from test_runner import _setup
 
-TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
-                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
-                   critic_hidden=(16, 16), eval_envs=4)  # test_checkpoint's: one compilation for both
-
-
 @pytest.fixture(scope="module")
-def states():
-  env = TrackingProbe("constrained")
-  init, train_chunk, _ = make_train(TINY, env)
-  chunk = jax.jit(train_chunk)
-  state0 = jax.jit(init)(jax.random.PRNGKey(0))
-  state1, _ = chunk(state0)
-  state2, _ = chunk(state1)
+def states(trained):  # noqa: F811 - test_checkpoint's fixture
+  env, _, state0, state1, state2, _ = trained
   return env, state0, state1, state2
 
 
@@ -140,16 +130,10 @@ def test_a_failed_save_stops_the_run_at_once_with_its_checkpoints_intact(tmp_pat
 
 
 def test_sigterm_saves_prints_the_resume_hint_and_exits_143(tmp_path):
-  proc = _start("--env", "hopper", *TINY_CLI, "--total-env-steps", str(10**7), "--eval-every-env-steps", "0",
-                "--log-dir", str(tmp_path), "--run-name", "term")
-  metrics = tmp_path / "term" / "metrics.jsonl"
-  deadline = time.monotonic() + 300
-  while not (metrics.exists() and '"kind": "train"' in metrics.read_text()):
-    assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
-    time.sleep(0.05)
-  proc.send_signal(signal.SIGTERM)
-  out, err = proc.communicate(timeout=300)
-  assert proc.returncode == 143, err[-3000:]
+  result = _signal_after_first_chunk(tmp_path / "term", signal.SIGTERM, "--env", "hopper", *TINY_CLI,
+                                     "--total-env-steps", str(10**7), "--eval-every-env-steps", "0")
+  out, err = result.stdout, result.stderr
+  assert result.returncode == 143, err[-3000:]
   assert "SIGTERM: stopping after the call in flight" in err and "Traceback" not in err
   assert f"resume with: python train.py --resume {tmp_path / 'term'}" in out
   records = _lines(tmp_path / "term")
