@@ -42,7 +42,7 @@ def batched_step(env, chunk: int):
 def env_chunk(config: TrainConfig, env, batch: int, placement: Placement) -> int:
   """``config.env_chunk`` resolved for ``batch`` envs of ``env`` on ``placement``'s devices."""
   return config.resolved_env_chunk(batch, placement.devices[0].platform, placement.num_devices,
-                                   env.config.backend, env.name)
+                                   env.config.backend, getattr(env, "cpu_env_chunk", 16))
 
 
 def placed_step(config: TrainConfig, env, batch: int, placement: Placement):

@@ -11,13 +11,6 @@ import tyro
 DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 UPDATE_PASSES = ("auto", "batched", "separate")
-AUTO_ENV_CHUNK = {"ant": 8}
-"""``env_chunk=None`` on a CPU: per env, the chunk ``c`` (16 where unlisted). Batches above ``2 * c`` are
-stepped in the largest chunk of ``c // 2`` to ``c`` envs that divides them. Ant's larger solver (14
-dofs, up to 108 constraint rows) outgrows the caches at fewer envs: at 256 envs it stepped 1.4× faster
-in chunks of 8 than of 16, at 32 envs 1.4× faster in chunks of 8 than as one vmap, at 16 envs no faster
-(README, Throughput)."""
-AUTO_ENV_CHUNK_DEFAULT = 16
 TRAIN_BUDGET_GUARDS = ("off", "chunk_pooled")
 
 
@@ -30,8 +23,8 @@ class TrainConfig:
   """Environments stepped in parallel; one iteration takes one decision from each."""
   env_chunk: Optional[int] = None
   """Envs per vmapped physics step (``lax.map`` over chunks; it must divide the batch). 0: the whole
-  batch at once; None: per platform and env (``AUTO_ENV_CHUNK``: chunks of 8-16 on a CPU, where
-  large vmapped batches outgrow the caches; the whole batch on a GPU)."""
+  batch at once; None: per platform and env (on a CPU the env's ``cpu_env_chunk``, as vmapped
+  batches past 16-32 envs outgrow the caches; the whole batch on a GPU)."""
   total_env_steps: int = 1_000_000
   """Budget of decisions (summed over environments) for ``train``: whole iterations of ``num_envs``
   decisions, so a remainder below ``num_envs`` is not run; the last chunk may be shorter."""
@@ -196,15 +189,16 @@ class TrainConfig:
     return "separate" if platform == "cpu" else "batched"
 
   def resolved_env_chunk(self, batch: int, platform: str, num_devices: int = 1, backend: str = "jax",
-                         env_name: str = "") -> int:
-    """Envs per vmapped step for a batch of ``batch`` of ``env_name`` (see ``env_chunk``): the whole
-    batch is 0. Only MJX's ``jax`` backend is stepped in chunks (Warp's bridge runs the batch as its
-    worlds)."""
+                         cpu_chunk: int = 16) -> int:
+    """Envs per vmapped step for a batch of ``batch`` (see ``env_chunk``; ``cpu_chunk``: the env's
+    ``cpu_env_chunk`` c, so that batches above 2c step in the largest chunk of c/2 to c envs that
+    divides them): the whole batch is 0. Only MJX's ``jax`` backend is stepped in chunks (Warp's
+    bridge runs the batch as its worlds)."""
     if self.env_chunk is not None:
       if self.env_chunk and backend != "jax":
         raise ValueError(f"env_chunk={self.env_chunk} needs backend 'jax', got {backend!r}; pass env_chunk=0")
       return 0 if self.env_chunk >= batch else self.env_chunk
-    chunk = AUTO_ENV_CHUNK.get(env_name, AUTO_ENV_CHUNK_DEFAULT)
+    chunk = cpu_chunk
     if platform != "cpu" or num_devices > 1 or backend != "jax" or batch <= 2 * chunk:
       return 0
     return next((d for d in range(chunk, chunk // 2 - 1, -1) if batch % d == 0), 0)

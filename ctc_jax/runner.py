@@ -138,6 +138,9 @@ class Runner:
     self.last_eval: dict[str, float] = {}
     self.evals: list[tuple[int, float, Any]] = []  # (env steps, policy's process seconds, returns per seed)
     self.last_record: dict[str, float] = {}
+    # λ on: every chunk's (env steps, its lowest seed's mean decision time), for the budget's verdict
+    self.target = setup.env.config.target_decision_dt if self.config.lambda_on(setup.env.config) else None
+    self.chunk_decision_dt: list[tuple[int, float]] = []
     self.train_rate: Optional[float] = None  # the last training call's env steps/s, in the bar's unit
     self.pending: Optional[_Evaluation] = None  # the evaluation in progress
     self.out_of_time = False
@@ -242,7 +245,8 @@ class Runner:
     text = (f"eval_ret={_fmt(self.last_eval.get('eval_return'), '.1f')} "
             f"({_fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "
             f"ret={_fmt(record.get('episode_return'), '.1f')} "
-            f"dt={_fmt(record.get('decision_dt'), '.4f')}s λ={_fmt(record.get('lam'), '.3g')}")
+            f"dt={_fmt(record.get('decision_dt'), '.4f')}s"
+            f"{'' if self.target is None else f' (Δ={self.target:.4g}s)'} λ={_fmt(record.get('lam'), '.3g')}")
     if self.train_rate is not None:
       text += f" train={tqdm.format_sizeof(self.train_rate)}step/s"
     if self.pending is not None:
@@ -289,6 +293,8 @@ class Runner:
                   "process_seconds": process_seconds()}
         # the last call's metrics are the chunk's (so far): the state sums a chunk's calls into one
         record = self.log("train", _first(metrics["env_steps"]), {**metrics, **timing})
+        if chunk_end:
+          self.chunk_decision_dt.append((_first(metrics["env_steps"]), float(np.min(metrics["decision_dt"]))))
         calls, steps, seconds = 0, 0, 0.0
         self._show(bar, record)
         if not chunk_end:
@@ -313,12 +319,20 @@ class Runner:
     self.ckpt.close()  # waits for saves in flight: they complete (atomically) or never appear
 
 
-def _physics_label(env_config) -> str:
-  """e.g. ``exact physics, while_active line search`` (the MJX loop is named only for the JAX backend)."""
-  label = f"{env_config.physics} physics"
-  if env_config.backend == "jax":
-    label += f", {env_config.linesearch} line search"
-  return label
+HELD = 0.97
+"""A chunk holds the budget when its mean decision time is at least this share of Δ."""
+
+
+def budget_verdict(chunks: list[tuple[int, float]], target: float, budget: int) -> str:
+  """One line: whether every chunk after the first quarter of the ``budget`` (env steps) held
+  ``HELD``·Δ (``chunks``: each one's env steps and lowest seed's mean decision time)."""
+  after = [dt for steps, dt in chunks if steps > budget / 4]
+  if not after:
+    return f"budget Δ = {target:g} s: no chunk after the first quarter yet"
+  below = sum(dt < HELD * target for dt in after)
+  verdict = "held by every chunk" if not below else f"missed by {below} of {len(after)} chunks"
+  return (f"budget Δ = {target:g} s (mean decision time ≥ {HELD}·Δ after the first quarter): {verdict}, "
+          f"lowest {min(after) / target:.3f}·Δ")
 
 
 def run(setup: Setup) -> int:
@@ -334,7 +348,7 @@ def run(setup: Setup) -> int:
         print(f"resuming from env step {start_step} (checkpoint {runner.resume_step})", flush=True)
       print(f"compiling (chunks of up to {cfg.iterations_per_chunk} iterations x {cfg.num_envs} envs"
             f"{', evaluation of ' + str(cfg.eval_envs) + ' episodes' if setup.eval_every_iterations else ''}"
-            f"; {_physics_label(setup.env.config)} on {jax.default_backend()})", flush=True)
+            f"; {setup.env.config.physics_label} on {jax.default_backend()})", flush=True)
       compile_seconds = runner.compile(state)
       runner.logger.log("event", start_step, {"event": "compiled", "compile_seconds": compile_seconds})
       print(f"compiled in {compile_seconds:.0f} s", flush=True)
@@ -382,6 +396,8 @@ def run(setup: Setup) -> int:
         f"{_fmt(ev.get('eval_decisions'), '.1f')}, mean decision time "
         f"{_fmt(ev.get('eval_decision_dt'), '.4f')} s; checkpoint {saved} in {setup.run_dir}",
         flush=True)
+  if runner.target is not None:
+    print(budget_verdict(runner.chunk_decision_dt, runner.target, cfg.trained_env_steps), flush=True)
   if reached:
     every = "every seed's " if setup.num_seeds > 1 else ""
     print(f"first {every}evaluation at or above: " + ", ".join(

@@ -23,6 +23,9 @@ class Ant(MujocoTask):
                              frame_skip=5, episode_seconds=50.0, target_decision_dt=0.05)
   needs_cfrc_ext = True
   return_thresholds = (1000.0, 2000.0, 3000.0, 4000.0, 5000.0, 5500.0)
+  # 14 dofs, up to 108 constraint rows: at 256 envs chunks of 8 stepped 1.4x faster than of 16,
+  # and 32 envs 1.4x faster in chunks of 8 than as one vmap (the 2-core CPU)
+  cpu_env_chunk = 8
 
   forward_reward_weight = 1.0
   ctrl_cost_weight = 0.5

@@ -63,6 +63,12 @@ class EnvConfig:
   policy takes decisions of Δ), u = ±1 gives δ_max / δ_min; warm-up draws δ uniformly around Δ/n.
   ``linear``: the paper's affine map (u = 0 gives (δ_min + δ_max)/2), warm-up draws u uniformly."""
 
+  @property
+  def physics_label(self) -> str:
+    """e.g. ``exact physics, while_active line search`` (the loop is MJX's JAX backend's only)."""
+    label = f"{self.physics} physics"
+    return label + f", {self.linesearch} line search" if self.backend == "jax" else label
+
   def physics_precision(self) -> contextlib.AbstractContextManager:
     """The context to trace the physics in: float32 (or float64) matrix products on every platform,
     where JAX's default lets NVIDIA GPUs round their inputs to TensorFloat-32, far from Gymnasium's

@@ -99,6 +99,11 @@ class CTCEnv(Layer):
     """The task's returns whose first crossing a run's summary times."""
     return self.task.return_thresholds
 
+  @property
+  def cpu_env_chunk(self) -> int:
+    """The task's chunk of envs per vmapped step on a CPU (``MujocoTask.cpu_env_chunk``)."""
+    return self.task.cpu_env_chunk
+
   def integrate(self, data: mjx.Data, ctrl: jax.Array, sim_dt: jax.Array) -> mjx.Data:
     return self.dynamics.integrate(data, ctrl, sim_dt)
 

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 from ctc_jax import TrainConfig, make_evaluate, make_train
 from envs.probe import TrackingProbe
 
@@ -339,8 +340,9 @@ def test_env_chunk_steps_the_batch_a_chunk_at_a_time_with_the_same_result():
 def test_env_chunk_resolves_per_platform_and_bad_chunks_are_refused():
   auto = TrainConfig()
   assert [auto.resolved_env_chunk(n, "cpu") for n in (16, 32, 36, 48, 100, 256, 97)] == [0, 0, 12, 16, 10, 16, 0]
-  assert [auto.resolved_env_chunk(n, "cpu", env_name="hopper") for n in (32, 256)] == [0, 16]
-  assert [auto.resolved_env_chunk(n, "cpu", env_name="ant") for n in (16, 20, 32, 36, 256)] == [0, 5, 8, 6, 8]
+  assert [auto.resolved_env_chunk(n, "cpu", cpu_chunk=16) for n in (32, 256)] == [0, 16]
+  assert [auto.resolved_env_chunk(n, "cpu", cpu_chunk=8) for n in (16, 20, 32, 36, 256)] == [0, 5, 8, 6, 8]
+  assert (envs.make("ant").cpu_env_chunk, envs.make("hopper").cpu_env_chunk) == (8, 16)
   assert auto.resolved_env_chunk(256, "gpu") == 0 and auto.resolved_env_chunk(256, "cpu", 2) == 0
   assert auto.resolved_env_chunk(256, "cpu", backend="warp") == 0
   assert TrainConfig(env_chunk=0).resolved_env_chunk(256, "cpu") == 0

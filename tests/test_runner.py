@@ -88,7 +88,7 @@ def test_a_run_directory_loads_with_its_config_and_a_seed_axis_and_acts(two_seed
     saved.load(two_seeds, env=env)
 
 
-def test_evaluations_fall_at_their_own_cadence_whatever_the_chunk_length(tmp_path):
+def test_evaluations_fall_at_their_own_cadence_whatever_the_chunk_length(tmp_path, capsys):
   """Every 15 iterations with chunks of 20: the calls stop at each evaluation point, the chunks
   are logged where they end, and the records are those of one call per chunk."""
   assert run(_setup(tmp_path / "every15", eval_every_iterations=15)) == 0
@@ -98,6 +98,15 @@ def test_evaluations_fall_at_their_own_cadence_whatever_the_chunk_length(tmp_pat
   assert max(r["chunk_calls"] for r in metrics["train"]) == 2  # 20 = 15 + 5, 40 = 30 + 10, ...
   assert run(_setup(tmp_path / "every20")) == 0
   assert untimed(metrics["train"]) == untimed(read_metrics(tmp_path / "every20", kinds=("train",))["train"])
+  assert "budget Δ = 0.1 s (mean decision time ≥ 0.97·Δ after the first quarter): " in capsys.readouterr().out
+
+
+def test_the_budget_verdict_counts_the_chunks_after_the_first_quarter_below_0_97_delta():
+  from ctc_jax.runner import budget_verdict
+  chunks = [(100, 0.05), (200, 0.0990), (300, 0.0960), (400, 0.1020)]  # the first is in the first quarter
+  assert budget_verdict(chunks, 0.1, 400).endswith("missed by 1 of 3 chunks, lowest 0.960·Δ")
+  assert budget_verdict(chunks[:2] + chunks[3:], 0.1, 400).endswith("held by every chunk, lowest 0.990·Δ")
+  assert "no chunk after the first quarter" in budget_verdict(chunks[:1], 0.1, 400)
 
 
 def test_the_default_cadence_is_a_tenth_of_the_budget():
