@@ -23,14 +23,12 @@ import dataclasses
 import json
 import os
 import platform
-import sys
 import time
 from typing import Literal, Optional
 
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from envs import mjx_linesearch, physics  # noqa: E402
 from envs.config import BACKENDS, LINESEARCH_LOOPS  # noqa: E402

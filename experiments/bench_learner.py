@@ -32,14 +32,12 @@ import dataclasses
 import os
 import pathlib
 import platform
-import sys
 from typing import Literal, Optional
 
 import jax
 import jax.numpy as jnp
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
@@ -75,7 +73,7 @@ def _random_like(key, tree):
   return treedef.unflatten([jax.random.uniform(k, x.shape, x.dtype, -1.0, 1.0) for k, x in zip(keys, leaves)])
 
 
-def _warm(call, carry):
+def warm(call, carry):
   """Compiles and runs ``call`` once; returns (carry, seconds)."""
   carry = jax.tree.map(jnp.copy, carry)  # no two leaves share a buffer (target = online at init)
   return timed(call, carry)
@@ -86,7 +84,7 @@ def time_interleaved(programs: dict, a: Args) -> dict:
   timed and at least 3 calls, so a shared machine's drifts hit all of them alike."""
   carries, first = {}, {}
   for name, (call, carry, _) in programs.items():
-    carries[name], first[name] = _warm(call, carry)
+    carries[name], first[name] = warm(call, carry)
   per_unit = {name: [] for name in programs}  # seconds of each timed unit of k calls
   k = a.calls_per_sync
 

@@ -61,8 +61,6 @@ import jax
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-sys.path.insert(0, ROOT)
-sys.path.insert(0, HERE)
 import envs  # noqa: E402
 from envs.config import LINESEARCH_LOOPS  # noqa: E402
 import brax_adapter  # noqa: E402

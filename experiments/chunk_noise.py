@@ -22,15 +22,12 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import os
 import pathlib
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from ctc_jax import TrainConfig, make_policy  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402

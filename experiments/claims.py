@@ -21,15 +21,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import sys
 import warnings
 
 import numpy as np
 import scipy.stats
 import tyro
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import curves  # noqa: E402
 from budget import TOLERANCE  # noqa: E402
 

@@ -17,19 +17,15 @@ results/compare_<name>.json.
 from __future__ import annotations
 
 import dataclasses
-import os
 import pathlib
-import sys
 
 import numpy as np
 import tyro
 from scipy import stats
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import budget  # noqa: E402
 import curves  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 

@@ -18,14 +18,12 @@ from __future__ import annotations
 import dataclasses
 import os
 import pathlib
-import sys
 import time
 
 import jax
 import numpy as np
 import tyro
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from ctc_jax import TrainConfig, make_train  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from envs.probe import TrackingProbe  # noqa: E402

@@ -13,15 +13,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import pathlib
-import sys
 
 import jax
 import numpy as np
 import tyro
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import saved  # noqa: E402
@@ -29,7 +26,7 @@ from ctc_jax.config import EVAL_TIME_ACTIONS, json_fields  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402
 from ctc_jax.saved import load_policy  # noqa: E402
-from train import TIME_OPTIONS  # noqa: E402
+from ctc_jax.setup import TIME_OPTIONS  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 

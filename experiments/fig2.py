@@ -4,10 +4,7 @@ min-max band over seeds), three modes x the envs that have curves.
     python experiments/fig2.py --tag gpu   # reads results/curves_<env>_<tag>.csv
 """
 
-import os
-import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import curves  # noqa: E402
 
 if __name__ == "__main__":

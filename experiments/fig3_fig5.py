@@ -37,7 +37,6 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig, make_policy  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402

@@ -40,15 +40,12 @@ import json
 import os
 import pathlib
 import re
-import sys
 import time
 from typing import Optional
 
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
-sys.path.insert(0, HERE)
 
 # XLA's description of the card the programs are compiled for: an H100 SXM 80 GB's published
 # figures (132 SMs, compute capability 9.0, 80 GB HBM3), CUDA 12.8 and cuDNN 9.7 runtime versions.

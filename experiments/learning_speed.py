@@ -30,13 +30,11 @@ import dataclasses
 import json
 import math
 import os
-import sys
 import warnings
 
 import numpy as np
 import tyro
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import curves  # noqa: E402
 
 THRESHOLDS = {"hopper": (2500.0, 3000.0), "walker2d": (3000.0, 4000.0), "ant": (3000.0,)}

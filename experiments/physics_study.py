@@ -33,12 +33,10 @@ import dataclasses
 import json
 import os
 import platform
-import sys
 import time
 from typing import Optional
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 import jax  # noqa: E402
 
@@ -55,7 +53,6 @@ from envs.fidelity import (Batched, episodes, one_decision_errors, parity_passes
                            parity_tolerance, random_policy_stats, restart, stats_differences)
 from envs.reference import GYM_IDS  # noqa: E402
 from ctc_jax.pacing import timed  # noqa: E402
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from physics_candidates import DEFAULT_CANDIDATES, INTEGRATOR_NAMES, candidate  # noqa: E402
 
 def describe(env) -> str:

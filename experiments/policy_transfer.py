@@ -26,9 +26,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import pathlib
-import sys
 import time
 
 import jax
@@ -36,7 +34,6 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402

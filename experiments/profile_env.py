@@ -16,15 +16,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import sys
 import time
 
 import jax
 import tyro
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
-sys.path.insert(0, HERE)
 import bench_env  # noqa: E402
 from profile_learner import summarise  # noqa: E402
 

@@ -19,7 +19,6 @@ import glob
 import gzip
 import json
 import os
-import sys
 import time
 from typing import Optional
 
@@ -27,8 +26,6 @@ import jax
 import tyro
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
-sys.path.insert(0, HERE)
 import bench_learner  # noqa: E402
 import envs  # noqa: E402
 
@@ -79,7 +76,7 @@ def main(argv=None):
   bl_args = bench_learner.Args(updates_per_step=a.updates_per_step, buffer_size=a.buffer_size)
   env = envs.make(bl_args.env, mode="mdp")
   programs = bench_learner.build_programs(bl_args, env, a.which, script="profile_learner.py")
-  carries = {name: bench_learner._warm(call, carry)[0] for name, (call, carry, _) in programs.items()}
+  carries = {name: bench_learner.warm(call, carry)[0] for name, (call, carry, _) in programs.items()}
   result = {"device": str(jax.devices()[0].device_kind), "calls": a.calls}
   for name, (call, _, g) in programs.items():
     carry = carries[name]

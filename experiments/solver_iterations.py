@@ -26,7 +26,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import pathlib
-import sys
 import time
 from typing import Literal
 
@@ -34,7 +33,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 import envs  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.logger import write_json  # noqa: E402

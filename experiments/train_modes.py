@@ -39,8 +39,8 @@ import flax.serialization
 import jax
 import tyro
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import train  # noqa: E402
+from ctc_jax import cli as train  # noqa: E402
+from ctc_jax import setup as run_setup  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.logger import CONFIG_FILE, read_metrics, write_atomic, write_json  # noqa: E402
 from ctc_jax.runner import run  # noqa: E402
@@ -85,10 +85,10 @@ class Args:
 
 
 def parse(argv=None) -> Args:
-  """tyro over ``Args``; ``--preset NAME`` gives train.py's named defaults."""
+  """tyro over ``Args``; ``--preset`` and ``--recipe`` give train.py's named defaults."""
   argv = sys.argv[1:] if argv is None else list(argv)
-  preset = train._option(argv, "--preset")
-  default = Args(run=train._preset_args(preset)) if preset is not None else None
+  named = train.named_defaults(argv)  # --preset's scale and --recipe's method
+  default = Args(run=named) if named is not None else None
   args = cli(Args, args=argv, default=default, description=__doc__)
   if args.run.resume is not None or args.run.run_name is not None:
     raise ValueError("train_modes.py names each mode's run itself: drop --resume / --run-name")
@@ -206,7 +206,7 @@ def main(argv=None) -> int:
   try:
     args = parse(argv)
     setups = {} if args.collect_only else {
-        mode: train.prepare(dataclasses.replace(args.run, mode=mode, run_name=run_dir(args, mode).name))
+        mode: run_setup.prepare(dataclasses.replace(args.run, mode=mode, run_name=run_dir(args, mode).name))
         for mode in args.modes}  # every mode's options are checked before anything compiles
   except ValueError as e:
     print(f"train_modes.py: error: {e}", file=sys.stderr)

@@ -32,7 +32,7 @@ def test_unknown_backend_and_bad_sizes_raise():
 
 
 def test_warp_refuses_vmapped_seeds_before_compiling(capsys):
-  import train
+  from ctc_jax import cli as train
   assert train.main(["--env", "hopper", "--backend", "warp", "--num-seeds", "3"]) == 2
   assert "backend 'warp' trains one seed per run" in capsys.readouterr().err
 
@@ -41,7 +41,7 @@ def test_warp_refuses_vmapped_seeds_before_compiling(capsys):
 def test_warp_without_warp_lang_says_how_to_install(capsys):
   with pytest.raises(ValueError, match=r"pip install -e '\.\[warp\]'"):
     envs.make("hopper", backend="warp")
-  import train
+  from ctc_jax import cli as train
   assert train.main(["--env", "walker2d", "--backend", "warp"]) == 2
   assert "needs the optional warp-lang" in capsys.readouterr().err
 

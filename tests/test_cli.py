@@ -8,7 +8,6 @@ interrupted and resumed runs (same shapes as the reference) compile nothing.
 """
 
 import dataclasses
-import importlib.util
 import json
 import math
 import os
@@ -17,6 +16,8 @@ import signal
 import subprocess
 import sys
 import time
+import types
+import typing
 
 import numpy as np
 import pytest
@@ -169,12 +170,12 @@ def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, tmp_pat
 
 @pytest.fixture(scope="module")
 def cli():
-  """train.py imported in-process (its main returns the exit code)."""
-  spec = importlib.util.spec_from_file_location("train_cli", ROOT / "train.py")
-  module = importlib.util.module_from_spec(spec)
-  sys.modules["train_cli"] = module
-  spec.loader.exec_module(module)
-  return module
+  """train.py's command line in-process: ctc_jax.cli (its main returns the exit code) with
+  ctc_jax.setup's prepare."""
+  from ctc_jax import cli as train_cli, setup
+  return types.SimpleNamespace(**{name: getattr(train_cli, name) for name in ("Args", "TrainConfig", "main",
+                                                                            "parse_args")},
+                               prepare=setup.prepare, compile_cache_dir=setup.compile_cache_dir)
 
 
 def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
@@ -187,9 +188,10 @@ def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
   out = capsys.readouterr().out
   checked = 0
   for cls in (cli.Args, cli.TrainConfig):
+    hints = typing.get_type_hints(cls, include_extras=True)
     for field in dataclasses.fields(cls):
       help_text = field.metadata.get("help")
-      if help_text is None:
+      if help_text is None or "Suppress" in str(hints[field.name]):  # set by --recipe, not an option
         continue
       start = " ".join(help_text[:160].split()[:-1])
       assert start in out, (field.name, start)

@@ -162,7 +162,7 @@ def test_bad_input_is_one_line_exit_2_and_leaves_no_directory(argv, message, tmp
 
 @pytest.mark.parametrize("where", ["file", "read-only"])
 def test_a_log_dir_that_cannot_hold_the_run_is_refused_before_compiling(where, tmp_path, monkeypatch):
-  import train
+  from ctc_jax import cli, setup
   blocker = tmp_path / "blocker"
   if where == "file":
     blocker.write_text("")
@@ -170,20 +170,20 @@ def test_a_log_dir_that_cannot_hold_the_run_is_refused_before_compiling(where, t
   else:
     blocker.mkdir()
     log_dir, message = blocker / "runs", f"log_dir: {blocker} is not writable"
-    real = train.os.access
-    monkeypatch.setattr(train.os, "access", lambda p, mode: False if pathlib.Path(p) == blocker else real(p, mode))
-  args = train.parse_args(["--log-dir", str(log_dir), "--preset", "cpu"])
+    real = setup.os.access
+    monkeypatch.setattr(setup.os, "access", lambda p, mode: False if pathlib.Path(p) == blocker else real(p, mode))
+  args = cli.parse_args(["--log-dir", str(log_dir), "--preset", "cpu"])
   with pytest.raises(ValueError, match=message):
-    train.prepare(args)
+    setup.prepare(args)
   assert sorted(p.name for p in tmp_path.iterdir()) == ["blocker"] and not log_dir.exists()
 
 
 def test_a_log_dir_without_room_for_two_checkpoints_is_refused(tmp_path, monkeypatch):
-  import train
-  monkeypatch.setattr(train.shutil, "disk_usage", lambda p: type("Usage", (), {"free": 2**20})())
-  args = train.parse_args(["--log-dir", str(tmp_path / "runs"), "--preset", "cpu"])
+  from ctc_jax import cli, setup
+  monkeypatch.setattr(setup.shutil, "disk_usage", lambda p: type("Usage", (), {"free": 2**20})())
+  args = cli.parse_args(["--log-dir", str(tmp_path / "runs"), "--preset", "cpu"])
   with pytest.raises(ValueError, match=r"log_dir: 1 MiB free under .*two checkpoints of this run need \d+ MiB"):
-    train.prepare(args)
+    setup.prepare(args)
   assert list(tmp_path.iterdir()) == []
 
 

@@ -19,7 +19,7 @@ from ctc_jax.logger import read_metrics
 from ctc_jax.runner import POLICY_FILE, Setup, run
 from ctc_jax.train import make_train
 from envs.probe import TrackingProbe
-from train import Args
+from ctc_jax.cli import Args
 
 TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
                    updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
@@ -110,8 +110,8 @@ def test_the_budget_verdict_counts_the_chunks_after_the_first_quarter_below_0_97
 
 
 def test_the_default_cadence_is_a_tenth_of_the_budget():
-  import train
-  setup = train.prepare(train.parse_args(["--env", "hopper", "--total-env-steps", "200000", "--num-envs", "64",
+  from ctc_jax import cli, setup as run_setup
+  setup = run_setup.prepare(cli.parse_args(["--env", "hopper", "--total-env-steps", "200000", "--num-envs", "64",
                                           "--log-dir", "/tmp/ctc-never-made"]))
   assert setup.eval_every_iterations == 200_000 // 64 // 10
   assert not pathlib.Path("/tmp/ctc-never-made").exists()
