@@ -5,9 +5,9 @@
     state, metrics = jax.jit(jax.vmap(train))(jax.random.split(key, 4))   # 4 seeds at once
 """
 
-from ctc_jax.config import TrainConfig
+from ctc_jax.sac.config import TrainConfig
 from ctc_jax.evaluate import make_evaluate
 from ctc_jax.policy import make_policy
-from ctc_jax.train import TrainState, make_train
+from ctc_jax.sac.train import TrainState, make_train
 
 __all__ = ["TrainConfig", "TrainState", "make_evaluate", "make_policy", "make_train"]

@@ -29,11 +29,11 @@ import jax
 import tyro
 
 from envs.config import BACKENDS, MODES
-from ctc_jax import setup as run_setup
-from ctc_jax.checkpoint import CheckpointError, SaveError
-from ctc_jax.config import TrainConfig, json_fields
-from ctc_jax.logger import CONFIG_FILE
-from ctc_jax.runner import run
+from ctc_jax.run import setup as run_setup
+from ctc_jax.run.checkpoint import CheckpointError, SaveError
+from ctc_jax.sac.config import TrainConfig, json_fields
+from ctc_jax.run.logger import CONFIG_FILE
+from ctc_jax.run.runner import run
 
 
 @functools.cache  # once per class and process: a class's source does not change

@@ -12,13 +12,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctc_jax import buffer as replay
+from ctc_jax import replay
 from ctc_jax import normalizer as obs_norm
-from ctc_jax.config import TrainConfig
+from ctc_jax.sac.config import TrainConfig
 from ctc_jax.deployed import pooled_guard
 from ctc_jax.policy import make_policy
 from ctc_jax.sharding import Placement
-from ctc_jax.state import TrainState
+from ctc_jax.sac.state import TrainState
 
 EPISODE_SUMS = ("episodes", "episode_return_sum", "episode_decisions_sum", "episode_seconds_sum",
                 "episode_decision_dt_sum")

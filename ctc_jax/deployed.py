@@ -10,8 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctc_jax.config import TrainConfig
-from ctc_jax.networks import deterministic_action
+from ctc_jax.sac.config import TrainConfig
+from ctc_jax.sac.networks import deterministic_action
 
 
 _NODES, _WEIGHTS = np.polynomial.hermite.hermgauss(16)

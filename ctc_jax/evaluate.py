@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from ctc_jax.collect import placed_step
-from ctc_jax.config import TrainConfig
+from ctc_jax.sac.config import TrainConfig
 from ctc_jax.policy import deployed_policy, make_policy
 from ctc_jax.sharding import Placement
 

@@ -13,9 +13,9 @@ import jax
 import jax.numpy as jnp
 
 from ctc_jax import normalizer as obs_norm
-from ctc_jax.config import TrainConfig
+from ctc_jax.sac.config import TrainConfig
 from ctc_jax.deployed import deployed_action
-from ctc_jax.networks import networks_of, sample_tanh_gaussian
+from ctc_jax.sac.networks import networks_of, sample_tanh_gaussian
 
 
 def deployed_policy(train_state) -> dict:

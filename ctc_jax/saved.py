@@ -25,8 +25,8 @@ import numpy as np
 
 import envs
 from ctc_jax import normalizer as obs_norm
-from ctc_jax.config import TrainConfig, json_fields
-from ctc_jax.logger import CONFIG_FILE
+from ctc_jax.sac.config import TrainConfig, json_fields
+from ctc_jax.run.logger import CONFIG_FILE
 from ctc_jax.policy import make_policy
 
 POLICY_FILE = "policy.msgpack"

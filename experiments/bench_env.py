@@ -35,7 +35,7 @@ from envs.config import BACKENDS, LINESEARCH_LOOPS  # noqa: E402
 from mujoco import mjx  # noqa: E402  (after envs, which keeps MJX's "Failed to import warp" lines quiet)
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.collect import batched_step  # noqa: E402
-from ctc_jax.pacing import timed  # noqa: E402
+from ctc_jax.run.pacing import timed  # noqa: E402
 
 VARIANTS = ("fixed", "per_element", "ceiling")
 

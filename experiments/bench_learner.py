@@ -7,7 +7,7 @@ of updates in both: twin critics, actor, temperature and the Polyak target (ours
 statically in ``mdp`` mode), 2×256 ReLU networks, Adam 3e-4, observation normalisation with frozen
 statistics.
 
-- ``ours``: ``ctc_jax.train.make_update`` (the G gradient steps of one iteration, as train_chunk runs
+- ``ours``: ``ctc_jax.sac.train.make_update`` (the G gradient steps of one iteration, as train_chunk runs
   them), jitted with the state donated, under TrainConfig's defaults; the ``ours_*`` variants set
   the speed knobs that compute the same update (``learner_unroll``, ``update_passes``; ``VARIANTS``).
 - ``brax``: Brax 0.14's SAC update assembled from its public pieces the way its ``train.py``
@@ -41,9 +41,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
-from ctc_jax.pacing import timed  # noqa: E402
-from ctc_jax.train import make_update  # noqa: E402
+from ctc_jax.run.logger import write_json  # noqa: E402
+from ctc_jax.run.pacing import timed  # noqa: E402
+from ctc_jax.sac.train import make_update  # noqa: E402
 
 
 @dataclasses.dataclass

@@ -27,7 +27,7 @@ import sys
 
 import tyro
 
-from ctc_jax.logger import read_metrics, write_json
+from ctc_jax.run.logger import read_metrics, write_json
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from ctc_jax import TrainConfig, make_train
-from ctc_jax.pacing import timed
+from ctc_jax.run.pacing import timed
 
 LEARNING_STARTS_NEVER = 2**30  # learning_starts of the compiled chunk; see bench_train's docstring
 

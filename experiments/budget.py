@@ -26,7 +26,7 @@ import tyro  # noqa: E402
 import curves  # noqa: E402
 
 import envs  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.run.logger import write_json  # noqa: E402
 
 TOLERANCE = 0.97
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from ctc_jax import TrainConfig, make_policy  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.run.logger import write_json  # noqa: E402
 from eval_rules import RESULTS, load_run, run_env  # noqa: E402
 
 

@@ -27,7 +27,7 @@ import budget  # noqa: E402
 import curves  # noqa: E402
 
 import envs  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.run.logger import write_json  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)

@@ -25,7 +25,7 @@ import numpy as np
 import tyro
 
 from ctc_jax import TrainConfig, make_train  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.run.logger import write_json  # noqa: E402
 from envs.probe import TrackingProbe  # noqa: E402
 
 PHASES = (("A_violated_from_frozen", 0.1), ("B_slack", 0.07), ("C_violated_again", 0.125))

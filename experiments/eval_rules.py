@@ -22,11 +22,11 @@ import tyro
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax import saved  # noqa: E402
-from ctc_jax.config import EVAL_TIME_ACTIONS, json_fields  # noqa: E402
+from ctc_jax.sac.config import EVAL_TIME_ACTIONS, json_fields  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.run.logger import write_json  # noqa: E402
 from ctc_jax.saved import load_policy  # noqa: E402
-from ctc_jax.setup import TIME_OPTIONS  # noqa: E402
+from ctc_jax.run.setup import TIME_OPTIONS  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 

@@ -243,7 +243,7 @@ def learner_row(which: str, a: Args, device) -> dict:
   import jax
   import bench_learner
   import envs
-  from ctc_jax.train import make_update
+  from ctc_jax.sac.train import make_update
   env = envs.make("hopper", mode="mdp")
   b = bench_learner.Args(updates_per_step=a.updates_per_step)
   sharding = jax.sharding.SingleDeviceSharding(device)
@@ -314,7 +314,7 @@ def _rates(items, option: str, programs) -> dict[str, float]:
 
 def main(argv=None) -> dict:
   from ctc_jax.cli import cli
-  from ctc_jax.logger import write_json
+  from ctc_jax.run.logger import write_json
   a = cli(Args, args=argv, description=__doc__)
   earlier = json.load(open(a.counts)) if a.counts else None
   if earlier:

@@ -52,7 +52,7 @@ from envs import physics  # noqa: E402
 from envs.fidelity import (Batched, episodes, one_decision_errors, parity_passes,  # noqa: E402
                            parity_tolerance, random_policy_stats, restart, stats_differences)
 from envs.reference import GYM_IDS  # noqa: E402
-from ctc_jax.pacing import timed  # noqa: E402
+from ctc_jax.run.pacing import timed  # noqa: E402
 from physics_candidates import DEFAULT_CANDIDATES, INTEGRATOR_NAMES, candidate  # noqa: E402
 
 def describe(env) -> str:

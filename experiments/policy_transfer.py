@@ -37,7 +37,7 @@ from scipy import stats
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.run.logger import write_json  # noqa: E402
 from ctc_jax.saved import policy_action  # noqa: E402
 from envs import mjx_linesearch, reference  # noqa: E402
 from envs.state import EpisodeStats  # noqa: E402

@@ -35,7 +35,7 @@ import numpy as np
 
 import envs  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
-from ctc_jax.logger import write_json  # noqa: E402
+from ctc_jax.run.logger import write_json  # noqa: E402
 from envs import mjx_linesearch  # noqa: E402
 from mujoco.mjx._src import solver  # noqa: E402  (after envs: no warp import lines)
 

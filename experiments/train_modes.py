@@ -1,6 +1,6 @@
 """Trains one env in several modes, several seeds at once, and writes the raw curves of Figs. 2-5.
 
-Each mode is one ``train.py`` run (``ctc_jax.runner``: vmapped seeds, paced calls, evaluation,
+Each mode is one ``train.py`` run (``ctc_jax.run.runner``: vmapped seeds, paced calls, evaluation,
 checkpoints, Ctrl-C, ``--max-minutes``) in ``<log-dir>/<env>-<tag>-<mode>``; every mode gets the
 same options, so the same budget of decisions. After each mode, its run directory is turned into
 the committed files under ``--out`` (default experiments/results/):
@@ -40,10 +40,10 @@ import jax
 import tyro
 
 from ctc_jax import cli as train  # noqa: E402
-from ctc_jax import setup as run_setup  # noqa: E402
+from ctc_jax.run import setup as run_setup  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
-from ctc_jax.logger import CONFIG_FILE, read_metrics, write_atomic, write_json  # noqa: E402
-from ctc_jax.runner import run  # noqa: E402
+from ctc_jax.run.logger import CONFIG_FILE, read_metrics, write_atomic, write_json  # noqa: E402
+from ctc_jax.run.runner import run  # noqa: E402
 from ctc_jax.saved import POLICY_FILE, with_seed_axis  # noqa: E402
 from envs.config import MODES  # noqa: E402
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ctc_jax import TrainConfig, make_train
-from ctc_jax.checkpoint import CheckpointError, Checkpointer, check_compatible, resolved_config
+from ctc_jax.run.checkpoint import CheckpointError, Checkpointer, check_compatible, resolved_config
 from envs.probe import TrackingProbe
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -115,7 +115,7 @@ def test_only_the_latest_checkpoints_are_kept(trained, tmp_path):
 
 KILLED_SAVE = textwrap.dedent("""
     import sys, flax.struct, jax.numpy as jnp
-    from ctc_jax.checkpoint import Checkpointer
+    from ctc_jax.run.checkpoint import Checkpointer
 
     @flax.struct.dataclass
     class Big:

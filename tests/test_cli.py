@@ -24,7 +24,7 @@ import pytest
 import tyro
 
 from conftest import _CACHE, TINY_CLI_LEARNER, untimed
-from ctc_jax.logger import read_metrics
+from ctc_jax.run.logger import read_metrics
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CHUNK = 4 * 25  # env steps per chunk of TINY
@@ -171,8 +171,9 @@ def test_bad_input_exits_2_with_one_line_before_compiling(argv, message, tmp_pat
 @pytest.fixture(scope="module")
 def cli():
   """train.py's command line in-process: ctc_jax.cli (its main returns the exit code) with
-  ctc_jax.setup's prepare."""
-  from ctc_jax import cli as train_cli, setup
+  ctc_jax.run.setup's prepare."""
+  from ctc_jax import cli as train_cli
+  from ctc_jax.run import setup
   return types.SimpleNamespace(**{name: getattr(train_cli, name) for name in ("Args", "TrainConfig", "main",
                                                                             "parse_args")},
                                prepare=setup.prepare, compile_cache_dir=setup.compile_cache_dir)
@@ -281,7 +282,7 @@ def test_physics_auto_runs_exact_on_a_cpu_and_the_table_on_an_accelerator(cli):
 def test_the_line_search_run_is_recorded_and_a_resume_may_change_it_or_the_env_chunk(cli):
   """config.json records the loop run (the CPU's), and a checkpoint written with another loop or
   env chunk (the same run to float32 round-off) resumes; the physics' products are float32."""
-  from ctc_jax import checkpoint
+  from ctc_jax.run import checkpoint
   auto = cli.prepare(cli.parse_args(["--env", "hopper"]))
   assert auto.env.config.linesearch == "while_active"  # auto on a CPU
   stored = checkpoint.resolved_config(auto.config, auto.env)
@@ -308,7 +309,7 @@ def test_the_paper_recipe_sets_its_method_and_options_beside_it_override_it(cli)
 
 def test_config_json_records_the_env_chunk_the_env_step_runs(cli):
   """derived.env_chunk is the chunk of the env named (Ant's auto chunk is smaller), or the user's."""
-  from ctc_jax import runner
+  from ctc_jax.run import runner
   chunks = {argv: runner.resolved(cli.prepare(cli.parse_args(list(argv))))["derived"]["env_chunk"]
             for argv in (("--env", "ant", "--num-envs", "256"), ("--env", "hopper", "--num-envs", "256"),
                          ("--env", "ant", "--num-envs", "256", "--env-chunk", "0"),

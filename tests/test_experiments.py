@@ -357,7 +357,7 @@ def test_chunk_noise_rollout_and_training_chunks(tmp_path):
   import chunk_noise
   from ctc_jax import TrainConfig
   from ctc_jax import normalizer as obs_norm
-  from ctc_jax.networks import make_networks
+  from ctc_jax.sac.networks import make_networks
   from envs.probe import TrackingProbe
   env = TrackingProbe()
   config = TrainConfig(actor_hidden=(8,), critic_hidden=(8,))

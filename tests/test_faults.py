@@ -15,10 +15,10 @@ import jax
 import numpy as np
 import pytest
 
-from ctc_jax import checkpoint
-from ctc_jax.checkpoint import MANIFEST, Checkpointer, SaveError, resolved_config
-from ctc_jax.logger import read_metrics
-from ctc_jax.runner import run
+from ctc_jax.run import checkpoint
+from ctc_jax.run.checkpoint import MANIFEST, Checkpointer, SaveError, resolved_config
+from ctc_jax.run.logger import read_metrics
+from ctc_jax.run.runner import run
 from test_checkpoint import TINY, trained  # noqa: F401 - the fixture, one compilation for both
 from test_cli import TINY as TINY_CLI, _lines, _run, _signal_after_first_chunk
 from test_runner import _setup
@@ -162,7 +162,8 @@ def test_bad_input_is_one_line_exit_2_and_leaves_no_directory(argv, message, tmp
 
 @pytest.mark.parametrize("where", ["file", "read-only"])
 def test_a_log_dir_that_cannot_hold_the_run_is_refused_before_compiling(where, tmp_path, monkeypatch):
-  from ctc_jax import cli, setup
+  from ctc_jax import cli
+  from ctc_jax.run import setup
   blocker = tmp_path / "blocker"
   if where == "file":
     blocker.write_text("")
@@ -179,7 +180,8 @@ def test_a_log_dir_that_cannot_hold_the_run_is_refused_before_compiling(where, t
 
 
 def test_a_log_dir_without_room_for_two_checkpoints_is_refused(tmp_path, monkeypatch):
-  from ctc_jax import cli, setup
+  from ctc_jax import cli
+  from ctc_jax.run import setup
   monkeypatch.setattr(setup.shutil, "disk_usage", lambda p: type("Usage", (), {"free": 2**20})())
   args = cli.parse_args(["--log-dir", str(tmp_path / "runs"), "--preset", "cpu"])
   with pytest.raises(ValueError, match=r"log_dir: 1 MiB free under .*two checkpoints of this run need \d+ MiB"):

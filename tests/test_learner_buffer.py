@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctc_jax import buffer as replay
+from ctc_jax import replay
 from ctc_jax import normalizer as obs_norm
 
 

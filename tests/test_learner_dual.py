@@ -1,4 +1,4 @@
-"""The Lagrange multiplier's update (ctc_jax/dual.py) alone, then in closed loop on the probe: λ
+"""The Lagrange multiplier's update (ctc_jax/sac/dual.py) alone, then in closed loop on the probe: λ
 re-engages within a bounded number of gradient steps from any state, slack or violated."""
 
 import dataclasses
@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctc_jax import dual
-from ctc_jax.config import TrainConfig
+from ctc_jax.sac import dual
+from ctc_jax.sac.config import TrainConfig
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
 import dual_study  # noqa: E402

@@ -1,14 +1,14 @@
-"""Loss functions of ctc_jax.losses against hand-computed values (paper Eqs. 11-14)."""
+"""Loss functions of ctc_jax.sac.losses against hand-computed values (paper Eqs. 11-14)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctc_jax import losses
+from ctc_jax.sac import losses
 from ctc_jax.collect import transition
-from ctc_jax.config import TrainConfig
-from ctc_jax.updates import Terms
+from ctc_jax.sac.config import TrainConfig
+from ctc_jax.sac.updates import Terms
 from envs.probe import TrackingProbe
 
 
@@ -92,7 +92,7 @@ def test_entropy_per_time_scales_the_bonus_by_the_decision_time():
 
 
 def test_fused_twin_critics_compute_the_two_separate_critics_with_the_same_weights():
-  from ctc_jax.networks import TwinCritic
+  from ctc_jax.sac.networks import TwinCritic
   obs, act = jax.random.normal(jax.random.PRNGKey(0), (5, 4)), jax.random.uniform(jax.random.PRNGKey(1), (5, 2))
   fused = TwinCritic((8, 8), fused=True)
   params = fused.init(jax.random.PRNGKey(2), obs, act)

@@ -45,7 +45,7 @@ def test_train_chunk_compiles_once_across_chunks():
 
 
 def test_a_chunk_split_over_calls_of_any_length_is_the_chunk_in_one_call():
-  """The host paces chunks (ctc_jax/pacing.py): the length is a traced argument, so 3 + 8 + 9
+  """The host paces chunks (ctc_jax/run/pacing.py): the length is a traced argument, so 3 + 8 + 9
   iterations compile once and give the 20-iteration chunk's state exactly, and the last call's
   metrics are the chunk's, exactly (the state sums a chunk's iterations in one order)."""
   init, train_chunk, _ = make_train(TINY, TrackingProbe("constrained"))
@@ -166,7 +166,7 @@ def test_the_learner_config_turns_lambda_on_or_off_whatever_the_env_mode():
 def _learner_after_update(cfg, env, **options):
   """The learned leaves (actor, critics, log α, λ) after one ``make_update`` call (G steps) on a
   replay of random transitions, from seed 0."""
-  from ctc_jax.train import make_update
+  from ctc_jax.sac.train import make_update
   init, update = make_update(dataclasses.replace(cfg, **options), env)
   state = jax.jit(init)(jax.random.PRNGKey(0))
   data = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(1), x.shape, x.dtype),
@@ -197,7 +197,7 @@ def test_unrolled_steps_and_batched_passes_compute_the_same_update():
 
 
 def test_flat_params_carry_one_vector_per_network_and_give_back_the_trees():
-  from ctc_jax.updates import ParamLayout
+  from ctc_jax.sac.updates import ParamLayout
   init, _, _ = make_train(UPDATE_CFG, TrackingProbe("constrained"))
   learner = init(jax.random.PRNGKey(0)).learner
   layout, flat = ParamLayout.flatten(learner)
@@ -221,7 +221,7 @@ def _opt_steps(opt_state) -> int:
 
 
 def test_policy_delay_steps_the_actor_and_alpha_on_every_kth_gradient_step_of_the_run():
-  from ctc_jax.train import make_update
+  from ctc_jax.sac.train import make_update
   env = TrackingProbe("constrained")
   for delay, actor_steps in ((1, (4, 8)), (2, (2, 4)), (3, (2, 3))):  # 3: steps 0, 3 | 6
     init, update = make_update(dataclasses.replace(UPDATE_CFG, policy_delay=delay), env)
@@ -256,7 +256,7 @@ def test_distributional_critics_train_the_same_in_batched_and_separate_passes():
   assert all(bool(jnp.all(jnp.isfinite(x))) for part in batched.values() for x in part)
   assert _max_diff(batched, _learner_after_update(cfg, env, update_passes="separate")) < 1e-5
   assert _max_diff(batched, _learner_after_update(UPDATE_CFG, env), ("actor",)) > 1e-6
-  from ctc_jax.networks import networks_of
+  from ctc_jax.sac.networks import networks_of
   networks = networks_of(cfg, env.action_size)
   _, critic_params = networks.init(jax.random.PRNGKey(0), env.observation_size, env.action_size)
   obs, action = jnp.zeros((3, env.observation_size)), jnp.zeros((3, env.action_size))
@@ -268,7 +268,7 @@ def test_distributional_critics_train_the_same_in_batched_and_separate_passes():
 
 
 def test_layer_norm_networks_normalise_each_hidden_layer():
-  from ctc_jax.networks import make_networks
+  from ctc_jax.sac.networks import make_networks
   networks = make_networks(3, (16, 8), (16, 8), actor_layer_norm=True, critic_layer_norm=True)
   actor_params, critic_params = networks.init(jax.random.PRNGKey(0), 5, 3)
   assert sum("LayerNorm" in name for name in actor_params["params"]["MLP_0"]) == 2
@@ -283,7 +283,7 @@ def test_layer_norm_networks_normalise_each_hidden_layer():
 
 
 def test_critic_ensemble_pass_is_the_critic_apply():
-  from ctc_jax.networks import make_networks
+  from ctc_jax.sac.networks import make_networks
   networks = make_networks(3, (16, 16), (16, 16))
   _, critic_params = networks.init(jax.random.PRNGKey(0), 5, 3)
   obs, action = jax.random.normal(jax.random.PRNGKey(1), (7, 5)), jax.random.normal(jax.random.PRNGKey(2), (7, 3))
@@ -474,7 +474,7 @@ def test_two_forced_cpu_devices_shard_and_stay_finite():
 
 def test_deterministic_envs_act_with_the_deployed_policy_and_feed_the_dual():
   from ctc_jax import normalizer as obs_norm
-  from ctc_jax.networks import make_networks
+  from ctc_jax.sac.networks import make_networks
   env = TrackingProbe("constrained")
   # the same config as tests/test_budget_guard.py's (one compilation for both)
   cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2)

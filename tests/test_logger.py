@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 
-from ctc_jax.logger import RunLogger, read_metrics
-from ctc_jax.plot import plot_run
+from ctc_jax.run.logger import RunLogger, read_metrics
+from ctc_jax.run.plot import plot_run
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -41,7 +41,7 @@ def test_plot_cli_draws_curves_for_a_run_directory(tmp_path):
       if steps:
         logger.log("train", steps, {"episode_return": i, "episode_decisions": 5, "lam": 1.0 / i,
                                     "decision_dt": 0.009})
-  result = subprocess.run([sys.executable, "-m", "ctc_jax.plot", str(tmp_path)], cwd=ROOT,
+  result = subprocess.run([sys.executable, "-m", "ctc_jax.run.plot", str(tmp_path)], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
   assert result.returncode == 0, result.stderr
   assert (tmp_path / "curves.png").stat().st_size > 10_000
@@ -49,7 +49,7 @@ def test_plot_cli_draws_curves_for_a_run_directory(tmp_path):
 
 
 def test_time_to_return_is_the_first_evaluation_every_seed_reached():
-  from ctc_jax.logger import time_to_returns
+  from ctc_jax.run.logger import time_to_returns
   evals = [(100, 10.0, [500.0, 1500.0]), (200, 20.04, [1200.0, 1100.0]), (300, 30.0, [2100.0, 1900.0]),
            (400, 40.0, [2500.0, 2000.0])]
   assert time_to_returns(evals, (1000.0, 2000.0, 3000.0)) == {"1000": [200, 20.0], "2000": [400, 40.0]}

@@ -1,10 +1,10 @@
-"""The host's wall-clock pacing of compiled calls (ctc_jax/pacing.py)."""
+"""The host's wall-clock pacing of compiled calls (ctc_jax/run/pacing.py)."""
 
 import time
 
 import pytest
 
-from ctc_jax.pacing import Pacer, process_seconds
+from ctc_jax.run.pacing import Pacer, process_seconds
 
 
 def test_pacer_sizes_calls_to_the_target_with_bounded_growth():

@@ -1,12 +1,12 @@
-"""n-step returns (ctc_jax/returns.py) against hand-computed sequences with mixed δ, and the
+"""n-step returns (ctc_jax/sac/returns.py) against hand-computed sequences with mixed δ, and the
 replay's windows they are built from (ctc_jax/buffer.sample_windows)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctc_jax import buffer as replay
-from ctc_jax import losses, returns
+from ctc_jax import replay
+from ctc_jax.sac import losses, returns
 
 GAMMA, REF, TARGET = 0.81, 0.008, 0.008
 DT = np.array([0.004, 0.008, 0.016, 0.008], np.float32)  # discounts 0.9, 0.81, 0.6561, 0.81

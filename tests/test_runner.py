@@ -15,9 +15,9 @@ import pytest
 from conftest import WALL_CLOCK, untimed
 from ctc_jax import TrainConfig
 from ctc_jax.evaluate import make_evaluation_steps
-from ctc_jax.logger import read_metrics
-from ctc_jax.runner import POLICY_FILE, Setup, run
-from ctc_jax.train import make_train
+from ctc_jax.run.logger import read_metrics
+from ctc_jax.run.runner import POLICY_FILE, Setup, run
+from ctc_jax.sac.train import make_train
 from envs.probe import TrackingProbe
 from ctc_jax.cli import Args
 
@@ -102,7 +102,7 @@ def test_evaluations_fall_at_their_own_cadence_whatever_the_chunk_length(tmp_pat
 
 
 def test_the_budget_verdict_counts_the_chunks_after_the_first_quarter_below_0_97_delta():
-  from ctc_jax.runner import budget_verdict
+  from ctc_jax.run.runner import budget_verdict
   chunks = [(100, 0.05), (200, 0.0990), (300, 0.0960), (400, 0.1020)]  # the first is in the first quarter
   assert budget_verdict(chunks, 0.1, 400).endswith("missed by 1 of 3 chunks, lowest 0.960·Δ")
   assert budget_verdict(chunks[:2] + chunks[3:], 0.1, 400).endswith("held by every chunk, lowest 0.990·Δ")
@@ -110,7 +110,8 @@ def test_the_budget_verdict_counts_the_chunks_after_the_first_quarter_below_0_97
 
 
 def test_the_default_cadence_is_a_tenth_of_the_budget():
-  from ctc_jax import cli, setup as run_setup
+  from ctc_jax import cli
+  from ctc_jax.run import setup as run_setup
   setup = run_setup.prepare(cli.parse_args(["--env", "hopper", "--total-env-steps", "200000", "--num-envs", "64",
                                           "--log-dir", "/tmp/ctc-never-made"]))
   assert setup.eval_every_iterations == 200_000 // 64 // 10
@@ -148,7 +149,7 @@ def test_the_bar_rate_starts_with_training_not_with_the_first_evaluation(tmp_pat
   """The start of the untrained policy's evaluation comes before any training step. Ant's took 75 s
   on the 2-core CPU and, counted in the bar's first rate, showed 12.6 steps/s and an ETA of 22 h
   while the first chunks ran at about 170 decisions/s."""
-  from ctc_jax import runner as runner_module
+  from ctc_jax.run import runner as runner_module
   pause, rates, evaluate = 1.0, [], runner_module.Runner.start_eval
 
   def slow_first_eval(self, state, env_steps, *a):
@@ -194,7 +195,7 @@ def _first_updates_see(run_dir, monkeypatch):
   evaluation takes 21 of them); returns, per bar update, whether an evaluation was logged by then,
   and the postfixes shown."""
   from tqdm import tqdm  # not runner_module.tqdm, which an earlier call may have patched
-  from ctc_jax import runner as runner_module
+  from ctc_jax.run import runner as runner_module
   seen, postfixes = [], []
 
   class Bar(tqdm):
@@ -232,7 +233,7 @@ def test_training_shows_progress_while_the_first_evaluation_runs_and_logs_the_sa
 
 def test_a_checkpoint_is_written_after_the_evaluations_of_its_steps_are_logged(tmp_path, monkeypatch):
   """An interleaved evaluation never trails a checkpoint, so a resumed run misses none of them."""
-  from ctc_jax import checkpoint, runner as runner_module
+  from ctc_jax.run import checkpoint, runner as runner_module
   saves, save = [], checkpoint.Checkpointer.save
 
   def recording_save(self, state, *a, **kw):
@@ -255,7 +256,7 @@ def test_ctrl_c_abandons_the_evaluation_in_progress_and_saves_the_training_done(
   the evaluation is abandoned and logged so, the 2 iterations done are logged and saved, exit 130."""
   import os
   import signal
-  from ctc_jax import runner as runner_module
+  from ctc_jax.run import runner as runner_module
 
   class Bar(runner_module.tqdm):
     def update(self, n=1):

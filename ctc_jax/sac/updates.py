@@ -3,7 +3,7 @@ entropy temperature, the dual λ (Eq. 14) and the Polyak average of the target c
 
 ``make_gradient_step`` composes the step from loss factories (``make_losses``, one pass per loss;
 ``make_joint_loss``, one pass for all) and the update each form runs; the loss arithmetic itself
-is ``ctc_jax/losses.py``, the λ update ``ctc_jax/dual.py``.
+is ``ctc_jax/sac/losses.py``, the λ update ``ctc_jax/sac/dual.py``.
 """
 
 from __future__ import annotations
@@ -16,16 +16,16 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
-from ctc_jax import buffer as replay
-from ctc_jax import dual as dual_lib
-from ctc_jax import losses
+from ctc_jax import replay
+from ctc_jax.sac import dual as dual_lib
+from ctc_jax.sac import losses
 from ctc_jax import normalizer as obs_norm
-from ctc_jax import returns
-from ctc_jax.config import TrainConfig
+from ctc_jax.sac import returns
+from ctc_jax.sac.config import TrainConfig
 from ctc_jax.deployed import deterministic_policy_action
-from ctc_jax.networks import Networks, sample_tanh_gaussian, tanh_gaussian
+from ctc_jax.sac.networks import Networks, sample_tanh_gaussian, tanh_gaussian
 from ctc_jax.sharding import Placement
-from ctc_jax.state import Learner
+from ctc_jax.sac.state import Learner
 
 
 @dataclasses.dataclass(frozen=True)

@@ -7,8 +7,8 @@ from typing import Any
 import flax.struct
 import jax
 
-from ctc_jax import buffer as replay
-from ctc_jax import dual as dual_lib
+from ctc_jax import replay
+from ctc_jax.sac import dual as dual_lib
 from ctc_jax import normalizer as obs_norm
 
 

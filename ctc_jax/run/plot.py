@@ -1,4 +1,4 @@
-"""Learning curves of a run directory: ``python -m ctc_jax.plot RUN_DIR`` writes RUN_DIR/curves.png.
+"""Learning curves of a run directory: ``python -m ctc_jax.run.plot RUN_DIR`` writes RUN_DIR/curves.png.
 
 From ``metrics.jsonl``: episode return (train episodes finished in each chunk, and the
 deterministic evaluation) against env steps (decisions summed over environments) and against
@@ -21,7 +21,7 @@ import tyro
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 
-from ctc_jax.logger import CONFIG_FILE, read_metrics  # noqa: E402
+from ctc_jax.run.logger import CONFIG_FILE, read_metrics  # noqa: E402
 
 CURVES_FILE = "curves.png"
 
@@ -107,7 +107,7 @@ class Args:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-  args = tyro.cli(Args, args=argv, prog="python -m ctc_jax.plot", description=__doc__.splitlines()[0])
+  args = tyro.cli(Args, args=argv, prog="python -m ctc_jax.run.plot", description=__doc__.splitlines()[0])
   if not (pathlib.Path(args.run_dir) / "metrics.jsonl").exists():
     print(f"error: no metrics.jsonl in {args.run_dir}", file=sys.stderr)
     return 2

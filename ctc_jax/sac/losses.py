@@ -31,7 +31,7 @@ def critic_target(reward, terminal, discount, next_q_min, next_log_prob, next_pe
 
   ``terminal`` is the unhealthy/blow-up flag only; a truncated transition bootstraps.
   w' = 1 counts entropy per decision (the paper); w' = n·δ'/Δ_ref counts it per unit of time.
-  An n-step return (ctc_jax/returns.py) brings R, the discount and the discounted penalties of the
+  An n-step return (ctc_jax/sac/returns.py) brings R, the discount and the discounted penalties of the
   decisions inside its window (``window_penalty``, also multiplied by λ).
   """
   soft_next = next_q_min - next_entropy_weight * alpha * next_log_prob + lam * next_penalty

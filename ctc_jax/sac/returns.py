@@ -16,7 +16,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from ctc_jax.buffer import Transition
+from ctc_jax.replay import Transition
 
 
 @flax.struct.dataclass

@@ -13,15 +13,15 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from ctc_jax import buffer as replay
-from ctc_jax import dual as dual_lib
+from ctc_jax import replay
+from ctc_jax.sac import dual as dual_lib
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.collect import Collector, episode_summary, transition
-from ctc_jax.config import TrainConfig
-from ctc_jax.networks import Networks, networks_of
+from ctc_jax.sac.config import TrainConfig
+from ctc_jax.sac.networks import Networks, networks_of
 from ctc_jax.sharding import Placement
-from ctc_jax.state import Learner, TrainState
-from ctc_jax.updates import Optimisers, ParamLayout, Terms, make_gradient_step, make_sampler, step_keys
+from ctc_jax.sac.state import Learner, TrainState
+from ctc_jax.sac.updates import Optimisers, ParamLayout, Terms, make_gradient_step, make_sampler, step_keys
 
 __all__ = ["Learner", "TrainState", "make_train", "make_update"]
 

@@ -13,7 +13,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from ctc_jax import losses
+from ctc_jax.sac import losses
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
@@ -53,7 +53,7 @@ class Actor(nn.Module):
 class ValueHead:
   """How a critic's output is read: one scalar Q (``bins`` = 0), or logits over ``bins`` atoms evenly
   spaced on [v_min, v_max] whose expectation is Q, trained by cross-entropy against the HL-Gauss
-  distribution of the target (ctc_jax/losses.py)."""
+  distribution of the target (ctc_jax/sac/losses.py)."""
   bins: int = 0
   v_min: float = 0.0
   v_max: float = 0.0

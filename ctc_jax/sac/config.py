@@ -52,7 +52,7 @@ class TrainConfig:
   alpha_lr: float = 3e-4
   """Adam learning rate of log α (entropy temperature)."""
   dual_lr: float = 3e-3
-  """Integral gain K_i of λ's PID update (ctc_jax/dual.py): λ's change per gradient step per unit
+  """Integral gain K_i of λ's PID update (ctc_jax/sac/dual.py): λ's change per gradient step per unit
   relative violation e = 1 + m − n·δ̄/Δ, m = ``dual_margin``."""
   dual_kp: float = 10.0
   """Proportional gain K_p of λ on the relative violation (0: plain projected descent)."""
@@ -110,7 +110,7 @@ class TrainConfig:
   critic_v_max: float = 1000.0
   """Highest atom of the distributional critic; targets beyond the support are clipped into it."""
   n_step: int = 1
-  """Decisions summed into each critic target (ctc_jax/returns.py): the rewards of up to n
+  """Decisions summed into each critic target (ctc_jax/sac/returns.py): the rewards of up to n
   consecutive decisions of one episode, each discounted by the decisions before it, then the
   bootstrap; 1 is Eq. 11."""
   policy_delay: int = 1

@@ -16,10 +16,10 @@ import jax
 
 import envs
 from envs import physics as physics_profiles
-from ctc_jax import checkpoint
+from ctc_jax.run import checkpoint
 from ctc_jax.evaluate import make_evaluation_steps
-from ctc_jax.runner import Setup
-from ctc_jax.train import make_train
+from ctc_jax.run.runner import Setup
+from ctc_jax.sac.train import make_train
 
 if TYPE_CHECKING:
   from ctc_jax.cli import Args
@@ -98,7 +98,7 @@ def _check_disk_space(run_dir: pathlib.Path, init, num_seeds: int) -> None:
 
 
 def prepare(args: Args) -> Setup:
-  """Builds and validates env, config and run directory (a ``ctc_jax.runner.Setup``); raises
+  """Builds and validates env, config and run directory (a ``ctc_jax.run.runner.Setup``); raises
   ValueError on bad input."""
 
   if args.checkpoint_every < 0:

@@ -36,8 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from ctc_jax.config import TrainConfig
-from ctc_jax.logger import write_atomic
+from ctc_jax.sac.config import TrainConfig
+from ctc_jax.run.logger import write_atomic
 
 FORMAT = 4
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""

@@ -22,12 +22,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from ctc_jax import checkpoint, collect
-from ctc_jax.config import TrainConfig
+from ctc_jax.run import checkpoint
+
+from ctc_jax import collect
+from ctc_jax.sac.config import TrainConfig
 from ctc_jax.policy import deployed_policy
-from ctc_jax.logger import RunLogger, time_to_returns, write_atomic
-from ctc_jax.pacing import Interrupts, Pacer, process_seconds, timed
-from ctc_jax.plot import plot_run
+from ctc_jax.run.logger import RunLogger, time_to_returns, write_atomic
+from ctc_jax.run.pacing import Interrupts, Pacer, process_seconds, timed
+from ctc_jax.run.plot import plot_run
 from ctc_jax.saved import POLICY_FILE
 from ctc_jax.sharding import Placement
 
