@@ -6,7 +6,7 @@
 # in $OUT/<mode>.tgz when it ends; at the end one --collect-only writes the committed files of all
 # the modes into $OUT/res.tgz ($OUT takes 8 files at most). COLLECT=0 leaves that last step to
 # the machine the archives come back to (train_modes.py --collect-only names the card the runs
-# trained on), which saves the call about 20 s. EVAL: chunks between evaluations (each late one
+# trained on), which saves the call about 20 s. EVAL: chunks of 78 x 256 env steps between evaluations (each late one
 # costs about a minute at this scale with three processes, so the default is 25: 0.5M and 1M).
 # Run from the repository root with the wheels installed (see experiments/README.md):
 #   ENV=hopper bash experiments/device_paper.sh      (TAG: gpu_<card>_$SUFFIX, SUFFIX=paper by default)
@@ -25,7 +25,7 @@ read -r -a LEARNER <<< "${LEARNER:-}"
 # The budget, 998 400 = 50 whole chunks of 78 x 256, is what the committed runs trained when
 # the budget was rounded down to whole chunks; a budget of 1M now also runs a last short chunk.
 COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics "$PHYSICS" --total-env-steps 998400
-        --iterations-per-chunk 78 --updates-per-step 32 --eval-every "$EVAL" --tag "$TAG" --log-dir /tmp/runs
+        --iterations-per-chunk 78 --updates-per-step 32 --eval-every-env-steps "$((EVAL * 78 * 256))" --tag "$TAG" --log-dir /tmp/runs
         "${LEARNER[@]}")
 mkdir -p /tmp/res "$OUT/logs"
 nvidia-smi -L > "$OUT/logs/gpu.txt" 2>&1

@@ -3,7 +3,7 @@
 Reads the curves of ``train_modes.py`` (``results/curves_<env>_<tag>.csv``) and, per env, threshold,
 mode and seed, finds the first chunk whose return reaches the threshold, by two measures:
 
-  eval   the deterministic evaluation (``eval_return``, every ``--eval-every`` chunks), the number
+  eval   the deterministic evaluation (``eval_return``, every ``--eval-every-env-steps``), the number
          the table reports;
   train  the mean return of the training (stochastic) episodes that finished in that chunk (the
          table's last two columns; every chunk has it, so it times runs with few evaluations).

@@ -18,7 +18,7 @@ committed rows and run records, so modes trained in different calls or on differ
 are collected one at a time.
 
     python experiments/train_modes.py --env hopper --num-seeds 3 --num-envs 256 --total-env-steps 1000000 \
-        --iterations-per-chunk 80 --updates-per-step 32 --eval-every 5 --tag gpu
+        --iterations-per-chunk 80 --updates-per-step 32 --eval-every-env-steps 102400 --tag gpu
     python experiments/train_modes.py --env hopper --preset cpu --num-seeds 2 --tag cpu   # the CPU scale
 """
 

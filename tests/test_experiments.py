@@ -172,7 +172,7 @@ def test_train_modes_cut_short_keeps_everything(tmp_path):
   process: test_runner)."""
   chunks = 4
   argv = ["--env", "hopper", "--modes", "constrained", "--num-seeds", "1", *TINY_CLI_LEARNER,
-          "--total-env-steps", str(4 * 25 * chunks), "--eval-every", "100",
+          "--total-env-steps", str(4 * 25 * chunks), "--eval-every-env-steps", "10000",
           "--max-minutes", "1e-6", "--no-progress", "--chunk-seconds", "0",
           "--tag", "tiny", "--out", str(tmp_path), "--log-dir", str(tmp_path / "runs")]
   assert train_modes.main(argv) == 0
