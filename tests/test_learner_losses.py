@@ -91,17 +91,19 @@ def test_entropy_per_time_scales_the_bonus_by_the_decision_time():
   assert float(loss) == pytest.approx(3.0)
 
 
-def test_fused_twin_critics_compute_the_two_separate_critics_with_the_same_weights():
-  from ctc_jax.sac.networks import TwinCritic
+def test_twin_critics_compute_two_separate_mlps_with_their_own_weights():
+  from ctc_jax.sac.networks import MLP, TwinCritic
   obs, act = jax.random.normal(jax.random.PRNGKey(0), (5, 4)), jax.random.uniform(jax.random.PRNGKey(1), (5, 2))
-  fused = TwinCritic((8, 8), fused=True)
-  params = fused.init(jax.random.PRNGKey(2), obs, act)
+  twins = TwinCritic((8, 8))
+  params = twins.init(jax.random.PRNGKey(2), obs, act)
   stacked = params["params"]["VmapMLP_0"]
-  separate = {"params": {f"MLP_{i}": jax.tree.map(lambda x: x[i], stacked) for i in range(2)}}
-  q_fused, q_separate = fused.apply(params, obs, act), TwinCritic((8, 8)).apply(separate, obs, act)
-  assert q_fused.shape == (2, 5)
-  np.testing.assert_allclose(q_fused, q_separate, rtol=1e-5, atol=1e-6)
-  assert not np.allclose(q_fused[0], q_fused[1])  # two critics, not one drawn twice
+  x = jnp.concatenate([obs, act], axis=-1)
+  q_separate = jnp.stack([MLP((8, 8), 1).apply({"params": jax.tree.map(lambda w: w[i], stacked)}, x)[..., 0]
+                          for i in range(2)])
+  q = twins.apply(params, obs, act)
+  assert q.shape == (2, 5)
+  np.testing.assert_allclose(q, q_separate, rtol=1e-5, atol=1e-6)
+  assert not np.allclose(q[0], q[1])  # two critics, not one drawn twice
 
 
 def test_hl_gauss_is_a_distribution_whose_mean_is_the_target_inside_the_support():
