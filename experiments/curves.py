@@ -124,12 +124,14 @@ def card(device: str | None) -> str:
 
 def _run_scale(info: dict) -> str:
   """``N seeds x M envs, G=.., physics ..`` from a run record; on a GPU also the physics' matmul
-  precision (runs recorded before ``--matmul-precision`` ran JAX's default, TF32)."""
+  precision: float32 where the record says ``highest`` or carries a ``recipe`` (today's code, which
+  always runs float32), else TF32 (the committed GPU runs of before 2026-12-21)."""
   a = info.get("args") or info.get("settings") or {}
   g = (info.get("train_config") or {}).get("updates_per_step", a.get("updates_per_step"))
   products = ""  # on NVIDIA GPUs JAX's default precision rounds the physics' products to TF32
   if str(info.get("device", "")).startswith("gpu"):
-    products = " (float32 products)" if a.get("matmul_precision") == "highest" else " (TF32 products)"
+    float32 = a.get("matmul_precision") == "highest" or "recipe" in a
+    products = " (float32 products)" if float32 else " (TF32 products)"
   return (f"{a.get('seeds', '?')} seeds x {a.get('num_envs', '?')} envs, G={g}, "
           f"physics {a.get('physics', '?')}{products}")
 

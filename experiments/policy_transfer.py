@@ -55,7 +55,7 @@ class Args:
   """Episodes per seed and simulator."""
   simulators: tuple[str, ...] = ("exact", "fast", "gymnasium")
   """MJX physics profiles (under MJX's own line search on every platform), ``<profile>_closed_form``
-  (the profile with the closed-form line search, ``--linesearch closed_form``), ``warp_<profile>`` (the profile on MJX's MuJoCo Warp
+  (the profile with the closed-form line search, ``linesearch=closed_form``), ``warp_<profile>`` (the profile on MJX's MuJoCo Warp
   backend, which needs warp-lang), and ``gymnasium`` (C MuJoCo)."""
   margin: float = 0.10
   """Relative margin of the verdict (fraction of the training simulator's mean return)."""

@@ -67,7 +67,7 @@ chunk (``episode_decision_dt`` is Eq. 7's per-episode ratio, ``episode_pooled_de
 none ran); ``eval_rule_decision_dt_*``: the decision time each deterministic time rule picks on the
 states the evaluation visited; ``eval_guard_share``: the share of deployed decisions the budget
 guard lengthened; ``policy_decision_dt`` / ``train_guard_share``: the sampled decisions' mean before the
-training guard (``--train-budget-guard``; what the dual sees) and the share it lengthened; ``wall_seconds``: the training loop's time up to the chunk's end;
+training guard (``train_budget_guard``, set by ``--recipe``; what the dual sees) and the share it lengthened; ``wall_seconds``: the training loop's time up to the chunk's end;
 ``process_seconds``: the time since the process started (imports, compiles and evaluations included)
 at the chunk's end."""
 
