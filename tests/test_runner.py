@@ -95,7 +95,8 @@ def test_evaluations_fall_at_their_own_cadence_whatever_the_chunk_length(tmp_pat
   metrics = read_metrics(tmp_path / "every15", kinds=("train", "eval"))
   assert [r["env_steps"] for r in metrics["eval"]] == [0, 60, 120, 180, 240]
   assert [r["env_steps"] for r in metrics["train"]] == [80, 160, 240]
-  assert max(r["chunk_calls"] for r in metrics["train"]) == 2  # 20 = 15 + 5, 40 = 30 + 10, ...
+  # calls stop at the first gradient step (iteration 9) and at each evaluation: 9 + 6 + 5, 10 + 10, 5 + 15
+  assert [r["chunk_calls"] for r in metrics["train"]] == [3, 2, 2]
   assert run(_setup(tmp_path / "every20")) == 0
   assert untimed(metrics["train"]) == untimed(read_metrics(tmp_path / "every20", kinds=("train",))["train"])
   assert "budget Δ = 0.1 s (mean decision time ≥ 0.97·Δ after the first quarter): " in capsys.readouterr().out
