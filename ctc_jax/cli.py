@@ -100,7 +100,6 @@ def cli(cls: type, **kwargs):
 
 # -- train.py's options -------------------------------------------------------------------------
 
-
 DESCRIPTION = """Train SAC on a (constrained) CTC-MDP, where the policy also picks each decision's physics timestep.
 
     python train.py --env ant --num-envs 256                 # GPU-sized defaults, constrained mode
@@ -191,7 +190,6 @@ class Args:
 
 
 # -- parsing ---------------------------------------------------------------------------------------
-
 
 PRESETS: dict[str, dict[str, Any]] = {
     # About 5 minutes of Hopper on a 2-core CPU: small nets, a short budget, frequent evaluation.

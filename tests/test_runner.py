@@ -103,7 +103,7 @@ def test_evaluations_fall_at_their_own_cadence_whatever_the_chunk_length(tmp_pat
 
 
 def test_the_budget_verdict_counts_the_chunks_after_the_first_quarter_below_0_97_delta():
-  from ctc_jax.run.runner import budget_verdict
+  from ctc_jax.run.report import budget_verdict
   chunks = [(100, 0.05), (200, 0.0990), (300, 0.0960), (400, 0.1020)]  # the first is in the first quarter
   assert budget_verdict(chunks, 0.1, 400).endswith("missed by 1 of 3 chunks, lowest 0.960·Δ")
   assert budget_verdict(chunks[:2] + chunks[3:], 0.1, 400).endswith("held by every chunk, lowest 0.990·Δ")

@@ -23,9 +23,6 @@ the uninterrupted run.
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import json
 import pathlib
 import sys
 import threading
@@ -36,75 +33,20 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from ctc_jax.sac.config import TrainConfig
-from ctc_jax.run.logger import write_atomic
-
-FORMAT = 4
-"""Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
-
-RESUMABLE_FIELDS = frozenset({
-    # None of these shapes the state, so a resume may change them. The budget only decides how far
-    # the host runs the same sequence of iterations (keys live in the state); evaluation never
-    # touches the train state. The chunk length decides where records and checkpoints fall, and is
-    # the pooled training guard's window, so changing it changes the guard from then on. The line
-    # search's loop and the env chunk change the physics at most by float32 round-off (closed_form:
-    # within MJX's line-search tolerance).
-    "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
-    "env_config.linesearch", "train.env_chunk",
-})
-
-_STATE, _CONFIG = "state", "config"
-
+# the run's description and the manifest, where callers find them with the checkpoints
+from ctc_jax.run.compat import (FORMAT, MISSING, RESUMABLE_FIELDS, CheckpointError, check_compatible,  # noqa: F401
+                                incompatibilities, json_roundtrip, resolved_config)
+from ctc_jax.run.manifest import MANIFEST, manifest_problem, write_manifest  # noqa: F401
 
 class _Corrupt(Exception):
   """A checkpoint whose files do not match its manifest (the message says how)."""
 
 
-class CheckpointError(ValueError):
-  """A checkpoint that cannot resume this run: none there, another config or layout, unreadable."""
+_STATE, _CONFIG = "state", "config"
 
 
 class SaveError(CheckpointError):
   """A checkpoint could not be written; the message names the cause and the last good checkpoint."""
-
-
-MANIFEST = "manifest.json"
-"""In each step directory: ``{relative path: [size in bytes, SHA-256 hex digest]}`` of its other files."""
-
-
-def _digest(path: pathlib.Path) -> str:
-  sha = hashlib.sha256()
-  with open(path, "rb") as f:
-    for block in iter(lambda: f.read(1 << 20), b""):
-      sha.update(block)
-  return sha.hexdigest()
-
-
-def _files(step_dir: pathlib.Path) -> list[pathlib.Path]:
-  return sorted(p for p in step_dir.rglob("*") if p.is_file() and p.name != MANIFEST)
-
-
-def write_manifest(step_dir: pathlib.Path) -> None:
-  """Writes ``MANIFEST`` for the files of a committed checkpoint (atomically: all or nothing)."""
-  entries = {str(p.relative_to(step_dir)): [p.stat().st_size, _digest(p)] for p in _files(step_dir)}
-  write_atomic(step_dir / MANIFEST, json.dumps(entries, indent=0, sort_keys=True))
-
-
-def manifest_problem(step_dir: pathlib.Path) -> Optional[str]:
-  """None if the files of ``step_dir`` are those its manifest lists, else what differs (one phrase)."""
-  try:
-    entries = json.loads((step_dir / MANIFEST).read_text())
-  except FileNotFoundError:
-    return "no manifest: its save did not finish"
-  except (OSError, ValueError) as e:
-    return f"unreadable manifest ({type(e).__name__})"
-  for name, (size, digest) in sorted(entries.items()):
-    path = step_dir / name
-    if not path.is_file():
-      return f"{name} is missing"
-    if path.stat().st_size != size or _digest(path) != digest:
-      return f"{name} differs from its manifest"
-  return None
 
 
 def _reason(e: BaseException) -> str:
@@ -115,46 +57,6 @@ def _reason(e: BaseException) -> str:
   if line.startswith("<") and ("bound method" in line or " object at 0x" in line):
     line = ""
   return (f"{type(e).__name__}: {line}" if line else type(e).__name__)[:200]
-
-
-def resolved_config(config: TrainConfig, env, num_seeds: int = 1) -> dict[str, Any]:
-  """The JSON-able description of a run that a checkpoint must match (see ``check_compatible``)."""
-  return _json_roundtrip({"format": FORMAT, "env": env.name, "num_seeds": num_seeds,
-                          "env_config": dataclasses.asdict(env.config),
-                          "train": dataclasses.asdict(config)})
-
-
-def _json_roundtrip(tree: dict[str, Any]) -> dict[str, Any]:
-  # Tuples become lists exactly as they will after a save and load, so equal configs compare equal.
-  return json.loads(json.dumps(tree))
-
-
-def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
-  if not isinstance(tree, dict):
-    return {prefix: tree}
-  flat = {}
-  for key, value in tree.items():
-    flat.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
-  return flat
-
-
-_MISSING = "<missing>"
-
-
-def incompatibilities(stored: dict[str, Any], current: dict[str, Any]) -> list[str]:
-  """``field: old -> new`` for every field that differs, except ``RESUMABLE_FIELDS``."""
-  old, new = _flatten(_json_roundtrip(stored)), _flatten(_json_roundtrip(current))
-  return [f"{name}: {old.get(name, _MISSING)!r} -> {new.get(name, _MISSING)!r}"
-          for name in sorted(set(old) | set(new))
-          if name not in RESUMABLE_FIELDS and old.get(name, _MISSING) != new.get(name, _MISSING)]
-
-
-def check_compatible(stored: dict[str, Any], current: dict[str, Any], where: str = "checkpoint"):
-  """Raises ValueError naming each field (old -> new) in which ``current`` cannot resume ``stored``."""
-  diffs = incompatibilities(stored, current)
-  if diffs:
-    raise CheckpointError(f"{where} was written with an incompatible config ({len(diffs)} field(s) "
-                     f"differ, old -> new): " + "; ".join(diffs))
 
 
 def _path_name(path) -> str:
@@ -186,9 +88,9 @@ def _layout(tree) -> dict[str, list]:
 
 def _check_layout(stored: dict[str, list], current: dict[str, list], where) -> None:
   """Same config but another train-state layout means the code changed under the checkpoint."""
-  diffs = [f"{name}: {stored.get(name, _MISSING)} -> {current.get(name, _MISSING)}"
+  diffs = [f"{name}: {stored.get(name, MISSING)} -> {current.get(name, MISSING)}"
            for name in sorted(set(stored) | set(current))
-           if stored.get(name, _MISSING) != current.get(name, _MISSING)]
+           if stored.get(name, MISSING) != current.get(name, MISSING)]
   if diffs:
     shown = "; ".join(diffs[:6]) + (f"; ... ({len(diffs) - 6} more)" if len(diffs) > 6 else "")
     raise CheckpointError(f"checkpoint {where} holds a train state of another layout (written by other "
@@ -221,7 +123,7 @@ class Checkpointer:
     if keep < 1:
       raise ValueError(f"keep must be >= 1, got {keep}")
     self.directory = pathlib.Path(directory).absolute()
-    self.config = _json_roundtrip(config)
+    self.config = json_roundtrip(config)
     options = ocp.CheckpointManagerOptions(
         preservation_policy=ocp.checkpoint_managers.LatestN(keep), create=True,
         cleanup_tmp_directories=True)

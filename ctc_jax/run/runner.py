@@ -9,8 +9,6 @@ starts from), and every train and eval record is logged once per seed with its `
 from __future__ import annotations
 
 import dataclasses
-import math
-import pathlib
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -23,32 +21,13 @@ import numpy as np
 from tqdm import tqdm
 
 from ctc_jax.run import checkpoint
-
-from ctc_jax import collect
-from ctc_jax.sac.config import TrainConfig
 from ctc_jax.policy import deployed_policy
 from ctc_jax.run.logger import RunLogger, time_to_returns, write_atomic
 from ctc_jax.run.pacing import Interrupts, Pacer, process_seconds, timed
 from ctc_jax.run.plot import plot_run
+from ctc_jax.run.report import fmt, mean, summary
+from ctc_jax.run.setup import Setup, resolved
 from ctc_jax.saved import POLICY_FILE
-from ctc_jax.sharding import Placement
-
-
-@dataclasses.dataclass
-class Setup:
-  """Everything the loop needs, resolved and validated."""
-  args: Any  # train.py's Args: the command-line options
-  env: Any
-  config: TrainConfig
-  run_dir: pathlib.Path
-  resuming: bool
-  steps_per_chunk: int
-  eval_every_iterations: int
-  """Iterations between evaluations (at multiples of it, whatever the chunk length); 0: none."""
-  make_fns: tuple  # (init, train_chunk, EvaluationSteps), unjitted
-  num_seeds: int = 1
-  max_seconds: Optional[float] = None  # wall-clock budget of the training loop (compile excluded)
-  donate_state: bool = True  # each chunk call updates the train state in place (False: copies it, replay included)
 
 
 @dataclasses.dataclass
@@ -64,41 +43,9 @@ class _Evaluation:
   seconds: float = 0.0
 
 
-def resolved(setup: Setup) -> dict[str, Any]:
-  """config.json: the CLI options, the resolved EnvConfig and TrainConfig, derived values."""
-  env, config = setup.env, setup.config
-  return {
-      "env": env.name,
-      "env_config": dataclasses.asdict(env.config),
-      "train": dataclasses.asdict(config),
-      "args": dataclasses.asdict(setup.args),
-      "derived": {
-          "steps_per_chunk": setup.steps_per_chunk, "num_chunks": config.num_chunks,
-          "num_seeds": setup.num_seeds,
-          "eval_every_iterations": setup.eval_every_iterations,
-          "target_entropy": config.resolved_target_entropy(env.action_size, env.config.learns_dt),
-          "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
-          "observation_size": env.observation_size, "devices": jax.device_count(),
-          "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
-          "update_passes": config.resolved_update_passes(jax.default_backend()),
-          "env_chunk": collect.env_chunk(config, env, config.num_envs, Placement()),
-          "jax": jax.__version__,
-      },
-  }
-
-
 def _first(x) -> int:
   """A counter every seed shares (iteration, env steps), as an int."""
   return int(np.asarray(x).reshape(-1)[0])
-
-
-def _mean(value):
-  return float(np.mean(value)) if isinstance(value, (np.ndarray, jax.Array)) else value
-
-
-def _fmt(value, spec: str) -> str:
-  return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) \
-      else format(value, spec)
 
 
 class Runner:
@@ -242,13 +189,13 @@ class Runner:
     """The bar's postfix: the last evaluation, the last call's (or chunk's) training metrics and the
     last training call's own rate (the bar's rate also counts the evaluation segments between calls)."""
     if record is not None:
-      self.last_record = {k: _mean(v) for k, v in record.items()}
+      self.last_record = {k: mean(v) for k, v in record.items()}
     record = self.last_record
-    text = (f"eval_ret={_fmt(self.last_eval.get('eval_return'), '.1f')} "
-            f"({_fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "
-            f"ret={_fmt(record.get('episode_return'), '.1f')} "
-            f"dt={_fmt(record.get('decision_dt'), '.4f')}s"
-            f"{'' if self.target is None else f' (Δ={self.target:.4g}s)'} λ={_fmt(record.get('lam'), '.3g')}")
+    text = (f"eval_ret={fmt(self.last_eval.get('eval_return'), '.1f')} "
+            f"({fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "
+            f"ret={fmt(record.get('episode_return'), '.1f')} "
+            f"dt={fmt(record.get('decision_dt'), '.4f')}s"
+            f"{'' if self.target is None else f' (Δ={self.target:.4g}s)'} λ={fmt(record.get('lam'), '.3g')}")
     if self.train_rate is not None:
       text += f" train={tqdm.format_sizeof(self.train_rate)}step/s"
     if self.pending is not None:
@@ -321,22 +268,6 @@ class Runner:
     self.ckpt.close()  # waits for saves in flight: they complete (atomically) or never appear
 
 
-HELD = 0.97
-"""A chunk holds the budget when its mean decision time is at least this share of Δ."""
-
-
-def budget_verdict(chunks: list[tuple[int, float]], target: float, budget: int) -> str:
-  """One line: whether every chunk after the first quarter of the ``budget`` (env steps) held
-  ``HELD``·Δ (``chunks``: each one's env steps and lowest seed's mean decision time)."""
-  after = [dt for steps, dt in chunks if steps > budget / 4]
-  if not after:
-    return f"budget Δ = {target:g} s: no chunk after the first quarter yet"
-  below = sum(dt < HELD * target for dt in after)
-  verdict = "held by every chunk" if not below else f"missed by {below} of {len(after)} chunks"
-  return (f"budget Δ = {target:g} s (mean decision time ≥ {HELD}·Δ after the first quarter): {verdict}, "
-          f"lowest {min(after) / target:.3f}·Δ")
-
-
 def run(setup: Setup) -> int:
   """Trains to the budget (or a Ctrl-C); returns the exit code."""
   runner = Runner(setup)
@@ -391,20 +322,8 @@ def run(setup: Setup) -> int:
     print(f"warning: could not draw curves.png: {e}", file=sys.stderr)
   if runner.traces > 1:
     print(f"warning: train_chunk was traced {runner.traces} times (expected 1)", file=sys.stderr)
-  ev = runner.last_eval
-  seeds = f" (mean of {setup.num_seeds} seeds)" if setup.num_seeds > 1 else ""
-  print(f"{'interrupted' if interrupts.requested else 'done'}: {env_steps} env steps, last{seeds} "
-        f"eval return {_fmt(ev.get('eval_return'), '.2f')}, decisions/episode "
-        f"{_fmt(ev.get('eval_decisions'), '.1f')}, mean decision time "
-        f"{_fmt(ev.get('eval_decision_dt'), '.4f')} s; checkpoint {saved} in {setup.run_dir}",
-        flush=True)
-  if runner.target is not None:
-    print(budget_verdict(runner.chunk_decision_dt, runner.target, cfg.trained_env_steps), flush=True)
-  if reached:
-    every = "every seed's " if setup.num_seeds > 1 else ""
-    print(f"first {every}evaluation at or above: " + ", ".join(
-        f"{threshold} at {seconds:.0f} s ({steps / 1e6:.2f}M env steps)"
-        for threshold, (steps, seconds) in reached.items()), flush=True)
+  for line in summary(setup, runner, env_steps, saved, reached, interrupts.requested):
+    print(line, flush=True)
   if interrupts.requested:
     print(f"resume with: python train.py --resume {setup.run_dir}", flush=True)
     return interrupts.exit_code

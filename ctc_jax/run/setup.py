@@ -18,11 +18,53 @@ import envs
 from envs import physics as physics_profiles
 from ctc_jax.run import checkpoint
 from ctc_jax.evaluate import make_evaluation_steps
-from ctc_jax.run.runner import Setup
+from ctc_jax import collect
+from ctc_jax.sac.config import TrainConfig
+from ctc_jax.sharding import Placement
 from ctc_jax.sac.train import make_train
 
 if TYPE_CHECKING:
   from ctc_jax.cli import Args
+
+
+@dataclasses.dataclass
+class Setup:
+  """Everything the loop needs, resolved and validated."""
+  args: Any  # train.py's Args: the command-line options
+  env: Any
+  config: TrainConfig
+  run_dir: pathlib.Path
+  resuming: bool
+  steps_per_chunk: int
+  eval_every_iterations: int
+  """Iterations between evaluations (at multiples of it, whatever the chunk length); 0: none."""
+  make_fns: tuple  # (init, train_chunk, EvaluationSteps), unjitted
+  num_seeds: int = 1
+  max_seconds: Optional[float] = None  # wall-clock budget of the training loop (compile excluded)
+  donate_state: bool = True  # each chunk call updates the train state in place (False: copies it, replay included)
+
+
+def resolved(setup: Setup) -> dict[str, Any]:
+  """config.json: the CLI options, the resolved EnvConfig and TrainConfig, derived values."""
+  env, config = setup.env, setup.config
+  return {
+      "env": env.name,
+      "env_config": dataclasses.asdict(env.config),
+      "train": dataclasses.asdict(config),
+      "args": dataclasses.asdict(setup.args),
+      "derived": {
+          "steps_per_chunk": setup.steps_per_chunk, "num_chunks": config.num_chunks,
+          "num_seeds": setup.num_seeds,
+          "eval_every_iterations": setup.eval_every_iterations,
+          "target_entropy": config.resolved_target_entropy(env.action_size, env.config.learns_dt),
+          "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
+          "observation_size": env.observation_size, "devices": jax.device_count(),
+          "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
+          "update_passes": config.resolved_update_passes(jax.default_backend()),
+          "env_chunk": collect.env_chunk(config, env, config.num_envs, Placement()),
+          "jax": jax.__version__,
+      },
+  }
 
 
 TIME_OPTIONS = ("sim_dt_min", "sim_dt_max", "episode_seconds", "target_decision_dt", "time_map",
@@ -98,7 +140,7 @@ def _check_disk_space(run_dir: pathlib.Path, init, num_seeds: int) -> None:
 
 
 def prepare(args: Args) -> Setup:
-  """Builds and validates env, config and run directory (a ``ctc_jax.run.runner.Setup``); raises
+  """Builds and validates env, config and run directory (a ``Setup``); raises
   ValueError on bad input."""
 
   if args.checkpoint_every < 0:
