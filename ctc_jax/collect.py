@@ -108,9 +108,10 @@ class Collector:
     obs = ts.env_state.obs
     normalizer = obs_norm.update(ts.normalizer, obs) if cfg.normalize_observations else ts.normalizer
     params = {"normalizer": normalizer, "actor_params": ts.learner.actor_params}
-    policy_action, _ = self.sampled(params, obs, key=key_policy)
+    mean, log_std = self.sampled.distribution(params, obs)  # one actor pass for both groups of envs
+    policy_action, _ = self.sampled.act(mean, log_std, key=key_policy)
     if cfg.deterministic_envs:
-      deployed, _ = self.deployed(params, obs, ts.env_state.episode)
+      deployed, _ = self.deployed.act(mean, log_std, ts.env_state.episode)
       policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
     random_action = env_config.random_action(key_random, policy_action.shape)
     action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)

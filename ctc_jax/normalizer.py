@@ -40,3 +40,8 @@ def update(state: NormalizerState, batch: jax.Array) -> NormalizerState:
 
 def normalize(state: NormalizerState, obs: jax.Array, clip: float = 10.0) -> jax.Array:
   return jnp.clip((obs - state.mean) / jnp.sqrt(state.var + 1e-8), -clip, clip)
+
+
+def network_input(state: NormalizerState, obs: jax.Array, enabled: bool) -> jax.Array:
+  """What the networks see: ``obs`` normalised by ``state`` (where ``enabled``) or as it is, in float32."""
+  return (normalize(state, obs) if enabled else obs).astype(jnp.float32)

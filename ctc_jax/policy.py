@@ -7,15 +7,15 @@ once. Its parameters are ``{"normalizer", "actor_params"}`` (``deployed_policy``
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+import dataclasses
+from typing import Any, Optional
 
 import jax
-import jax.numpy as jnp
 
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.sac.config import TrainConfig
 from ctc_jax.deployed import deployed_action
-from ctc_jax.sac.networks import networks_of, sample_tanh_gaussian
+from ctc_jax.sac.networks import Networks, networks_of, sample_tanh_gaussian
 
 
 def deployed_policy(train_state) -> dict:
@@ -23,27 +23,38 @@ def deployed_policy(train_state) -> dict:
   return {"normalizer": train_state.normalizer, "actor_params": train_state.learner.actor_params}
 
 
-def make_policy(config: TrainConfig, env_config, action_size: int, deterministic: bool = True) -> Callable:
-  """``policy(params, obs, episode=None, key=None) -> (action, info)`` for a batch of observations.
+@dataclasses.dataclass(frozen=True)
+class Policy:
+  """``policy(params, obs, episode=None, key=None) -> (action, info)`` for a batch of observations:
+  ``act`` on ``distribution``. Callers that take both actions at once (training's sampling and
+  deterministic envs) compute the distribution once and call ``act`` of each."""
+  config: TrainConfig
+  env_config: Any
+  networks: Networks
+  deterministic: bool
 
-  ``deterministic``: the deployed action (``deployed_action``: tanh-mean torques, the time action by
-  ``eval_time_action`` and, with λ on, the budget guard on ``episode``, the running totals of each
-  element's episode); ``info`` = ``{"rule_decision_dt"``: n·δ under each time rule, ``"lengthened"``:
-  where the guard acted``}``. Otherwise a reparameterised sample of the tanh-Gaussian from ``key``;
-  ``info`` = ``{"log_prob"}``."""
-  networks = networks_of(config, action_size)
+  def distribution(self, params, obs: jax.Array):
+    """(mean, log_std) of the pre-tanh Gaussian at the normalised observations."""
+    obs = obs_norm.network_input(params["normalizer"], obs, self.config.normalize_observations)
+    return self.networks.actor_apply(params["actor_params"], obs)
 
-  def distribution(params, obs):
-    if config.normalize_observations:
-      obs = obs_norm.normalize(params["normalizer"], obs)
-    return networks.actor_apply(params["actor_params"], obs.astype(jnp.float32))
-
-  def policy(params, obs: jax.Array, episode=None, key: Optional[jax.Array] = None):
-    mean, log_std = distribution(params, obs)
-    if deterministic:
-      action, rules, lengthened = deployed_action(config, env_config, mean, log_std, episode)
+  def act(self, mean: jax.Array, log_std: jax.Array, episode=None, key: Optional[jax.Array] = None):
+    """``deterministic``: the deployed action (``deployed_action``: tanh-mean torques, the time action
+    by ``eval_time_action`` and, with λ on, the budget guard on ``episode``, the running totals of
+    each element's episode); ``info`` = ``{"rule_decision_dt"``: n·δ under each time rule,
+    ``"lengthened"``: where the guard acted``}``. Otherwise a reparameterised sample of the
+    tanh-Gaussian from ``key``; ``info`` = ``{"log_prob"}``."""
+    if self.deterministic:
+      action, rules, lengthened = deployed_action(self.config, self.env_config, mean, log_std, episode)
       return action, {"rule_decision_dt": rules, "lengthened": lengthened}
     action, log_prob = sample_tanh_gaussian(key, mean, log_std)
     return action, {"log_prob": log_prob}
 
-  return policy
+  def __call__(self, params, obs: jax.Array, episode=None, key: Optional[jax.Array] = None):
+    return self.act(*self.distribution(params, obs), episode, key)
+
+
+def make_policy(config: TrainConfig, env_config, action_size: int, deterministic: bool = True) -> Policy:
+  """The deployed policy (``deterministic``) or the sampling one, for actions of ``action_size``
+  (``Policy``)."""
+  return Policy(config, env_config, networks_of(config, action_size), deterministic)

@@ -91,9 +91,7 @@ class Terms:
     self.config, self.env_config, self.constrained = config, env_config, constrained
 
   def normalize(self, normalizer, obs):
-    if not self.config.normalize_observations:
-      return obs.astype(jnp.float32)
-    return obs_norm.normalize(normalizer, obs)
+    return obs_norm.network_input(normalizer, obs, self.config.normalize_observations)
 
   def penalty(self, action: jax.Array) -> jax.Array:
     """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
