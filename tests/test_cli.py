@@ -124,6 +124,26 @@ def test_cli_run_writes_config_metrics_checkpoint_and_curves(runs, env):
     assert [p for p in (run_dir.parent / "walker2d_cache").iterdir() if p.name.startswith("jit_counted_chunk")]
 
 
+def test_bench_learning_rows_are_one_per_seed_with_steps_seconds_return_and_decision_time(runs, tmp_path):
+  """experiments/bench_learning.py's row of a run directory: the issue's fields, and the run's
+  evaluations as [env_steps, seconds since the process start, return, mean decision time]."""
+  sys.path.insert(0, str(ROOT / "experiments"))
+  import bench_learning
+  _, run_dir = runs["hopper"]
+  rows = bench_learning.rows_of(run_dir, "tiny", ["--num-envs", "4"])
+  assert [(r["recipe"], r["env"], r["mode"], r["seed"], r["num_envs"], r["card"]) for r in rows] == [
+      ("tiny", "hopper", "constrained", 0, 4, "cpu")]
+  evals = read_metrics(run_dir)["eval"]
+  assert [p[0] for p in rows[0]["evals"]] == [r["env_steps"] for r in evals] == [CHUNK * i for i in range(REFERENCE_CHUNKS + 1)]
+  assert [p[2] for p in rows[0]["evals"]] == [r["eval_return"] for r in evals]
+  seconds = [p[1] for p in rows[0]["evals"]]
+  assert seconds == sorted(seconds) and seconds[0] > 0
+  assert bench_learning.card_label("NVIDIA H100 80GB HBM3") == "gpu_h100"
+  path = tmp_path / "learning_cpu.json"
+  path.write_text(json.dumps({"rows": [{**rows[0], "recipe": "other"}]}))
+  assert [r["recipe"] for r in bench_learning.merge(path, rows)] == ["other", "tiny"]  # other keys kept
+
+
 def test_policy_transfer_checks_the_policy_of_a_run_directory(runs, tmp_path):
   """experiments/policy_transfer.py --run-dir: the run's deployed policy in Gymnasium, with the
   env, mode, physics and card read from the run; a run with no policy yet is refused."""
