@@ -90,6 +90,7 @@ def plot_run(run_dir: str | pathlib.Path, out: Optional[str | pathlib.Path] = No
       ax.legend(fontsize=8)
   for ax in (axes[0, 0], axes[0, 2], *axes[1]):
     ax.set_xlabel("env steps (decisions, all envs)")
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))  # step counts' digits would collide
   title = " ".join(str(part) for part in (config.get("env"), env_config.get("mode")) if part)
   fig.suptitle(f"{title}   [{run_dir.name}]" if title else run_dir.name)
   fig.tight_layout()
