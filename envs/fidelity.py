@@ -1,5 +1,5 @@
 """Fidelity of the MJX ports against Gymnasium and between physics profiles: the measurements
-tests/test_parity.py, tests/test_physics.py and experiments/physics_study.py share.
+tests/test_parity.py and tests/test_physics.py share.
 
 ``Batched`` is an env with its jitted, vmapped reset / reset_to / step. The one-decision check
 restarts MJX from every state of Gymnasium random-action episodes; the statistics check runs the
@@ -119,10 +119,10 @@ def parity_passes(err: dict, env_name: str) -> bool:
 
 
 # The short statistics check (tests/test_physics.py, tests/test_backend.py,
-# experiments/linesearch_fidelity.py): 120 fixed episodes, run 120 at a time (the batch shape the
-# parity tests compile, so no extra compilation). Ant's random episodes run up to 1000 decisions,
-# so here they are cut at 50 (the statistics of 2.5 s episodes; experiments/physics_study.py runs
-# the long ones).
+# experiments/results/linesearch_fidelity_fast.json): 120 fixed episodes, run 120 at a time (the
+# batch shape the parity tests compile, so no extra compilation). Ant's random episodes run up to
+# 1000 decisions, so here they are cut at 50 (the statistics of 2.5 s episodes;
+# experiments/results/physics_study.json has the long ones).
 SHORT_STATS_EPISODES = 120
 SHORT_STATS_MAX_DECISIONS = {"ant": 50}
 ACTION_NUDGE = 1e-4  # about the float32 one-decision error we accept (test_parity: 2e-4)

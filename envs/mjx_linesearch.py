@@ -10,7 +10,7 @@ condition says it has converged. It is a scan so that reverse-mode autodiff goes
 Under ``vmap`` the cond becomes a select, so every step computes its body anyway: with Gymnasium's
 options (the ``exact`` profile: 50 line-search iterations) each Newton iteration the batch runs
 computes 50 line-search bodies, converged or not. (The Newton loop itself ends early: in float32
-after at most 8 iterations of its cap of 100, experiments/solver_iterations.py.)
+after at most 8 iterations of its cap of 100, experiments/results/solver_iterations_cpu.json.)
 
 ``while`` runs the same condition and body under ``lax.while_loop`` (with the scan's bound on the
 count): the same iterates and the same result, but the loop ends once every element of the batch
@@ -19,16 +19,17 @@ needed. On the 2-core CPU the states after 24 decisions are bitwise equal for al
 ``exact`` decision takes 1.4× (Hopper, Walker2d) to 1.9× (Ant) less time (experiments/RESULTS.md,
 "The line search's loop"). The batch waits for its slowest search, so the saving shrinks with the
 batch: at 256 envs ``while`` runs 1.6× (Ant) to 2.2× (Walker2d) fewer line-search bodies than the
-scan (experiments/solver_iterations.py). The ``fast`` profiles run 2 line-search iterations, where
-this changes little.
+scan (experiments/results/solver_iterations_cpu.json). The ``fast`` profiles run 2 line-search
+iterations, where this changes little.
 
 ``while_active`` also ends the search at once for elements whose Newton loop has finished. Under
 ``vmap`` the Newton loop runs its body for every element until all are done, and drops what the
-finished ones compute; their searches, about half of all (experiments/solver_iterations.py), only
-made the batch wait. Their condition is ``solver.solve``'s loop condition on the iterate the body
-starts from, which is patched in through ``solver._linesearch`` (``solver_running``). The results
-are again bitwise equal, and the batch runs the searches that count: for Ant at 256 envs 133
-line-search bodies per batched solve against ``while``'s 185.
+finished ones compute; their searches, about half of all
+(experiments/results/solver_iterations_cpu.json), only made the batch wait. Their condition is
+``solver.solve``'s loop condition on the iterate the body starts from, which is patched in through
+``solver._linesearch`` (``solver_running``). The results are again bitwise equal, and the batch
+runs the searches that count: for Ant at 256 envs 133 line-search bodies per batched solve against
+``while``'s 185.
 
 ``closed_form`` replaces the search itself: it finds the exact minimizer of the cost along the
 search direction, without a loop. With pyramidal cones and no friction loss (Hopper, Walker2d and
@@ -73,8 +74,8 @@ AUTO_ON_ACCELERATOR = "closed_form"
 """``auto`` on a GPU or TPU since 2026-12-21 (MJX's own ``scan`` before; ``--linesearch scan``
 keeps it). Chosen on a prediction, not yet on a GPU timing: the program XLA builds for an H100 has
 about 12 times fewer kernels per ``exact`` decision under it than under ``scan`` and the same
-host waits (experiments/gpu_kernels.py; README, "MJX's line search"), and the GPU step is
-launch-bound. Its fidelity checks pass on all three envs, as ``scan``'s do."""
+host waits (experiments/results/gpu_kernels_h100.json; README, "MJX's line search"), and the GPU
+step is launch-bound. Its fidelity checks pass on all three envs, as ``scan``'s do."""
 MJX_SEARCH_ON = {"cpu": "while_active"}
 """The loop that gives MJX's own search's states (bitwise) fastest per platform; any other:
 ``scan`` (``mjx_search``)."""

@@ -46,17 +46,17 @@ EXACT = PhysicsProfile(
     why="Gymnasium's MJCF options unchanged (RK4, Newton, 100 iterations, tolerance 1e-8): "
         "parity with Gymnasium's own environments.")
 
-# What every ``fast`` profile changes (experiments/physics_study.py measures each choice):
+# What every ``fast`` profile changes (each choice measured in experiments/results/physics_study.json):
 #  * iterations: Newton's cap, the smallest of {4, 6, 8} whose one decision still matches
 #    Gymnasium on 1024 states as well as ``exact`` does (2 and 3 leave the solve unconverged at
 #    some contact onsets; Walker2d and Ant need 6). In a vmapped batch the loop runs until the
 #    slowest element exits (at 256 envs: Hopper 2.6 iterations on average, Ant 5.0, which reaches
-#    its cap in 21 % of the batched solves; experiments/solver_iterations.py);
+#    its cap in 21 % of the batched solves; experiments/results/solver_iterations_cpu_fast.json);
 #  * ls_iterations 2 (Gymnasium: 50): one line search refinement; 1 fails on Walker2d;
 #  * tolerance 1e-5 (Gymnasium: 1e-8): float32 round-off of the solver's scaled gradient is ~1e-7,
 #    so a gradient of 1e-8 is never reached and a converged step ends only once an iteration no
-#    longer lowers the cost (experiments/solver_iterations.py: with ``exact``, after at most 8
-#    iterations, never the cap of 100); 1e-5 lets converged steps stop on the gradient;
+#    longer lowers the cost (experiments/results/solver_iterations_cpu.json: with ``exact``, after
+#    at most 8 iterations, never the cap of 100); 1e-5 lets converged steps stop on the gradient;
 #  * RK4 stays: Euler and implicitfast change the trajectory at once (one-decision observation
 #    errors of 1e-1, three orders above the tolerance).
 _FAST_SOLVER = "RK4 kept; Newton capped at {it} iterations, 2 line-search iterations, tolerance 1e-5"

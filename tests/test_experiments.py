@@ -310,15 +310,6 @@ def test_policy_transfer_refuses_an_unknown_simulator_before_running(tmp_path):
     assert (warp.config.physics, warp.config.backend, warp.config.max_worlds) == ("fast", "warp", 1)
 
 
-def test_linesearch_fidelity_refuses_an_unknown_profile_before_compiling(tmp_path):
-  import linesearch_fidelity
-  args = linesearch_fidelity.Args(envs=("hopper", "ant"), physics="turbo",
-                                  out=str(tmp_path / "f.json"))
-  with pytest.raises(SystemExit, match="unknown physics profile 'turbo' for hopper"):
-    linesearch_fidelity.main(args)
-  assert not (tmp_path / "f.json").exists()
-
-
 def test_policy_transfer_pooled_interval_and_verdicts():
   """Pooled over seeds: one seed reduces to Welch's interval; with several, the mean of the per-seed
   differences and the variance of that mean; the one-sided verdict reads only the lower side."""
@@ -351,35 +342,6 @@ def stats_t(level: float, dof: float) -> float:
   return float(stats.t.ppf(level, dof))
 
 
-def test_chunk_noise_rollout_and_training_chunks(tmp_path):
-  """chunk_noise.py: the frozen-policy rollout gives every decision's n·δ inside the bounds, and
-  the training chunks are each seed's second half of its on-policy chunk means."""
-  import chunk_noise
-  from ctc_jax import TrainConfig
-  from ctc_jax import normalizer as obs_norm
-  from ctc_jax.sac.networks import make_networks
-  from envs.probe import TrackingProbe
-  env = TrackingProbe()
-  config = TrainConfig(actor_hidden=(8,), critic_hidden=(8,))
-  actor, _ = make_networks(env.action_size, (8,), (8,)).init(jax.random.PRNGKey(0), env.observation_size,
-                                                             env.action_size)
-  policy = {"normalizer": obs_norm.init(env.observation_size), "actor_params": actor}
-  dts = np.asarray(jax.jit(chunk_noise.make_rollout(config, env, 3, 5))(policy, jax.random.PRNGKey(1)))
-  assert dts.shape == (5, 3)
-  assert (dts >= env.config.decision_dt_min - 1e-7).all() and (dts <= env.config.decision_dt_max + 1e-7).all()
-  assert len(np.unique(dts.round(6))) > 1  # stochastic policy: the time action varies
-  with open(tmp_path / "curves_hopper_t.csv", "w", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=["mode", "seed", "decision_dt"])
-    w.writeheader()
-    for seed in (0, 1):
-      for i in range(6):
-        w.writerow({"mode": "constrained", "seed": seed, "decision_dt": 0.001 * (i + 10 * seed)})
-    w.writerow({"mode": "mdp", "seed": 0, "decision_dt": 9.0})
-  chunks = chunk_noise.training_chunks(tmp_path, "hopper", "t", "constrained")
-  np.testing.assert_allclose(chunks[0], [0.003, 0.004, 0.005])
-  np.testing.assert_allclose(chunks[1], [0.013, 0.014, 0.015])
-
-
 def test_policy_transfer_episode_seed_keeps_the_committed_episodes_and_draws_disjoint_ones():
   """Episode seed 0 gives the committed runs' episodes; another gives new ones in both simulators."""
   import policy_transfer as pt
@@ -393,33 +355,6 @@ def test_policy_transfer_episode_seed_keeps_the_committed_episodes_and_draws_dis
   assert len(new) == 3000 and not old & new
   with pytest.raises(ValueError, match="at most 1000 Gymnasium episodes"):
     pt.gym_seed(0, 0, 1000)
-
-
-def test_solver_iterations_groups_callbacks_per_batched_solve():
-  """Host records (batch 2): two Newton iterations' line searches, then the Newton counts, per
-  solve. Bodies: scan computes ls_iterations per Newton iteration the batch runs, while the
-  batch's largest count in each."""
-  import solver_iterations as si
-  events = si.Events()
-  for count, improved, running in [(3, True, True), (5, True, True), (50, False, False), (1, True, True)]:
-    events.linesearch(count, improved, running)  # solve 1: 2 iterations; element 0 done after 1
-  events.newton(2), events.newton(1)
-  events.linesearch(4, True), events.linesearch(2, True)  # solve 2: 1 iteration
-  events.newton(1), events.newton(1)
-  records = si.solves(events, batch=2)
-  assert [r["newton"].tolist() for r in records] == [[2, 1], [1, 1]]
-  assert records[0]["ls"].tolist() == [[3, 5], [50, 1]]
-  row = si.summarise(records, batch=2, iterations=100, ls_iterations=50)
-  assert row["newton_per_batch"] == {"mean": 1.5, "max": 2, "share_at_cap": 0.0}
-  assert row["ls_per_element"]["share_at_cap"] == 1 / 6
-  assert row["ls_per_element"]["share_of_capped_without_improvement"] == 1.0
-  assert row["ls_bodies_per_solve"] == {"scan": 75.0, "while": 29.5, "scan_over_while": 150 / 59,
-                                        "while_running_only": 5.0}  # (5 + 1 + 4) / 2
-  assert row["ls_of_finished_elements"] == {"share": 1 / 6, "mean": 50.0, "share_of_capped": 1.0}
-  assert row["ls_per_batch"]["mean_running_only"] == 10 / 3
-  events.newton(3)  # a partial group: the order is not what the parser expects
-  with pytest.raises(RuntimeError, match="unexpected callback order"):
-    si.solves(events, batch=2)
 
 
 def test_fig3_fig5_statistics_take_an_episode_as_the_unit():
@@ -503,38 +438,6 @@ def test_fig3_fig5_steady_phase_leaves_out_the_start_and_a_fall_only():
   assert corr["rho"] == pytest.approx(-1.0)  # the NaN episode is left out
 
 
-def test_gpu_kernels_walks_loops_and_counts_kernels_per_call():
-  """The HLO walker behind experiments/gpu_kernels.py, on a CPU-compiled program of the same form:
-  a scan of known length inside a data-dependent while loop, beside a second scan. The counts are
-  checked against a hand count of the structure, not of XLA's fusion choices."""
-  import gpu_kernels
-
-  def program(x):
-    def inner(c, _):
-      return jax.numpy.sin(c) * 2.0 + jax.numpy.cos(c), None
-    def body(c):
-      c, _ = jax.lax.scan(inner, c, None, length=7)
-      return c * 1.5 + 1.0
-    y = jax.lax.while_loop(lambda c: c.sum() < 1e3, body, x)
-    z, _ = jax.lax.scan(inner, y, None, length=3)
-    return z
-
-  text = jax.jit(program).lower(np.ones((4, 4), np.float32)).compile().as_text()
-  kernels, loops = gpu_kernels.loops_of(text)
-  assert sorted(lp.trip is None for lp in loops) == [False, True]  # the while and the outer scan
-  outer = next(lp for lp in loops if lp.trip is None)
-  scan3 = next(lp for lp in loops if lp.trip is not None)
-  assert scan3.trip == 3 and [lp.trip for lp in outer.loops] == [7] and outer.cond >= 1
-  assert "while" in outer.name
-  per_body = sum(outer.loops[0].body.values())
-  assert per_body >= 1 and sum(scan3.body.values()) >= 1
-  total, waits = gpu_kernels.per_call(kernels, loops, lambda loop: 5)
-  own = sum(outer.body.values())
-  expected = (sum(kernels.values()) + 3 * sum(scan3.body.values())
-              + 5 * (own + 7 * per_body) + 6 * outer.cond)
-  assert (total, waits) == (expected, 6)
-
-
 @pytest.mark.parametrize("serial", ["0", "1"])
 def test_device_paper_runs_modes_at_once_or_one_after_another(tmp_path, serial):
   """device_paper.sh starts one train_modes.py process per mode, all at once, or in turn under
@@ -565,40 +468,3 @@ def test_device_paper_runs_modes_at_once_or_one_after_another(tmp_path, serial):
   assert overlap == (serial == "0")
   assert {p.name for p in out.iterdir()} == {"ctc.tgz", "constrained.tgz", "logs"}
   assert "ctc rc=0" in (out / "logs" / "ctc.log").read_text()
-
-
-def test_device_warp_stage_two_joins_the_parts_and_runs_the_chosen_steps(tmp_path):
-  """device_warp.sh 2 joins the two carried parts into the site folder, runs the steps STEPS names
-  in that order (stand-in python logging its arguments), archives the results, and refuses a
-  misspelt step before running any."""
-  import os
-  import subprocess
-  stub, out, whl, tmp = tmp_path / "bin", tmp_path / "out", tmp_path / "whl", tmp_path / "tmp"
-  for d in (stub, out, whl / "warp1", whl / "warp2", tmp):
-    d.mkdir(parents=True)
-  log = tmp_path / "calls.txt"
-  (stub / "python").write_text(f"#!/bin/bash\necho \"$*\" >> {log}\n")
-  (stub / "nvidia-smi").write_text("#!/bin/bash\necho 'GPU 0: NVIDIA H200'\n")
-  for f in stub.iterdir():
-    f.chmod(0o755)
-  (tmp_path / "pkg" / "warp").mkdir(parents=True)
-  (tmp_path / "pkg" / "warp" / "__init__.py").write_text("")
-  packed = subprocess.run(["tar", "-C", str(tmp_path / "pkg"), "-cJf", "-", "."], check=True,
-                          capture_output=True).stdout
-  (whl / "warp1" / "part").write_bytes(packed[:len(packed) // 2])
-  (whl / "warp2" / "part").write_bytes(packed[len(packed) // 2:])
-  env = dict(os.environ, PATH=f"{stub}:{os.environ['PATH']}", OUT=str(out), WHL=str(whl),
-             WARP_TMP=str(tmp), STEPS="train tests", BACKENDS="warp")
-  script = str(ROOT / "experiments" / "device_warp.sh")
-  subprocess.run(["bash", script, "2"], env=env, check=True, cwd=ROOT, timeout=60)
-  assert (tmp / "site" / "warp" / "__init__.py").exists()
-  calls = log.read_text().splitlines()
-  assert calls[0].startswith("-c import warp")
-  assert "responsiveness.py" in calls[1] and calls[1].endswith("--backend warp")
-  assert "pytest" in calls[2] and len(calls) == 3  # no bench step
-  assert (out / "warp.tgz").exists()
-  log.unlink()
-  bad = subprocess.run(["bash", script, "2"], env={**env, "STEPS": "tests trian"}, cwd=ROOT,
-                       timeout=60, capture_output=True, text=True)
-  assert bad.returncode == 2 and "unknown step trian" in bad.stderr
-  assert not log.exists()

@@ -2,18 +2,16 @@
 re-engages within a bounded number of gradient steps from any state, slack or violated."""
 
 import dataclasses
-import pathlib
-import sys
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ctc_jax import make_train
 from ctc_jax.sac import dual
 from ctc_jax.sac.config import TrainConfig
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
-import dual_study  # noqa: E402
+from envs.probe import TrackingProbe
 
 PROJECTED = TrainConfig(dual_lr=1e-3, dual_kp=0.0, init_lambda=1e-10, dual_margin=0.0)
 
@@ -83,17 +81,57 @@ def test_negative_or_bad_dual_settings_are_refused():
 
 # -- closed loop on the probe (which rewards short δ, so the budget binds) --------------------
 
-# With the default PID dual (K_i = 3e-3, K_p = 10) the probe is back at 0.97·Δ after 106 (A) and
-# 50 (C) gradient steps and then averages 0.968·Δ and 0.950·Δ (experiments/results/dual_study.json);
-# the bound leaves a margin of ~5x for other CPUs' float noise.
+# Three phases, one train state carried through them (without λ the policy decides below any
+# budget): A, λ = 1e-10 and the policy's time action set 20 % below
+# Δ = 0.1 s; B, slack: Δ lowered to 0.07 s; C, violated again: Δ raised to 0.125 s. The linear time
+# map, so that changing Δ does not move the map. With the default PID dual (K_i = 3e-3, K_p = 10)
+# the probe is back at 0.97·Δ after 106 (A) and 50 (C) gradient steps and then averages 0.968·Δ and
+# 0.950·Δ (experiments/results/dual_study.json); the bound leaves a margin of ~5x for other CPUs'
+# float noise.
 BOUND = 500
 MEAN_AFTER = 0.94
+PHASES = (("A_violated_from_frozen", 0.1), ("B_slack", 0.07), ("C_violated_again", 0.125))
+PROBE = TrainConfig(num_envs=16, total_env_steps=16 * 25, iterations_per_chunk=25, batch_size=128,
+                    updates_per_step=1, buffer_size=50_000, learning_starts=320, actor_hidden=(64, 64),
+                    critic_hidden=(64, 64), target_entropy=0.0, actor_lr=1e-3, critic_lr=1e-3,
+                    alpha_lr=1e-3, init_lambda=1e-10, eval_envs=8,
+                    train_budget_guard="off")  # the dual alone: no guard lengthens the decisions
+
+
+def _set_time_action(state, env, decision_dt):
+  """The actor's time-action mean at the u of ``decision_dt``, in every state."""
+  u = float(env.config.action_from_sim_dt(decision_dt / env.config.frame_skip))
+  params = jax.tree.map(lambda x: x, state.learner.actor_params)
+  layers = params["params"]["MLP_0"]
+  last = layers[sorted(layers)[-1]]
+  last["kernel"] = last["kernel"].at[:, env.action_size - 1].set(0.0)
+  last["bias"] = last["bias"].at[env.action_size - 1].set(np.arctanh(u))
+  return state.replace(learner=state.learner.replace(actor_params=params))
 
 
 @pytest.fixture(scope="module")
 def scenario():
-  args = dual_study.Args(chunks_per_phase=100)
-  return dual_study.run_variant({"dual_margin": TrainConfig.dual_margin}, args)  # TrainConfig's defaults
+  """Per phase: the gradient steps until the pooled on-policy decision time, once below 0.97·Δ, is
+  back at it (None if never), its mean from then on, and λ's range."""
+  state, out = None, {}
+  for phase, target in PHASES:
+    env = TrackingProbe("constrained", target_decision_dt=target, time_map="linear")
+    init, train_chunk, _ = make_train(PROBE, env)
+    chunk = jax.jit(train_chunk)
+    if state is None:
+      state = _set_time_action(jax.jit(init)(jax.random.PRNGKey(0)), env, 0.8 * target)
+    start, rows = int(state.grad_steps), []
+    for _ in range(100):  # chunks of 25 gradient steps
+      state, m = chunk(state)
+      rows.append([float(m[k]) for k in ("grad_steps", "pooled_decision_dt", "lam")])
+    steps, pooled, lam = np.array(rows).T
+    low = np.flatnonzero(pooled < 0.97 * target)
+    ok = np.flatnonzero(pooled >= 0.97 * target)
+    ok = ok[ok > low[0]] if len(low) else ok
+    out[phase] = {"target_decision_dt": target, "lam_min": lam.min(), "lam_max": lam.max(),
+                  "grad_steps_to_reach_0.97": int(steps[ok[0]] - start) if len(ok) else None,
+                  "pooled_mean_after_reach": float(pooled[ok[0]:].mean()) if len(ok) else None}
+  return out
 
 
 def test_from_lambda_1e_10_and_decisions_20_percent_short_the_budget_is_restored(scenario):

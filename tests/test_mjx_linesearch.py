@@ -4,9 +4,8 @@ which lowers the cost at least as far as MJX's with no loop."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
-import pathlib
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -84,29 +83,60 @@ def test_auto_resolves_per_platform_and_unknown_loops_are_refused():
     mjx_linesearch.resolve("zoom", "cpu")
 
 
+@contextlib.contextmanager
+def _counting(records: list):
+  """While tracing inside, ordered host callbacks append ("newton", iterations) per Newton solve and
+  ("ls", bodies run, whether its element's Newton loop was still running) per ``while`` line
+  search; under ``vmap`` element by element. Same iterates as without."""
+  mjx_linesearch.install()  # first, or installing while tracing would replace `search` below
+  stock_while, stock_ls, stock_search = jax.lax.while_loop, mjx_linesearch._while_loop, solver._linesearch
+  running = []  # the element's Newton condition, at the start of each Newton body (traced)
+
+  def search(m, d, ctx):
+    running.append(mjx_linesearch.solver_running(m, d, ctx))
+    try:
+      return stock_search(m, d, ctx)
+    finally:
+      running.pop()
+
+  def newton_loop(cond, body, init):
+    out = stock_while(cond, body, init)
+    if isinstance(init, solver.Context):
+      jax.debug.callback(lambda n: records.append(("newton", int(n))), out.solver_niter, ordered=True)
+    return out
+
+  def ls_loop(cond, body, init, max_iter):
+    val, count = mjx_linesearch.counted_while_loop(cond, body, init, max_iter)
+    jax.debug.callback(lambda n, r: records.append(("ls", int(n), bool(r))), count, running[-1],
+                       ordered=True)
+    return val
+
+  jax.lax.while_loop, mjx_linesearch._while_loop, solver._linesearch = newton_loop, ls_loop, search
+  try:
+    yield
+  finally:
+    jax.lax.while_loop, mjx_linesearch._while_loop, solver._linesearch = stock_while, stock_ls, stock_search
+
+
 def test_while_active_skips_only_the_searches_of_finished_elements():
-  """Counted with experiments/solver_iterations.py's host callbacks, one batched solve: under
-  ``while_active`` the searches of elements whose Newton loop has finished run no iteration, and
-  every other search runs as many as under ``while``. Under ``while`` some finished element did
-  search, so there was something to skip."""
-  sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
-  import solver_iterations as si
+  """Counted with host callbacks, one batched step: under ``while_active`` the searches of elements
+  whose Newton loop has finished run no iteration, and every other search runs as many as under
+  ``while``. Under ``while`` some finished element did search, so there was something to skip."""
   batch, stepper = _hopper_in_contact(batch=8)
-  records = {}
+  counts = {}
   for loop in ("while", "while_active"):
-    events = si.Events()
-    with si.counting(events):
+    records = []
+    with _counting(records):
       jax.block_until_ready(jax.jit(stepper(loop))(batch))
       jax.effects_barrier()
-    records[loop] = si.solves(events, batch=8)
-  assert len(records["while"]) == len(records["while_active"]) >= 1
-  finished_searched = 0
-  for a, b in zip(records["while"], records["while_active"]):
-    np.testing.assert_array_equal(a["newton"], b["newton"])
-    np.testing.assert_array_equal(a["running"], b["running"])
-    np.testing.assert_array_equal(np.where(a["running"], a["ls"], 0), b["ls"])
-    finished_searched += int((a["ls"][~a["running"]] > 0).sum())
-  assert finished_searched > 0
+    counts[loop] = ([r[1] for r in records if r[0] == "newton"],
+                    np.array([r[1:] for r in records if r[0] == "ls"]).reshape(-1, 2))
+  (newton, ls), (newton_active, ls_active) = counts["while"], counts["while_active"]
+  assert newton and newton == newton_active and ls.shape == ls_active.shape
+  running = ls[:, 1].astype(bool)
+  np.testing.assert_array_equal(ls_active[:, 1], ls[:, 1])
+  np.testing.assert_array_equal(ls_active[:, 0], np.where(running, ls[:, 0], 0))
+  assert (ls[~running, 0] > 0).sum() > 0
 
 
 def _first_newton_iterate(states, model):

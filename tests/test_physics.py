@@ -2,7 +2,7 @@
 Gymnasium, and ``fast`` keeps random-policy episode statistics within exact's own spread. So does
 ``exact`` under the closed-form line search (envs/mjx_linesearch.py), which is not bitwise MJX's.
 
-The measurements are ``envs/fidelity.py``'s, which ``experiments/physics_study.py`` also uses.
+The measurements are ``envs/fidelity.py``'s.
 """
 
 from __future__ import annotations
