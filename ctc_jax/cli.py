@@ -183,10 +183,12 @@ class Args:
   preset: Optional[str] = None
   """Named defaults for a scale (``cpu``: Hopper in about 5 minutes on a 2-core CPU); options given
   beside it override the preset's values."""
-  recipe: str = "sac"
-  """The learner's method: ``sac`` (SAC's hyperparameters, a log time map, the dual on the decisions
-  collected, the pooled training guard) or ``paper`` (the paper's: a linear time map, Eq. 14's
-  estimate from the replay batch, no training guard). Options given beside it override it."""
+  recipe: Optional[str] = None
+  """The learner's method: ``fast`` (the GPU recipe: 1024 envs, 3M env steps, 64 updates of
+  batch 2048 per iteration, LayerNorm in the critics), ``sac`` (SAC's hyperparameters: 16 updates of batch
+  256, plain MLPs, a scalar critic) or ``paper`` (``sac`` with the paper's linear time map, Eq. 14's
+  estimate from the replay batch and no training guard). None: ``fast`` where jax's default backend
+  is a GPU, else ``sac`` (and the preset's own). Options given beside it override it."""
 
 
 # -- parsing ---------------------------------------------------------------------------------------
@@ -218,7 +220,18 @@ RECIPES: dict[str, dict[str, Any]] = {
     # The paper's method where we resolved it otherwise (SPEC.md): its time map, Eq. 14's estimate
     # of the mean decision time from the replay batch, and decisions taken as the policy picks them.
     "paper": {"time_map": "linear", "train": dict(dual_estimator="policy", train_budget_guard="off")},
+    # A learner that uses the card: the best of the recipes measured in experiments/results/learning_gpu_*.json.
+    "fast": {"train": dict(num_envs=1024, total_env_steps=3_000_000, iterations_per_chunk=100, batch_size=2048,
+                           updates_per_step=64, critic_layer_norm=True)},
 }
+PRESET_RECIPES = {"cpu": "sac"}  # the recipe a preset runs unless --recipe is given
+
+
+def default_recipe(preset: Optional[str], backend: str) -> str:
+  """The recipe a run without ``--recipe`` uses: its preset's, else ``fast`` on a GPU, else ``sac``."""
+  if preset is not None:
+    return PRESET_RECIPES.get(preset, "sac")
+  return "fast" if backend == "gpu" else "sac"
 
 
 def _with_defaults(args: "Args", values: dict[str, Any]) -> "Args":
@@ -227,22 +240,20 @@ def _with_defaults(args: "Args", values: dict[str, Any]) -> "Args":
                              train=dataclasses.replace(args.train, **values.get("train", {})))
 
 
-def named_defaults(argv: list[str]) -> Optional["Args"]:
-  """The defaults ``--preset`` and ``--recipe`` give (the preset's scale, then the recipe's
-  method), or None where neither is given."""
+def named_defaults(argv: list[str]) -> "Args":
+  """The defaults ``--preset`` and ``--recipe`` give: the preset's scale, then the recipe's method
+  (``default_recipe`` where no ``--recipe`` is given)."""
   preset, recipe = _option(argv, "--preset"), _option(argv, "--recipe")
-  if preset is None and recipe is None:
-    return None
   args = Args()
   if preset is not None:
     if preset not in PRESETS:
       raise ValueError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
     args = dataclasses.replace(_with_defaults(args, PRESETS[preset]), preset=preset)
-  if recipe is not None:
-    if recipe not in RECIPES:
-      raise ValueError(f"unknown recipe {recipe!r}; known: {', '.join(RECIPES)}")
-    args = dataclasses.replace(_with_defaults(args, RECIPES[recipe]), recipe=recipe)
-  return args
+  if recipe is None:
+    recipe = default_recipe(preset, jax.default_backend())
+  if recipe not in RECIPES:
+    raise ValueError(f"unknown recipe {recipe!r}; known: {', '.join(RECIPES)}")
+  return dataclasses.replace(_with_defaults(args, RECIPES[recipe]), recipe=recipe)
 
 
 def _args_from_json(tree: dict[str, Any]) -> Args:

@@ -11,8 +11,9 @@ where the seconds are when the evaluated policy was taken (the end of the chunk 
 Rows of other (recipe, env, mode) keys already in the file are kept, so envs run in different
 calls collect into one file. ``learning_<card>_<env>.png`` plots return against wall clock.
 
-    python experiments/bench_learning.py --envs hopper --recipe ln_n3 --minutes 3 -- \\
-        --num-envs 1024 --critic-layer-norm --n-step 3
+    python experiments/bench_learning.py --envs hopper --recipe fast --minutes 3
+    python experiments/bench_learning.py --envs hopper --recipe fast_n3 --minutes 3 -- \\
+        --recipe fast --n-step 3
 Options after ``--`` go to train.py as they are (the recipe's name labels them).
 """
 
@@ -22,11 +23,13 @@ import dataclasses
 import json
 import pathlib
 import shlex
+import signal
 import subprocess
 import sys
 
 import tyro
 
+from ctc_jax.cli import RECIPES
 from ctc_jax.run.logger import read_metrics, write_json
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -36,7 +39,8 @@ RESULTS = ROOT / "experiments" / "results"
 @dataclasses.dataclass(frozen=True)
 class Args:
   recipe: str
-  """Name of the options after ``--`` (a row's ``recipe``)."""
+  """A row's ``recipe``: a train.py recipe (``fast``, ``sac``, ``paper``: passed as --recipe) with
+  the options after ``--``, or any other name for those options alone (on train.py's defaults)."""
   envs: tuple[str, ...] = ("hopper", "walker2d", "ant")
   modes: tuple[str, ...] = ("mdp",)
   num_seeds: int = 3
@@ -117,9 +121,9 @@ def main(argv: list[str] | None = None) -> int:
                  "--max-minutes", str(args.minutes), "--total-env-steps", str(args.total_env_steps),
                  "--log-dir", str(run_dir.parent), "--run-name", run_dir.name, "--no-progress",
                  "--checkpoint-every", "0", "--eval-every-env-steps", str(args.eval_every_env_steps),
-                 *options]
+                 *(["--recipe", args.recipe] if args.recipe in RECIPES else []), *options]
       print("+", shlex.join(command), flush=True)
-      returned = subprocess.run(command).returncode
+      returned, interrupted = train(command)
       if not (run_dir / "metrics.jsonl").exists():
         print(f"bench_learning: {env} {mode} wrote no metrics (exit {returned})", file=sys.stderr)
         code = code or returned or 1
@@ -134,7 +138,23 @@ def main(argv: list[str] | None = None) -> int:
         last = r["evals"][-1] if r["evals"] else None
         print(f"{r['recipe']} {env} {mode} seed {r['seed']}: {len(r['evals'])} evals, last {last}", flush=True)
       code = code or returned
+      if interrupted:
+        return 130
   return code
+
+
+def train(command: list[str]) -> tuple[int, bool]:
+  """Runs train.py; a Ctrl-C (or ``timeout -s INT``) here is passed on to it, whose evaluations so
+  far are then kept as rows like a finished run's. train.py runs in its own session, so that it gets
+  the one signal passed on, never a second one from the terminal's or timeout's process group
+  (which would abort it). Returns (exit code, whether interrupted)."""
+  process = subprocess.Popen(command, start_new_session=True)
+  try:
+    return process.wait(), False
+  except KeyboardInterrupt:
+    if process.poll() is None:
+      process.send_signal(signal.SIGINT)  # train.py evaluates, saves and exits within a call
+    return process.wait(), True
 
 
 if __name__ == "__main__":
