@@ -35,7 +35,7 @@ def make_evaluate(config: TrainConfig, env, devices=None) -> Callable:
 
 def make_evaluate_policy(config: TrainConfig, env, devices=None) -> Callable:
   """``evaluate(policy, key) -> metrics`` for ``policy = {"normalizer", "actor_params"}`` (what
-  experiments/train_modes.py saves); see ``make_evaluate``."""
+  experiments/paper/train_modes.py saves); see ``make_evaluate``."""
   steps = make_evaluation_steps(config, env, devices)
   return lambda policy, key: steps.finish(steps.advance(policy, steps.start(key), steps.limit))
 

@@ -34,8 +34,8 @@ TIMING = WALL_CLOCK + ("chunk_calls",)
 def untimed(records: list[dict], fields: tuple[str, ...] = TIMING) -> list[dict]:
   return [{k: v for k, v in r.items() if k not in fields} for r in records]
 
-# The learner of the tiny command-line runs (train.py in test_cli, experiments/train_modes.py in
-# test_experiments): one hopper config, so the runs compile its chunk and evaluation once.
+# The learner of the tiny command-line runs (train.py in test_cli, experiments/paper/train_modes.py
+# in test_experiments): one hopper config, so the runs compile its chunk and evaluation once.
 TINY_CLI_LEARNER = ["--num-envs", "4", "--iterations-per-chunk", "25", "--batch-size", "16",
                     "--updates-per-step", "2", "--buffer-size", "1000", "--learning-starts", "100",
                     "--actor-hidden", "16", "16", "--critic-hidden", "16", "16", "--eval-envs", "2"]

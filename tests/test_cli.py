@@ -145,9 +145,8 @@ def test_bench_learning_rows_are_one_per_seed_with_steps_seconds_return_and_deci
 
 
 def test_policy_transfer_checks_the_policy_of_a_run_directory(runs, tmp_path):
-  """experiments/policy_transfer.py --run-dir: the run's deployed policy in Gymnasium, with the
-  env, mode, physics and card read from the run; a run with no policy yet is refused."""
-  sys.path.insert(0, str(ROOT / "experiments"))
+  """experiments/paper/policy_transfer.py --run-dir: the run's deployed policy in Gymnasium, with
+  the env, mode, physics and card read from the run; a run with no policy yet is refused."""
   import policy_transfer
   _, run_dir = runs["hopper"]
   out = policy_transfer.main(policy_transfer.Args(run_dir=run_dir, simulators=("gymnasium",), episodes=2))

@@ -1,25 +1,25 @@
-"""The experiment scripts that turn runs into the committed results: train_modes.py (a run that is
-cut short keeps its curves, policies and run record), learning_speed.py (time to a threshold) and
-claims.py (the modes compared at equal decisions)."""
+"""The paper's scripts (experiments/paper/) that turn runs into the committed results:
+train_modes.py (a run that is cut short keeps its curves, policies and run record),
+learning_speed.py (time to a threshold), claims.py (the modes compared at equal decisions) and
+the figures' and checks' helpers."""
 
 import csv
 import json
 import math
 import pathlib
-import sys
 
 import flax.serialization
 import jax
 import numpy as np
 import pytest
 
+import claims
+import learning_speed
+import train_modes
+from conftest import TINY_CLI_LEARNER
+from train_modes import COLUMNS
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "experiments"))
-import claims  # noqa: E402
-import learning_speed  # noqa: E402
-import train_modes  # noqa: E402
-from train_modes import COLUMNS  # noqa: E402
-from conftest import TINY_CLI_LEARNER  # noqa: E402
 
 
 def _write_curves(path: pathlib.Path, rows: list[dict]) -> None:
@@ -457,7 +457,7 @@ def test_device_paper_runs_modes_at_once_or_one_after_another(tmp_path, serial):
     f.chmod(0o755)
   env = dict(os.environ, PATH=f"{stub}:{os.environ['PATH']}", OUT=str(out), ENV="ant",
              MODES="ctc constrained", SERIAL=serial, COLLECT="0", TRAIN_S="20")
-  subprocess.run(["bash", str(ROOT / "experiments" / "device_paper.sh")], env=env, check=True,
+  subprocess.run(["bash", str(ROOT / "experiments" / "paper" / "device_paper.sh")], env=env, check=True,
                  cwd=ROOT, timeout=60)
   spans = {}
   for line in log.read_text().split("\n")[:-1]:

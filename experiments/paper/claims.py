@@ -12,7 +12,7 @@ For every env with ``results/curves_<env>_<tag>.csv``:
   - Welch's t-test over seeds, constrained against mdp and ctc, on both returns, each pair at the
     last decision count both have evaluated (a mode cut short still meets the others there).
 
-    python experiments/claims.py --tag gpu_h200_paper
+    python experiments/paper/claims.py --tag gpu_h200_paper
 Writes results/claims_<tag>.json and prints Markdown tables.
 """
 

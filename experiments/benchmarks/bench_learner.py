@@ -22,14 +22,13 @@ With ``--calls-per-sync K`` a timed "call" is K calls dispatched back to back an
 last: the host's work per call (dispatching the state's leaves, waiting for the result) then
 overlaps the calls in flight, as in training, where one chunk call runs many iterations.
 
-    python experiments/bench_learner.py                                  # CPU: G = 16
-    python experiments/bench_learner.py --updates-per-step 64 --out experiments/results/bench_learner_gpu_<card>.json
+    python experiments/benchmarks/bench_learner.py                       # CPU: G = 16
+    python experiments/benchmarks/bench_learner.py --updates-per-step 64 --out experiments/results/bench_learner_gpu_<card>.json
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
 import pathlib
 import platform
 from typing import Literal, Optional
@@ -37,7 +36,6 @@ from typing import Literal, Optional
 import jax
 import jax.numpy as jnp
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 import envs  # noqa: E402
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402

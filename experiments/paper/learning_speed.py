@@ -19,8 +19,8 @@ The clock, best first, by what the curves hold (named in the output as ``clock``
 All seeds of a mode trained at once (vmapped), so one mode's times are those of its three seeds
 together. Where no seed reaches a threshold the best return reached and its time are reported.
 
-    python experiments/learning_speed.py --tag gpu_h200_paper
-    python experiments/learning_speed.py --tag cpu_small --threshold hopper=1000,1500
+    python experiments/paper/learning_speed.py --tag gpu_h200_paper
+    python experiments/paper/learning_speed.py --tag cpu_small --threshold hopper=1000,1500
 Writes results/learning_speed_<tag>.json and prints a Markdown table.
 """
 

@@ -17,9 +17,9 @@ The run directories keep everything as it is logged, so a run that is killed los
 committed rows and run records, so modes trained in different calls or on different machines
 are collected one at a time.
 
-    python experiments/train_modes.py --env hopper --num-seeds 3 --num-envs 256 --total-env-steps 1000000 \
+    python experiments/paper/train_modes.py --env hopper --num-seeds 3 --num-envs 256 --total-env-steps 1000000 \
         --iterations-per-chunk 80 --updates-per-step 32 --eval-every-env-steps 102400 --tag gpu
-    python experiments/train_modes.py --env hopper --preset cpu --num-seeds 2 --tag cpu   # the CPU scale
+    python experiments/paper/train_modes.py --env hopper --preset cpu --num-seeds 2 --tag cpu   # the CPU scale
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from ctc_jax.run.runner import run  # noqa: E402
 from ctc_jax.saved import POLICY_FILE, with_seed_axis  # noqa: E402
 from envs.config import MODES  # noqa: E402
 
-RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+RESULTS = pathlib.Path(__file__).resolve().parent.parent / "results"
 Mode = Literal[MODES]
 
 COLUMNS = ("mode", "seed", "chunk", "env_steps", "grad_steps", "sim_seconds", "wall_seconds",

@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import tyro
 
-RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results")
 MODE_STYLE = {"mdp": ("tab:gray", "MDP (fixed δ)"), "ctc": ("tab:orange", "CTC (λ = 0)"),
               "constrained": ("tab:blue", "constrained CTC")}
 
@@ -41,7 +41,7 @@ def load(path: str) -> dict[str, dict[str, np.ndarray]]:
 def find(env: str, tag: str) -> str:
   path = os.path.join(RESULTS, f"curves_{env}_{tag}.csv")
   if not os.path.exists(path):
-    raise FileNotFoundError(f"{path} is missing; run experiments/train_modes.py --env {env} --tag {tag}")
+    raise FileNotFoundError(f"{path} is missing; run experiments/paper/train_modes.py --env {env} --tag {tag}")
   return path
 
 

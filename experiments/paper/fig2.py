@@ -1,7 +1,7 @@
 """Fig. 2: episode return and decision steps per episode vs. total decision steps (mean and
 min-max band over seeds), three modes x the envs that have curves.
 
-    python experiments/fig2.py --tag gpu   # reads results/curves_<env>_<tag>.csv
+    python experiments/paper/fig2.py --tag gpu   # reads results/curves_<env>_<tag>.csv
 """
 
 

@@ -8,9 +8,10 @@
 # the machine the archives come back to (train_modes.py --collect-only names the card the runs
 # trained on), which saves the call about 20 s. EVAL: chunks of 78 x 256 env steps between evaluations (each late one
 # costs about a minute at this scale with three processes, so the default is 25: 0.5M and 1M).
-# Run from the repository root with the wheels installed (see experiments/README.md):
-#   ENV=hopper bash experiments/device_paper.sh      (TAG: gpu_<card>_$SUFFIX, SUFFIX=paper by default)
-#   ENV=ant MODES=mdp PHYSICS=exact SUFFIX=exact EVAL=50 TRAIN_S=555 MINUTES=8 COLLECT=0 bash experiments/device_paper.sh
+# Run from the repository root with the wheels installed (experiments/device_site.sh packed them;
+# deleted, in git before e742cbc):
+#   ENV=hopper bash experiments/paper/device_paper.sh      (TAG: gpu_<card>_$SUFFIX, SUFFIX=paper by default)
+#   ENV=ant MODES=mdp PHYSICS=exact SUFFIX=exact EVAL=50 TRAIN_S=555 MINUTES=8 COLLECT=0 bash experiments/paper/device_paper.sh
 # SERIAL=1 runs the modes one after another, each under TRAIN_S and MINUTES of its own: on an H100
 # two processes at once ran 7 s per chunk each against 2.2 s for one alone (Ant, exact), so two
 # modes in turn finish sooner than together.
@@ -31,7 +32,7 @@ mkdir -p /tmp/res "$OUT/logs"
 nvidia-smi -L > "$OUT/logs/gpu.txt" 2>&1
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
 run_mode() {
-  timeout -s INT -k 20 "$TRAIN_S" python experiments/train_modes.py "${COMMON[@]}" --modes "$1" \
+  timeout -s INT -k 20 "$TRAIN_S" python experiments/paper/train_modes.py "${COMMON[@]}" --modes "$1" \
     --max-minutes "$MINUTES" --checkpoint-every 0 --out "/tmp/res_$1" --no-progress \
     > "$OUT/logs/$1.log" 2>&1
   echo "$1 rc=$?" >> "$OUT/logs/$1.log"
@@ -44,6 +45,6 @@ done
 wait
 [ "$COLLECT" = 1 ] || exit 0
 # shellcheck disable=SC2086
-python experiments/train_modes.py "${COMMON[@]}" --modes $MODES --out /tmp/res --collect-only \
+python experiments/paper/train_modes.py "${COMMON[@]}" --modes $MODES --out /tmp/res --collect-only \
   > /tmp/res/collect.log 2>&1
 tar -czf "$OUT/res.tgz" -C /tmp res

@@ -14,10 +14,10 @@ interval, and two verdicts against ±``margin`` × the training simulator's mean
 ``within`` (two-sided, as per seed) and ``no_worse`` (one-sided non-inferiority at 95 %: the
 difference's lower bound lies above −margin; fails if its upper bound lies below).
 
-    python experiments/policy_transfer.py --env hopper --tag gpu_ept0 --episodes 16
+    python experiments/paper/policy_transfer.py --env hopper --tag gpu_ept0 --episodes 16
 Writes results/policy_transfer_<env>_<tag>.json. The same check of a run of yours:
 
-    python experiments/policy_transfer.py --run-dir runs/hopper-constrained-s0-... --episodes 16
+    python experiments/paper/policy_transfer.py --run-dir runs/hopper-constrained-s0-... --episodes 16
 writes RUN_DIR/policy_transfer.json.
 """
 
@@ -43,7 +43,7 @@ from envs import mjx_linesearch, reference  # noqa: E402
 from envs.state import EpisodeStats  # noqa: E402
 from eval_rules import load_run, load_run_dir, run_env  # noqa: E402
 
-RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+RESULTS = pathlib.Path(__file__).resolve().parent.parent / "results"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """Two groups of constrained runs side by side: does B keep more chunks at the budget than A, and at
 what return? One row per seed-run, a Mann–Whitney test on each, and the settings the groups differ in.
 
-    python experiments/compare_runs.py --name margin15_ant \
+    python experiments/paper/compare_runs.py --name margin15_ant \
         --a ant:cpu_margin8_ant_ls10k ant:cpu_margin8_s23 --b ant:cpu_margin15_ant ant:cpu_margin15_ant_s23
 
 A run is ``env:tag`` (its curves CSV and run record in results/); each holds one or more seeds. The

@@ -6,7 +6,7 @@ decisions collected, decision-weighted) and every evaluation's (deterministic po
 consecutive chunks instead (a window K times as long; chunks hold equal numbers of decisions), to see
 on what time scale the budget holds.
 
-    python experiments/budget.py --tag cpu_budget --envs hopper walker2d ant [--pool 2]
+    python experiments/paper/budget.py --tag cpu_budget --envs hopper walker2d ant [--pool 2]
 Writes results/budget_<tag>.json and results/budget_<tag>.png (budget_<tag>_pool<K>.json, no figure,
 with --pool).
 """

@@ -5,7 +5,7 @@ stochastic policy's expected δ (``expected``) and at tanh of the mean (``tanh_m
 and without the budget guard (``+guard``), on the same evaluation keys, so every rule sees the same
 initial states.
 
-    python experiments/eval_rules.py --env hopper --tag cpu_budget --episodes 16
+    python experiments/paper/eval_rules.py --env hopper --tag cpu_budget --episodes 16
 Writes results/eval_rules_<env>_<tag>.json.
 """
 
@@ -28,7 +28,7 @@ from ctc_jax.run.logger import write_json  # noqa: E402
 from ctc_jax.saved import load_policy  # noqa: E402
 from ctc_jax.run.setup import TIME_OPTIONS  # noqa: E402
 
-RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+RESULTS = pathlib.Path(__file__).resolve().parent.parent / "results"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,8 +3,8 @@ of the actor's parameters. Run it at two commits and compare the files to check 
 should not alter training (a refactor, a deleted option) leaves the same seed and config training
 the same way, to the bit:
 
-    python experiments/mode_metrics.py /tmp/before.json   # at the old commit
-    python experiments/mode_metrics.py /tmp/after.json    # at the new one
+    python experiments/benchmarks/mode_metrics.py /tmp/before.json   # at the old commit
+    python experiments/benchmarks/mode_metrics.py /tmp/after.json    # at the new one
     cmp /tmp/before.json /tmp/after.json
 """
 

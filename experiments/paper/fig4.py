@@ -1,6 +1,6 @@
 """Fig. 4: Fig. 2 with the total physical duration simulated (s) on the x-axis.
 
-    python experiments/fig4.py --tag gpu   # reads results/curves_<env>_<tag>.csv
+    python experiments/paper/fig4.py --tag gpu   # reads results/curves_<env>_<tag>.csv
 """
 
 

@@ -7,8 +7,8 @@ records, for every decision, the δ the policy chose, and the state it chose it 
   Fig. 3: δ, torso height and foot contact against physical time (first seed);
   Fig. 5: δ against torso height and against vertical velocity (all seeds).
 
-    python experiments/fig3_fig5.py --tag gpu [--episodes 32]
-    python experiments/fig3_fig5.py --pool gpu gpu_s345 --name gpu_6seeds   # the seeds of two runs
+    python experiments/paper/fig3_fig5.py --tag gpu [--episodes 32]
+    python experiments/paper/fig3_fig5.py --pool gpu gpu_s345 --name gpu_6seeds   # the seeds of two runs
 Writes results/fig3_<tag>.png, results/fig5_<tag>.png and results/fig3_fig5_<tag>.csv (the first
 episode of each seed) and, with --episodes K, results/fig3_fig5_stats_<tag>.json from K further
 episodes per seed: per seed and episode, the mean δ in contact and in flight; per seed, over its
@@ -42,7 +42,7 @@ from ctc_jax import TrainConfig, make_policy  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.saved import load_policy  # noqa: E402
 
-RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results")
 
 
 def foot_on_floor(env, data) -> jax.Array:
@@ -112,7 +112,7 @@ def pool_stats(tags, name: str, results: str = RESULTS) -> dict:
   for tag in tags:
     path = os.path.join(results, f"fig3_fig5_stats_{tag}.json")
     if not os.path.exists(path):
-      sys.exit(f"{path} is missing; run experiments/fig3_fig5.py --tag {tag} --episodes K first")
+      sys.exit(f"{path} is missing; run experiments/paper/fig3_fig5.py --tag {tag} --episodes K first")
     with open(path) as f:
       runs.append(json.load(f))
   if len({r["episodes"] for r in runs}) > 1:
@@ -235,7 +235,7 @@ def main(argv=None):
     sys.exit(f"episodes must be >= 0, got {a.episodes}")
   path = os.path.join(RESULTS, f"policy_hopper_constrained_{a.tag}.msgpack")
   if not os.path.exists(path):
-    sys.exit(f"{path} is missing; run experiments/train_modes.py --env hopper --tag {a.tag}")
+    sys.exit(f"{path} is missing; run experiments/paper/train_modes.py --env hopper --tag {a.tag}")
   env = envs.make("hopper", mode="constrained")
   policy = load_policy(path)  # seeds on a leading axis
   normalizer, actor_params = policy["normalizer"], policy["actor_params"]

@@ -11,7 +11,7 @@ For each env (``--envs``) and number of parallel environments N (``--num-envs``)
   ours         our trainer's ``train_chunk`` doing G gradient steps per iteration
                (``ctc_jax.make_train(TrainConfig(...), envs.make(env, mode="mdp"))``).
   brax         ``brax.training.agents.sac.train`` on the same ``mdp``-mode env (experiments/
-               brax_adapter.py), the same N, batch size, networks and update-to-data ratio.
+               benchmarks/brax_adapter.py), the same N, batch size, networks and update-to-data ratio.
 
 The work per iteration is fixed: one decision from each of the N envs, then G gradient steps of
 ``--batch-size`` transitions, G = round(``--utd`` · N) (default UTD 1/16: G = N/16) unless
@@ -40,9 +40,9 @@ removed; it is restored in this process only and the change is printed and recor
 less sensitive to other jobs on a shared machine. The Brax mapping is spelled out in BRAX_MAPPING
 (also written to the JSON).
 
-    python experiments/bench_train.py                                  # GPU: N = 256 1024 4096
-    python experiments/bench_train.py --envs hopper --num-envs 16 64   # CPU (default there too)
-    python experiments/bench_train.py --envs ant --num-envs 4096 --min-seconds 10 --out /tmp/a.json
+    python experiments/benchmarks/bench_train.py                                  # GPU: N = 256 1024 4096
+    python experiments/benchmarks/bench_train.py --envs hopper --num-envs 16 64   # CPU (default there too)
+    python experiments/benchmarks/bench_train.py --envs ant --num-envs 4096 --min-seconds 10 --out /tmp/a.json
 """
 
 from __future__ import annotations
@@ -59,8 +59,7 @@ from typing import Literal, Optional
 
 import jax
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results")
 import envs  # noqa: E402
 from envs.config import LINESEARCH_LOOPS  # noqa: E402
 import brax_adapter  # noqa: E402
@@ -181,7 +180,7 @@ def main(argv=None):
                brax_min_replay=args.brax_min_replay, seed=args.seed, donate=args.donate,
                physics=args.physics, linesearch=args.linesearch,
                num_seeds=args.num_seeds)
-  out = args.out or os.path.join(HERE, "results", f"bench_train_{plat}.json")
+  out = args.out or os.path.join(RESULTS, f"bench_train_{plat}.json")
   device = jax.devices()[0]
   patch = (brax_adapter.restore_device_put_replicated()
            + "; Brax gets wrap_env_fn=brax_adapter.no_wrap (identity) because its wrap_env=False path "

@@ -12,8 +12,8 @@ steps (frame_skip per decision):
 Actions are uniform in [-1, 1], drawn inside the compiled loop. Every case is compiled ahead of
 time (in a thread pool, so compilations overlap on a many-core host), then timed one at a time.
 
-    python experiments/bench_env.py                          # CPU default: batches 1..256
-    python experiments/bench_env.py --batch-sizes 256 4096 16384 --out experiments/results/bench_env_gpu.json
+    python experiments/benchmarks/bench_env.py               # CPU default: batches 1..256
+    python experiments/benchmarks/bench_env.py --batch-sizes 256 4096 16384 --out experiments/results/bench_env_gpu.json
 """
 
 from __future__ import annotations
@@ -262,8 +262,8 @@ def main(argv=None):
   summary = summarise(rows)
   print_tables(rows, summary, device_name)
 
-  out = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
-                                 f"bench_env_{device.platform}.json")
+  results = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results")
+  out = args.out or os.path.join(results, f"bench_env_{device.platform}.json")
   os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
   with open(out, "w") as f:
     json.dump(dict(device=device_name, jax=jax.__version__, decisions_per_call=args.decisions,

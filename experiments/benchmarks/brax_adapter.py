@@ -166,7 +166,7 @@ BRAX_MAPPING = [
     "jnp.rolls once full, sampling batch_size*G transitions once per training step; ours: one ring per "
     "env, G samples of batch_size per iteration. 'buffer_full' in the JSON says whether it had filled.",
     "Env: the same envs.make(env, mode='mdp') CTCEnv, vmapped over N, through BraxEnv "
-    "(experiments/brax_adapter.py), with no Brax training wrappers because our env already handles the "
+    "(experiments/benchmarks/brax_adapter.py), with no Brax training wrappers because our env already handles the "
     "time limit and auto-resets: wrap_env=True with an identity wrap_env_fn (brax_adapter.no_wrap), since "
     "Brax 0.14.2's wrap_env=False path leaves its `rng` unbound (UnboundLocalError in sac/train.py). "
     "Brax semantics apply (discount = 1 - done, truncation masked out of its critic "
