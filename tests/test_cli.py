@@ -125,9 +125,8 @@ def test_cli_run_writes_config_metrics_checkpoint_and_curves(runs, env):
 
 
 def test_bench_learning_rows_are_one_per_seed_with_steps_seconds_return_and_decision_time(runs, tmp_path):
-  """experiments/bench_learning.py's row of a run directory: the issue's fields, and the run's
-  evaluations as [env_steps, seconds since the process start, return, mean decision time]."""
-  sys.path.insert(0, str(ROOT / "experiments"))
+  """experiments/benchmarks/bench_learning.py's row of a run directory: the issue's fields, and the
+  run's evaluations as [env_steps, seconds since the process start, return, mean decision time]."""
   import bench_learning
   _, run_dir = runs["hopper"]
   rows = bench_learning.rows_of(run_dir, "tiny", ["--num-envs", "4"])
@@ -142,6 +141,19 @@ def test_bench_learning_rows_are_one_per_seed_with_steps_seconds_return_and_deci
   path = tmp_path / "learning_cpu.json"
   path.write_text(json.dumps({"rows": [{**rows[0], "recipe": "other"}]}))
   assert [r["recipe"] for r in bench_learning.merge(path, rows)] == ["other", "tiny"]  # other keys kept
+
+
+def test_bench_learning_tables_the_return_at_1m_steps_and_by_each_minute():
+  import bench_learning
+  evals = [[0, 60, 10.0, 0.008], [500_000, 150, 20.0, 0.008], [1_003_520, 250, 30.0, 0.008],
+           [1_500_000, 400, 40.0, 0.008]]
+  assert bench_learning.at_steps(evals, 1_000_000) == 30.0  # the nearest evaluation, 0.35 % past
+  assert bench_learning.at_steps(evals[:2], 1_000_000) is None  # none within 5 %
+  assert [bench_learning.by_seconds(evals, s) for s in (180, 300, 600)] == [20.0, 30.0, None]
+  rows = [{"env": "hopper", "recipe": "fast", "mode": "mdp", "card": "gpu_h100", "seed": s,
+           "evals": [[1_000_000, 170, r, 0.008], [2_000_000, 290, r + 100, 0.008]]} for s, r in ((0, 1000.0), (1, 2000.0))]
+  assert bench_learning.table(rows).splitlines()[2] == (
+      "| hopper | fast | mdp | gpu_h100 | 2 | 1500 ± 707 | 1500 ± 707 | 1600 ± 707 | — |")
 
 
 def test_policy_transfer_checks_the_policy_of_a_run_directory(runs, tmp_path):
@@ -324,6 +336,22 @@ def test_the_paper_recipe_sets_its_method_and_options_beside_it_override_it(cli)
   setup = cli.prepare(paper)
   assert setup.env.config.time_map == "linear"
   assert cli.main(["--recipe", "fastest"]) == 2
+
+
+def test_the_gpu_runs_the_fast_recipe_by_default_and_the_cpu_preset_keeps_sac(cli, monkeypatch):
+  from ctc_jax import cli as train_cli
+  assert [train_cli.default_recipe(p, b) for p, b in ((None, "gpu"), (None, "cpu"), ("cpu", "gpu"))] == [
+      "fast", "sac", "sac"]
+  monkeypatch.setattr(train_cli.jax, "default_backend", lambda: "gpu")
+  mission = cli.parse_args(["--env", "ant", "--num-envs", "256"])  # the mission's command
+  fast = train_cli.RECIPES["fast"]["train"]
+  assert mission.recipe == "fast" and mission.train.num_envs == 256
+  assert {k: getattr(mission.train, k) for k in fast if k != "num_envs"} == {
+      k: v for k, v in fast.items() if k != "num_envs"}
+  assert cli.parse_args([]).train.num_envs == fast["num_envs"]
+  assert cli.parse_args(["--recipe", "sac"]).train.critic_bins == 0
+  preset = cli.parse_args(["--preset", "cpu"])
+  assert (preset.recipe, preset.train.updates_per_step, preset.train.critic_layer_norm) == ("sac", 8, False)
 
 
 def test_config_json_records_the_env_chunk_the_env_step_runs(cli):

@@ -1,6 +1,6 @@
 """The host loop of a training run: compiled chunks in paced calls, logging, evaluation,
 checkpoints, progress, Ctrl-C, a wall-clock budget. ``train.py`` builds a ``Setup`` from its
-options and calls ``run``; ``experiments/train_modes.py`` calls it once per mode.
+options and calls ``run``; ``experiments/paper/train_modes.py`` calls it once per mode.
 
 With ``num_seeds`` > 1 the seeds train together: one ``jax.vmap`` over the train state, seed i
 starting from ``PRNGKey(config.seed + i)`` (what a one-seed run with ``--seed`` config.seed + i

@@ -11,10 +11,12 @@ where the seconds are when the evaluated policy was taken (the end of the chunk 
 Rows of other (recipe, env, mode) keys already in the file are kept, so envs run in different
 calls collect into one file. ``learning_<card>_<env>.png`` plots return against wall clock.
 
-    python experiments/bench_learning.py --envs hopper --recipe fast --minutes 3
-    python experiments/bench_learning.py --envs hopper --recipe fast_n3 --minutes 3 -- \\
+    python experiments/benchmarks/bench_learning.py --envs hopper --recipe fast --minutes 3
+    python experiments/benchmarks/bench_learning.py --envs hopper --recipe fast_n3 --minutes 3 -- \\
         --recipe fast --n-step 3
 Options after ``--`` go to train.py as they are (the recipe's name labels them).
+``python experiments/benchmarks/bench_learning.py --table`` prints the committed files as tables: return at
+1M env steps and at 3, 5 and 10 minutes from the process start, mean ± s.d. over seeds.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import tyro
 from ctc_jax.cli import RECIPES
 from ctc_jax.run.logger import read_metrics, write_json
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "experiments" / "results"
 
 
@@ -106,8 +108,49 @@ def plot(path: pathlib.Path, rows: list[dict], env: str) -> None:
   plt.close(fig)
 
 
+STEPS, MINUTES = 1_000_000, (3, 5, 10)
+
+
+def at_steps(evals: list, steps: int):
+  """The return of the evaluation nearest ``steps`` env steps, or None where none is within 5 %."""
+  near = min(evals, key=lambda e: abs(e[0] - steps), default=None)
+  return near[2] if near is not None and abs(near[0] - steps) <= 0.05 * steps else None
+
+
+def by_seconds(evals: list, seconds: float):
+  """The return of the last evaluation taken by ``seconds`` after the process start, or None where
+  the run ended before 95 % of that (the time was not reached)."""
+  before = [e for e in evals if e[1] <= seconds]
+  return before[-1][2] if before and evals[-1][1] >= 0.95 * seconds else None
+
+
+def table(rows: list[dict]) -> str:
+  """Markdown: per (recipe, env, mode, card), the return at 1M env steps (the nearest evaluation)
+  and by 3, 5 and 10 minutes from the process start (the last evaluation by then): mean ± s.d. over
+  seeds; — where a run has no such point."""
+  def cell(values):
+    if any(v is None for v in values):
+      return "—"
+    mean = sum(values) / len(values)
+    sd = (sum((v - mean) ** 2 for v in values) / max(1, len(values) - 1)) ** 0.5
+    return f"{mean:.0f} ± {sd:.0f}"
+  keys = sorted({(r["env"], r["recipe"], r["mode"], r["card"]) for r in rows})
+  lines = ["| env | recipe | mode | card | seeds | 1M env steps | " + " | ".join(f"{m} min" for m in MINUTES) + " |",
+           "|" + " --- |" * (6 + len(MINUTES))]
+  for env, recipe, mode, card in keys:
+    group = [r for r in rows if (r["env"], r["recipe"], r["mode"], r["card"]) == (env, recipe, mode, card)]
+    cells = [cell([at_steps(r["evals"], STEPS) for r in group])]
+    cells += [cell([by_seconds(r["evals"], 60 * m) for r in group]) for m in MINUTES]
+    lines.append(f"| {env} | {recipe} | {mode} | {card} | {len(group)} | " + " | ".join(cells) + " |")
+  return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
   argv = sys.argv[1:] if argv is None else argv
+  if argv[:1] == ["--table"]:  # print the committed results as the README's table
+    for path in sorted(RESULTS.glob("learning_gpu_*.json")):
+      print(f"{path.relative_to(ROOT)}:\n{table(json.loads(path.read_text())['rows'])}\n")
+    return 0
   split = argv.index("--") if "--" in argv else len(argv)
   args, options = tyro.cli(Args, args=argv[:split]), argv[split + 1:]
   out = pathlib.Path(args.out)
