@@ -184,7 +184,7 @@ class Args:
   """Named defaults for a scale (``cpu``: Hopper in about 5 minutes on a 2-core CPU); options given
   beside it override the preset's values."""
   recipe: Optional[str] = None
-  """The learner's method: ``fast`` (the GPU recipe: 1024 envs, 3M env steps, 64 updates of
+  """The learner's method: ``fast`` (the GPU recipe: 1024 envs, 2M env steps, 64 updates of
   batch 2048 per iteration, LayerNorm in the critics), ``sac`` (SAC's hyperparameters: 16 updates of batch
   256, plain MLPs, a scalar critic) or ``paper`` (``sac`` with the paper's linear time map, Eq. 14's
   estimate from the replay batch and no training guard). None: ``fast`` where jax's default backend
@@ -220,8 +220,9 @@ RECIPES: dict[str, dict[str, Any]] = {
     # The paper's method where we resolved it otherwise (SPEC.md): its time map, Eq. 14's estimate
     # of the mean decision time from the replay batch, and decisions taken as the policy picks them.
     "paper": {"time_map": "linear", "train": dict(dual_estimator="policy", train_budget_guard="off")},
-    # A learner that uses the card: the best of the recipes measured in experiments/results/learning_gpu_*.json.
-    "fast": {"train": dict(num_envs=1024, total_env_steps=3_000_000, iterations_per_chunk=100, batch_size=2048,
+    # A learner that uses the card: the best of the recipes measured in experiments/results/learning_gpu_*.json;
+    # 2M env steps: the mission's command (Ant, 256 envs, 5.9k env steps/s on one H100) ends in about 8 minutes.
+    "fast": {"train": dict(num_envs=1024, total_env_steps=2_000_000, iterations_per_chunk=100, batch_size=2048,
                            updates_per_step=64, critic_layer_norm=True)},
 }
 PRESET_RECIPES = {"cpu": "sac"}  # the recipe a preset runs unless --recipe is given

@@ -132,6 +132,8 @@ def table(rows: list[dict]) -> str:
     if any(v is None for v in values):
       return "—"
     mean = sum(values) / len(values)
+    if len(values) == 1:
+      return f"{mean:.0f}"
     sd = (sum((v - mean) ** 2 for v in values) / max(1, len(values) - 1)) ** 0.5
     return f"{mean:.0f} ± {sd:.0f}"
   keys = sorted({(r["env"], r["recipe"], r["mode"], r["card"]) for r in rows})

@@ -21,8 +21,9 @@ CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1 |
 TAG=${TAG:-gpu_${CARD:-unknown}_${SUFFIX:-paper}}; TRAIN_S=${TRAIN_S:-500}; MINUTES=${MINUTES:-6.5}
 MODES=${MODES:-"mdp ctc constrained"}; EVAL=${EVAL:-25}; COLLECT=${COLLECT:-1}; PHYSICS=${PHYSICS:-fast}
 SERIAL=${SERIAL:-0}
-# LEARNER: options added to every run (e.g. --recipe paper).
-read -r -a LEARNER <<< "${LEARNER:-}"
+# LEARNER: the learner's options of every run: SAC's hyperparameters (the paper's), or e.g.
+# "--recipe paper" or "--recipe fast" (the GPU default of train.py).
+read -r -a LEARNER <<< "${LEARNER:---recipe sac}"
 # The budget, 998 400 = 50 whole chunks of 78 x 256, is what the committed runs trained when
 # the budget was rounded down to whole chunks; a budget of 1M now also runs a last short chunk.
 COMMON=(--env "$ENV" --num-seeds 3 --num-envs 256 --physics "$PHYSICS" --total-env-steps 998400
