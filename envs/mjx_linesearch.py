@@ -16,7 +16,7 @@ after at most 8 iterations of its cap of 100, experiments/results/solver_iterati
 count): the same iterates and the same result, but the loop ends once every element of the batch
 has converged. The trainer never differentiates through the physics, so the scan's autodiff is not
 needed. On the 2-core CPU the states after 24 decisions are bitwise equal for all three envs, and an
-``exact`` decision takes 1.4× (Hopper, Walker2d) to 1.9× (Ant) less time (experiments/RESULTS.md,
+``exact`` decision takes 1.4× (Hopper, Walker2d) to 1.9× (Ant) less time (docs/physics.md,
 "The line search's loop"). The batch waits for its slowest search, so the saving shrinks with the
 batch: at 256 envs ``while`` runs 1.6× (Ant) to 2.2× (Walker2d) fewer line-search bodies than the
 scan (experiments/results/solver_iterations_cpu.json). The ``fast`` profiles run 2 line-search

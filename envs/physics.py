@@ -96,7 +96,7 @@ PROFILES: dict[str, dict[str, PhysicsProfile]] = {
 # What ``auto`` (train.py's default) runs on an accelerator, per env: ``fast`` where policies trained
 # with it score within 10 % of their ``fast`` return in Gymnasium's own env and in MJX ``exact``
 # (experiments/paper/policy_transfer.py, pooled over the three paper-scale seeds, Welch's 95 %
-# interval; experiments/RESULTS.md, "Physics fidelity"), else ``exact``. On a CPU ``auto`` is
+# interval; docs/physics.md), else ``exact``. On a CPU ``auto`` is
 # always ``exact``: there the speed-up is smaller and runs compare with Gymnasium's own CPU env.
 AUTO_ON_ACCELERATOR: dict[str, str] = {"hopper": "fast", "walker2d": "fast", "ant": "exact"}
 

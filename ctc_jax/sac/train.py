@@ -3,7 +3,7 @@
 One iteration = one decision from every environment, insertion into the on-device replay, then G
 gradient steps (critics, actor, temperature, dual, Polyak). All three functions are pure (keys live
 in the state): ``jax.jit(jax.vmap(train))(keys)`` trains seeds at once, a restored state resumes
-bit-for-bit. What the dual measures and why: ``TrainConfig.dual_estimator`` and experiments/RESULTS.md.
+bit-for-bit. What the dual measures and why: ``TrainConfig.dual_estimator`` and docs/paper.md.
 """
 
 from __future__ import annotations
