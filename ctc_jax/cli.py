@@ -31,7 +31,7 @@ import tyro
 from envs.config import BACKENDS, MODES
 from ctc_jax.run import setup as run_setup
 from ctc_jax.run.checkpoint import CheckpointError, SaveError
-from ctc_jax.sac.config import TrainConfig, json_fields
+from ctc_jax.sac.config import MaybeFloat, MaybeInt, MaybeStr, TrainConfig, json_fields
 from ctc_jax.run.logger import CONFIG_FILE
 from ctc_jax.run.runner import run
 
@@ -100,95 +100,68 @@ def cli(cls: type, **kwargs):
 
 # -- train.py's options -------------------------------------------------------------------------
 
-DESCRIPTION = """Train SAC on a (constrained) CTC-MDP, where the policy also picks each decision's physics timestep.
+DESCRIPTION = """Train SAC on a (constrained) CTC-MDP: the policy also picks each decision's physics timestep.
 
-    python train.py --env ant --num-envs 256                 # GPU-sized defaults, constrained mode
-    python train.py --env hopper --mode mdp --total-env-steps 100000
-    python train.py --resume runs/hopper-constrained-s0-...  # continue a run bit-for-bit
+    python train.py --env ant --num-envs 256        # on a GPU: the fast recipe, constrained mode
+    python train.py --env hopper --preset cpu       # about 5 minutes on a 2-core CPU
+    python train.py --resume runs/hopper-...        # continue a run bit for bit
 
-A run directory holds config.json (the resolved config), metrics.jsonl and TensorBoard scalars,
-orbax checkpoints of the whole train state, and curves.png. Work runs in compiled calls of
-about --chunk-seconds each; Ctrl-C (or SIGTERM) finishes the call in flight, saves a checkpoint and
-exits with code 130 (143; a second signal aborts at once). Bad options are refused with one line and
-exit code 2 before anything compiles; a checkpoint that cannot be saved stops the run with one line
-and exit code 1.
+Ctrl-C or SIGTERM saves and exits (130 / 143); bad options exit 2 before anything compiles.
 """
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-  """Train SAC on a CTC-MDP; writes config.json, metrics.jsonl, TensorBoard scalars, orbax
-  checkpoints and curves.png in a run directory. The learner options are TrainConfig's."""
+  """Writes config.json, metrics.jsonl, TensorBoard scalars, checkpoints and curves.png."""
 
   env: str = "hopper"
-  """Task: hopper, walker2d or ant (Gymnasium's -v5 tasks ported to MJX)."""
+  """hopper, walker2d or ant."""
   mode: Literal[MODES] = "constrained"
-  """mdp: fixed δ_ori (the standard MDP); ctc: learned δ, unconstrained; constrained: learned δ
-  with a Lagrange multiplier λ holding the mean decision time at >= Δ."""
+  """mdp (fixed δ), ctc (learned δ) or constrained (n·δ ≥ Δ)."""
   physics: str = "auto"
-  """Physics profile (envs.physics): exact keeps Gymnasium's solver options; fast caps the solver;
-  auto runs exact on a CPU, and on a GPU the env's profile in envs.physics.AUTO_ON_ACCELERATOR
-  (fast where its policies passed the transfer check). config.json records the profile run."""
+  """exact, fast or auto (envs/physics.py)."""
   backend: Literal[BACKENDS] = "jax"
-  """MJX implementation: jax (MJX's own, float32 or float64) or warp (MuJoCo Warp's kernels,
-  float32 only; needs the optional warp-lang: pip install -e ".[warp]")."""
-  target_decision_dt: Optional[float] = None
-  """Target mean decision time Δ = n·δ (s) of the constrained mode; None: the task's Table 3
-  value. Give this or --decisions-per-episode, not both."""
-  decisions_per_episode: Optional[float] = None
-  """Decision budget D per full episode instead of Δ: sets Δ = episode_seconds / D."""
-  sim_dt_min: Optional[float] = None
-  """Smallest physics timestep δ_min (s) the policy may pick; None: Table 3."""
-  sim_dt_max: Optional[float] = None
-  """Largest physics timestep δ_max (s) the policy may pick; None: Table 3."""
-  episode_seconds: Optional[float] = None
-  """Physical episode duration H (s) before truncation; None: Table 3."""
+  """MJX's jax, or warp (the [warp] extra)."""
+  target_decision_dt: MaybeFloat = None
+  """Mean decision time Δ (s); None: Table 3."""
+  decisions_per_episode: MaybeFloat = None
+  """Decisions per full episode, instead of Δ."""
+  sim_dt_min: MaybeFloat = None
+  """Smallest δ (s); None: Table 3."""
+  sim_dt_max: MaybeFloat = None
+  """Largest δ (s); None: Table 3."""
+  episode_seconds: MaybeFloat = None
+  """Episode duration H (s); None: Table 3."""
   time_map: tyro.conf.Suppress[Literal["log", "linear"]] = "log"
   """Time action -> δ: log (centred so the untrained policy takes decisions of Δ) or linear (the
   paper's affine map, whose midpoint is (δ_min + δ_max)/2); set by --recipe."""
   train: tyro.conf.OmitArgPrefixes[TrainConfig] = dataclasses.field(default_factory=TrainConfig)
   num_seeds: int = 1
-  """Seeds trained together in one vmapped run: seed i starts as a one-seed run with --seed
-  SEED + i would; every train and eval record is logged per seed (its "seed" field)."""
-  max_minutes: Optional[float] = None
-  """Wall-clock budget of the training loop (compilation excluded): the run stops after the chunk
-  that crosses it, evaluates, saves a checkpoint and exits 0 (the event says so)."""
-  eval_every_env_steps: Optional[int] = None
-  """Evaluate the deterministic policy every this many env steps (rounded up to whole iterations),
-  and at the start and end of the run; None: a tenth of the budget; 0: never (nothing compiled for it)."""
+  """Seeds trained together (vmapped)."""
+  max_minutes: MaybeFloat = None
+  """Wall-clock budget of training."""
+  eval_every_env_steps: MaybeInt = None
+  """Evaluation cadence; None: ten a run; 0: never."""
   chunk_seconds: float = 5.0
-  """Wall-clock seconds one compiled call should take: the host runs each chunk of
-  --iterations-per-chunk iterations (the unit of --checkpoint-every) in calls
-  sized from the measured time per iteration, and evaluations in segments sized the same way, so
-  progress shows and Ctrl-C acts within about this long. Results do not depend on it. 0: one call
-  per chunk, one per evaluation."""
+  """Seconds per compiled call."""
   checkpoint_every: int = 5
-  """Save a checkpoint every this many chunks (the end of the run and Ctrl-C always save)."""
+  """Chunks between checkpoints."""
   keep_checkpoints: int = 3
-  """Number of latest checkpoints kept."""
+  """Latest checkpoints kept."""
   log_dir: str = "runs"
-  """Parent of new run directories."""
-  run_name: Optional[str] = None
-  """Name of the run directory under --log-dir; None: <env>-<mode>-s<seed>-<date>-<time>."""
-  resume: Optional[str] = None
-  """Continue the run in this directory from its latest checkpoint; its config.json supplies
-  every default, and options given here override them (if compatible with the checkpoint)."""
+  """Parent of run directories."""
+  run_name: MaybeStr = None
+  """Run directory; None: env, mode, seed, time."""
+  resume: MaybeStr = None
+  """Continue the run in this directory."""
   progress: bool = True
-  """Show a progress bar (stderr)."""
-  compile_cache: Optional[str] = None
-  """Directory of jax's persistent compilation cache: a run whose programs were compiled before
-  (same options and shapes, jax and device) loads them instead of compiling them again. None:
-  jax's own setting where one is made ($JAX_COMPILATION_CACHE_DIR), else ~/.cache/ctc-jax/jax;
-  "none": no cache."""
-  preset: Optional[str] = None
-  """Named defaults for a scale (``cpu``: Hopper in about 5 minutes on a 2-core CPU); options given
-  beside it override the preset's values."""
-  recipe: Optional[str] = None
-  """The learner's method: ``fast`` (the GPU recipe: 1024 envs, 2M env steps, 64 updates of
-  batch 2048 per iteration, LayerNorm in the critics), ``sac`` (SAC's hyperparameters: 16 updates of batch
-  256, plain MLPs, a scalar critic) or ``paper`` (``sac`` with the paper's linear time map, Eq. 14's
-  estimate from the replay batch and no training guard). None: ``fast`` where jax's default backend
-  is a GPU, else ``sac`` (and the preset's own). Options given beside it override it."""
+  """Show a progress bar."""
+  compile_cache: MaybeStr = None
+  """Compilation cache; None: ~/.cache/ctc-jax/jax; none: off."""
+  preset: MaybeStr = None
+  """Named scale: cpu."""
+  recipe: MaybeStr = None
+  """fast (GPU default), sac (CPU default) or paper."""
 
 
 # -- parsing ---------------------------------------------------------------------------------------

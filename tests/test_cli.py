@@ -228,7 +228,17 @@ def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
       start = " ".join(help_text[:160].split()[:-1])
       assert start in out, (field.name, start)
       checked += 1
-  assert checked > 60
+  assert checked > 50
+
+
+def test_help_is_under_120_lines_and_says_what_the_options_do_today(cli, capsys, monkeypatch):
+  monkeypatch.setenv("COLUMNS", "80")
+  with pytest.raises(SystemExit):
+    cli.parse_args(["--help"])
+  out = capsys.readouterr().out
+  assert len(out.splitlines()) < 120
+  for word in ("earlier", "before 20", "as before", "used to", "no longer", "since 20", "legacy"):
+    assert word not in out.lower(), word
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,7 +274,7 @@ def test_flowing_help_joins_lines_keeps_paragraphs_and_reaches_nested_dataclasse
     (["--total-env-steps", "10"], "less than one iteration"),
     (["--total-env-steps", "1000"], "learning_starts=10000 is not below the budget of 960 env steps"),
     (["--actor-lr", "nan"], "actor_lr must be a finite number >= 0"),
-    (["--episode-ema-rate", "5"], "episode_ema_rate must be in (0, 1]"),
+    (["--dual-window", "0"], "dual_window must be >= 1"),
     (["--target-decision-dt", "0.025"], "= 0.027 s, longer than the longest decision"),
     (["--eval-every-env-steps", "-1"], "eval_every_env_steps must be >= 0"),
     (["--env", "ant", "--physics", "nope"], "unknown physics profile 'nope'"),
@@ -272,7 +282,7 @@ def test_flowing_help_joins_lines_keeps_paragraphs_and_reaches_nested_dataclasse
     (["--dual-margin", "-0.1"], "dual_margin must be a finite number >= 0"),
     (["--compile-cache", "/proc/no-cache-here"], "compile_cache: cannot create /proc/no-cache-here"),
 ], ids=["dt-and-budget", "unreachable-budget", "zero-batch", "budget-below-an-iteration",
-        "no-gradient-step", "nan-learning-rate", "ema-rate-above-1", "target-beyond-margin",
+        "no-gradient-step", "nan-learning-rate", "zero-dual-window", "target-beyond-margin",
         "zero-eval-interval", "unknown-physics", "negative-chunk-seconds", "negative-margin",
         "unwritable-compile-cache"])
 def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, capsys):

@@ -74,7 +74,8 @@ def test_negative_or_bad_dual_settings_are_refused():
                           (dict(init_lambda=float("inf")), "init_lambda must be a finite number >= 0"),
                           (dict(dual_window=0), "dual_window must be >= 1"),
                           (dict(dual_margin=-0.1), "dual_margin must be a finite number >= 0"),
-                          (dict(dual_kp_slack=-1.0), "dual_kp_slack must be a finite number >= 0")):
+                          (dict(dual_kp_slack=-1.0), "dual_kp_slack must be a finite number >= 0"),
+                          (dict(episode_ema_rate=5.0), r"episode_ema_rate must be in \(0, 1\]")):
     with pytest.raises(ValueError, match=message):
       TrainConfig(**kwargs).validate()
 

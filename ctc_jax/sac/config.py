@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
+from typing import Annotated, Optional
 
 import tyro
+
+# Optional options shown with a plain metavar (``--env-chunk INT``, not ``{None}|INT``) in --help
+MaybeInt = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]
+MaybeFloat = Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")]
+MaybeStr = Annotated[Optional[str], tyro.conf.arg(metavar="STR")]
+MaybeBool = Annotated[Optional[bool], tyro.conf.arg(metavar="{True,False}")]
 
 DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
@@ -16,132 +22,114 @@ TRAIN_BUDGET_GUARDS = ("off", "chunk_pooled")
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-  """SAC on a (constrained) CTC-MDP. Whether λ is on is ``constrained``; the env supplies the
-  time interface (δ, Δ) and, by its mode, the default."""
+  """SAC on a (constrained) CTC-MDP; the env supplies δ, Δ and the mode."""
 
   num_envs: int = 64
-  """Environments stepped in parallel; one iteration takes one decision from each."""
-  env_chunk: Optional[int] = None
-  """Envs per vmapped physics step (``lax.map`` over chunks; it must divide the batch). 0: the whole
-  batch at once; None: per platform and env (on a CPU the env's ``cpu_env_chunk``, as vmapped
-  batches past 16-32 envs outgrow the caches; the whole batch on a GPU)."""
+  """Envs stepped in parallel."""
+  env_chunk: MaybeInt = None
+  """Envs per vmapped physics step; 0: all."""
   total_env_steps: int = 1_000_000
-  """Budget of decisions (summed over environments) for ``train``: whole iterations of ``num_envs``
-  decisions, so a remainder below ``num_envs`` is not run; the last chunk may be shorter."""
+  """Budget of env steps (decisions)."""
   iterations_per_chunk: int = 1000
-  """Iterations run by one ``train_chunk`` call (the host logs/checkpoints between chunks)."""
+  """Iterations per train record and checkpoint unit."""
   batch_size: int = 256
   """Transitions per gradient step."""
   updates_per_step: int = 16
-  """Gradient steps G per iteration (update-to-data ratio is G / num_envs)."""
-  update_passes: str = "auto"
+  """Gradient steps G per iteration."""
+  update_passes: tyro.conf.Suppress[str] = "auto"
   """How a gradient step runs its networks, the same update either way: ``batched`` (one gradient
-  of one joint loss, fewest kernels), ``separate`` (one pass per loss, no work dropped) or ``auto``
-  (batched on a GPU or TPU, separate on a CPU)."""
-  learner_unroll: int = 1
-  """Gradient steps per trip of the compiled loop over the G steps (``lax.scan``'s ``unroll``):
-  the same steps, fewer loop trips for a longer compile."""
+  of one joint loss, fewest kernels), ``separate`` (one pass per loss) or ``auto`` (batched on a
+  GPU or TPU, separate on a CPU). A speed knob: the Python API and benchmarks set it."""
+  learner_unroll: tyro.conf.Suppress[int] = 1
+  """Gradient steps per trip of the compiled loop over the G steps (``lax.scan``'s ``unroll``): the
+  same steps, fewer loop trips for a longer compile. A speed knob, like ``update_passes``."""
   buffer_size: int = 1_000_000
-  """Replay capacity in transitions (split evenly into one ring per environment)."""
+  """Replay capacity in transitions."""
   learning_starts: int = 10_000
-  """Env steps of uniform random actions before the first gradient step."""
+  """Random-action env steps before updates."""
   actor_lr: float = 3e-4
-  """Adam learning rate of the actor."""
+  """Actor learning rate."""
   critic_lr: float = 3e-4
-  """Adam learning rate of the twin critics."""
+  """Critic learning rate."""
   alpha_lr: float = 3e-4
-  """Adam learning rate of log α (entropy temperature)."""
+  """Learning rate of log α."""
   dual_lr: float = 3e-3
-  """Integral gain K_i of λ's PID update (ctc_jax/sac/dual.py): λ's change per gradient step per unit
-  relative violation e = 1 + m − n·δ̄/Δ, m = ``dual_margin``."""
+  """Integral gain of λ's PID."""
   dual_kp: float = 10.0
-  """Proportional gain K_p of λ on the relative violation (0: plain projected descent)."""
-  dual_kd: float = 0.0
+  """Proportional gain of λ's PID."""
+  dual_kd: tyro.conf.Suppress[float] = 0.0
   """Derivative gain K_d of λ on the rise of the violation between gradient steps (0: none)."""
-  dual_kp_slack: Optional[float] = None
+  dual_kp_slack: tyro.conf.Suppress[Optional[float]] = None
   """Proportional gain of λ while the mean is above the target (slack); None: ``dual_kp``
-  (symmetric). 0: the P term acts on violations only, so slack lowers λ through the integral
-  alone instead of dropping it to 0 at once."""
+  (symmetric). 0: the P term acts on violations only."""
   gamma: float = 0.99
-  """Discount per nominal decision Δ_ref = n·δ_ori; a decision of n·δ s is discounted γ^(n·δ/Δ_ref)."""
+  """Discount per nominal decision."""
   tau: float = 0.005
   """Polyak rate of the target critics."""
-  target_entropy: Optional[float] = None
-  """Target policy entropy of α's tuning; None = -5 in ctc/constrained (paper App. B), -action_size in mdp."""
+  target_entropy: MaybeFloat = None
+  """α's target entropy; None: −5, or −|A| in mdp."""
   init_alpha: float = 1.0
-  """Initial entropy temperature α."""
+  """Initial α."""
   init_lambda: float = 1.0
-  """Initial Lagrange multiplier λ (constrained mode only)."""
-  constrained: Optional[bool] = None
-  """Whether the Lagrange multiplier λ holds the mean decision time at ≥ Δ (the env config's
-  ``target_decision_dt``). None: as the env's mode says (on for ``constrained``, off for ``ctc``);
-  True needs a time action (not ``mdp``)."""
+  """Initial λ."""
+  constrained: MaybeBool = None
+  """λ on or off; None: as the mode says."""
   dual_estimator: tyro.conf.Suppress[str] = "collected"
   """Mean decision time the dual sees: ``collected`` = the decisions just taken, pooled over the
-  last ``dual_window`` iterations (on-policy, decision-weighted); ``recent`` = the current policy's
-  δ on states of the last ``dual_window`` iterations, the shorter of the sampled mean and the
-  deployed rule's (Eq. 14 on on-policy states: no collection lag, covers the deployed policy);
-  ``policy`` = δ sampled from π on
-  the replay batch (the paper's Eq. 14); ``episodes`` = EMA of finished
-  episodes' mean decision time (Eq. 7's per-episode ratio)."""
+  last ``dual_window`` iterations (on-policy, decision-weighted); ``recent`` = the current
+  policy's δ on states of the last ``dual_window`` iterations, the shorter of the sampled mean and
+  the deployed rule's; ``policy`` = δ sampled from π on the replay batch (the paper's Eq. 14);
+  ``episodes`` = EMA of finished episodes' mean decision time (Eq. 7's per-episode ratio)."""
   dual_window: int = 20
-  """Iterations of decisions pooled by ``dual_estimator=collected``, or whose states ``recent``
-  draws from (1 = this iteration's)."""
+  """Iterations of decisions λ pools."""
   dual_margin: float = 0.08
-  """The dual holds the mean decision time at (1 + margin)·Δ instead of Δ: headroom for the
-  chunk-to-chunk spread around the mean, so that single chunks stay above Δ too (0: hold the
-  mean at Δ exactly)."""
-  episode_ema_rate: float = 0.05
-  """Weight of each iteration's finished episodes in the EMA of episode mean decision time."""
+  """λ holds the mean at (1 + margin)·Δ."""
+  episode_ema_rate: tyro.conf.Suppress[float] = 0.05
+  """Weight of each iteration's finished episodes in the EMA of episode mean decision time (a log)."""
   actor_hidden: tuple[int, ...] = (256, 256)
-  """Hidden layer sizes of the actor MLP."""
+  """Actor hidden sizes."""
   critic_hidden: tuple[int, ...] = (256, 256)
-  """Hidden layer sizes of each critic MLP."""
+  """Critic hidden sizes."""
   actor_layer_norm: bool = False
-  """LayerNorm after each hidden layer of the actor, before its ReLU."""
+  """LayerNorm in the actor."""
   critic_layer_norm: bool = False
-  """LayerNorm after each hidden layer of the critics, before its ReLU."""
+  """LayerNorm in the critics."""
   critic_bins: int = 0
-  """0: each critic outputs Q. N ≥ 2: logits over N atoms evenly spaced on [critic_v_min,
-  critic_v_max], Q their expectation, trained by cross-entropy against the HL-Gauss distribution of
-  Eq. 11's target (σ = 0.75 bin widths); the twins' minimum is taken over their expectations."""
+  """0: scalar critics; N: HL-Gauss over N bins."""
   critic_v_min: float = -100.0
-  """Lowest atom of the distributional critic, in units of the target (reward_scale × return)."""
+  """Lowest bin of the critics."""
   critic_v_max: float = 1000.0
-  """Highest atom of the distributional critic; targets beyond the support are clipped into it."""
+  """Highest bin of the critics."""
   n_step: int = 1
-  """Decisions summed into each critic target (ctc_jax/sac/returns.py): the rewards of up to n
-  consecutive decisions of one episode, each discounted by the decisions before it, then the
-  bootstrap; 1 is Eq. 11."""
+  """Decisions per critic target."""
   policy_delay: int = 1
-  """The actor and α step on every this many gradient steps (the critics on every one)."""
+  """Critic steps per actor step."""
   weight_decay: float = 0.0
-  """Decoupled weight decay of the actor's and critics' Adam (AdamW); 0: plain Adam."""
-  entropy_per_time: bool = False
+  """AdamW weight decay; 0: Adam."""
+  entropy_per_time: tyro.conf.Suppress[bool] = False
   """Scale the entropy bonus −α·logπ by n·δ/Δ_ref like the reward, instead of once per decision."""
-  deterministic_envs: int = 0
+  deterministic_envs: tyro.conf.Suppress[int] = 0
   """The last this many envs act with the deployed policy: an online evaluation, and the dual then
   holds the budget for both groups (it sees the shorter pooled decision time)."""
-  eval_time_action: str = "tanh_mean"
+  eval_time_action: tyro.conf.Suppress[str] = "tanh_mean"
   """The deployed time action: ``tanh_mean`` (tanh of the mean, like the torques) or ``expected``
   (the stochastic policy's expected δ)."""
   train_budget_guard: tyro.conf.Suppress[str] = "chunk_pooled"
-  """Constrained mode: a guard that lengthens decisions collected in training (warm-up and
-  sampled) so their mean decision time stays ≥ Δ over a scope. The replay holds the decisions
-  taken; the dual sees the policy's own δ (before the guard), so λ still teaches the policy the
-  budget. ``chunk_pooled``: one credit per chunk (``iterations_per_chunk`` iterations), pooled
-  over the sampling envs, so every chunk's collected mean is ≥ Δ; a step is guarded only when it
-  would take that mean below Δ, and then its shortest decisions are raised to one common floor,
-  the lowest that keeps it (ctc_jax/deployed.pooled_guard). ``off``: the policy's decisions
-  alone (the paper's method)."""
+  """Constrained mode: a guard that lengthens decisions collected in training (warm-up and sampled)
+  so their mean decision time stays ≥ Δ over a scope. The replay holds the decisions taken; the
+  dual sees the policy's own δ (before the guard), so λ still teaches the policy the budget.
+  ``chunk_pooled``: one credit per chunk, pooled over the sampling envs, so every chunk's
+  collected mean is ≥ Δ; a step is guarded only when it would take that mean below Δ, and then
+  its shortest decisions are raised to one common floor, the lowest that keeps it
+  (ctc_jax/deployed.pooled_guard). ``off``: the policy's decisions alone (the paper's method)."""
   normalize_observations: bool = True
-  """Normalise observations with running mean/var (kept in the train state)."""
+  """Normalise observations (running mean/var)."""
   reward_scale: float = 1.0
-  """Multiplies rewards in the critic target."""
+  """Reward multiplier in the target."""
   eval_envs: int = 16
-  """Environments (one episode each) in ``evaluate``."""
+  """Episodes per evaluation."""
   seed: int = 0
-  """Seed a host script uses to make the key passed to ``init``/``train``."""
+  """Seed of the run."""
 
   @property
   def iterations(self) -> int:
