@@ -8,7 +8,7 @@ import pytest
 from ctc_jax.sac import losses
 from ctc_jax.collect import transition
 from ctc_jax.sac.config import TrainConfig
-from ctc_jax.sac.updates import Terms
+from ctc_jax.sac.terms import Terms
 from envs.probe import TrackingProbe
 
 

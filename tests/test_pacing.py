@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from ctc_jax.run.pacing import Pacer, process_seconds
+from ctc_jax.run.pacing import Pacer, call_boundary, process_seconds
 
 
 def test_pacer_sizes_calls_to_the_target_with_bounded_growth():
@@ -39,3 +39,10 @@ def test_process_seconds_counts_from_the_process_start():
   time.sleep(0.05)
   second = process_seconds()
   assert first > 0.0 and 0.0 < second - first < 5.0  # pytest's own start-up came before the first
+
+
+def test_a_training_call_stops_at_the_chunk_end_an_evaluation_or_the_first_update():
+  # chunks of 100 iterations, 250 in all, an evaluation every 40, the first update at iteration 30
+  stops = [call_boundary(i, 100, 250, 40, 30) for i in (0, 30, 79, 80, 199, 240)]
+  assert stops == [30, 40, 80, 100, 200, 250]
+  assert call_boundary(0, 100, 250, 0, 0) == 100  # no evaluations, updates from the start

@@ -105,6 +105,13 @@ class RunLogger:
       return float(np.mean(values)) if values and k not in ("env_steps", "time", "seed") else records[0][k]
     return {k: mean(k) for k in records[0]}
 
+  def log_error(self, error: BaseException) -> None:
+    """Records why the run stopped; never raises (it must not mask ``error``)."""
+    try:
+      self.log("event", -1, {"event": "error", "error": f"{type(error).__name__}: {error}"})
+    except Exception:  # noqa: BLE001
+      pass
+
   def close(self) -> None:
     if not self._file.closed:
       self._file.close()

@@ -42,6 +42,17 @@ def timed(fn: Callable, *args) -> tuple[Any, float]:
   return out, time.perf_counter() - start
 
 
+def call_boundary(iteration: int, iterations_per_chunk: int, iterations: int, eval_every: int,
+                  first_update: int) -> int:
+  """The next iteration a training call must stop at: the end of the chunk, an evaluation (every
+  ``eval_every`` iterations; 0: none) or the first gradient step (the cost per iteration changes
+  there)."""
+  end = min((iteration // iterations_per_chunk + 1) * iterations_per_chunk, iterations)
+  if eval_every:
+    end = min(end, (iteration // eval_every + 1) * eval_every)
+  return first_update if iteration < first_update < end else end
+
+
 class Pacer:
   """Sizes each call from the measured time per unit of the calls before it.
 

@@ -1,12 +1,17 @@
 """What a run prints when it ends: the last evaluation, the budget's verdict in the constrained mode
-and the time to each return threshold (``summary``), and the formatting the progress bar shares."""
+and the time to each return threshold (``summary``, printed by ``finish``), and the progress bar's
+text (``bar_text``)."""
 
 from __future__ import annotations
 
 import math
+import sys
 
 import jax
 import numpy as np
+from tqdm import tqdm
+
+from ctc_jax.run.plot import plot_run
 
 
 def mean(value):
@@ -16,6 +21,22 @@ def mean(value):
 def fmt(value, spec: str) -> str:
   return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) \
       else format(value, spec)
+
+
+def bar_text(last_eval: dict, record: dict, target, train_rate, pending) -> str:
+  """The progress bar's postfix: the last evaluation, the latest training metrics, Δ, the last
+  training call's own rate (the bar's rate also counts the evaluation segments between calls) and
+  the evaluation in progress (``pending``: its env steps, decisions done and decisions in all)."""
+  text = (f"eval_ret={fmt(last_eval.get('eval_return'), '.1f')} "
+          f"({fmt(last_eval.get('eval_wall_seconds'), '.0f')}s) "
+          f"ret={fmt(record.get('episode_return'), '.1f')} "
+          f"dt={fmt(record.get('decision_dt'), '.4f')}s"
+          f"{'' if target is None else f' (Δ={target:.4g}s)'} λ={fmt(record.get('lam'), '.3g')}")
+  if train_rate is not None:
+    text += f" train={tqdm.format_sizeof(train_rate)}step/s"
+  if pending is not None:
+    text += f" | evaluating step {pending[0]}: {pending[1]}/{pending[2]} decisions"
+  return text
 
 
 HELD = 0.97
@@ -50,3 +71,18 @@ def summary(setup, runner, env_steps: int, saved, reached: dict, interrupted: bo
         f"{threshold} at {seconds:.0f} s ({steps / 1e6:.2f}M env steps)"
         for threshold, (steps, seconds) in reached.items()))
   return lines
+
+
+def finish(setup, runner, env_steps: int, saved, reached: dict, interrupted: bool) -> None:
+  """A run's end on the terminal: curves.png drawn, a warning if the chunk was traced again, the
+  ``summary`` lines and, after an interrupt, how to resume."""
+  try:
+    plot_run(setup.run_dir)
+  except Exception as e:  # noqa: BLE001 - the run itself is done and saved
+    print(f"warning: could not draw curves.png: {e}", file=sys.stderr)
+  if runner.traces > 1:
+    print(f"warning: train_chunk was traced {runner.traces} times (expected 1)", file=sys.stderr)
+  for line in summary(setup, runner, env_steps, saved, reached, interrupted):
+    print(line, flush=True)
+  if interrupted:
+    print(f"resume with: python train.py --resume {setup.run_dir}", flush=True)

@@ -9,7 +9,6 @@ starts from), and every train and eval record is logged once per seed with its `
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Optional
@@ -23,9 +22,9 @@ from tqdm import tqdm
 from ctc_jax.run import checkpoint
 from ctc_jax.policy import deployed_policy
 from ctc_jax.run.logger import RunLogger, time_to_returns, write_atomic
-from ctc_jax.run.pacing import Interrupts, Pacer, process_seconds, timed
-from ctc_jax.run.plot import plot_run
-from ctc_jax.run.report import fmt, mean, summary
+from ctc_jax.run.pacing import Interrupts, Pacer, call_boundary, process_seconds, timed
+from ctc_jax.run import report
+from ctc_jax.run.report import bar_text, mean
 from ctc_jax.run.setup import Setup, resolved
 from ctc_jax.saved import POLICY_FILE
 
@@ -180,38 +179,18 @@ class Runner:
     while self.pending is not None:
       self.advance_eval(interrupts, bar)
 
-  def run_eval(self, state, env_steps: int, interrupts: Interrupts, bar) -> None:
-    """One whole evaluation of ``state``'s policy in paced segments (shown on the bar)."""
-    self.start_eval(state, env_steps, interrupts, bar)
-    self.finish_eval(interrupts, bar)
-
   def _show(self, bar, record: Optional[dict] = None) -> None:
-    """The bar's postfix: the last evaluation, the last call's (or chunk's) training metrics and the
-    last training call's own rate (the bar's rate also counts the evaluation segments between calls)."""
+    """The bar's postfix (``report.bar_text``), ``record`` the latest training metrics if given."""
     if record is not None:
       self.last_record = {k: mean(v) for k, v in record.items()}
-    record = self.last_record
-    text = (f"eval_ret={fmt(self.last_eval.get('eval_return'), '.1f')} "
-            f"({fmt(self.last_eval.get('eval_wall_seconds'), '.0f')}s) "
-            f"ret={fmt(record.get('episode_return'), '.1f')} "
-            f"dt={fmt(record.get('decision_dt'), '.4f')}s"
-            f"{'' if self.target is None else f' (Δ={self.target:.4g}s)'} λ={fmt(record.get('lam'), '.3g')}")
-    if self.train_rate is not None:
-      text += f" train={tqdm.format_sizeof(self.train_rate)}step/s"
-    if self.pending is not None:
-      text += f" | evaluating step {self.pending.env_steps}: {self.pending.done}/{self.evaluation.limit} decisions"
-    bar.set_postfix_str(text, refresh=True)
+    pending = None if self.pending is None else (self.pending.env_steps, self.pending.done, self.evaluation.limit)
+    bar.set_postfix_str(bar_text(self.last_eval, self.last_record, self.target, self.train_rate, pending),
+                        refresh=True)
 
   def _boundary(self, iteration: int) -> int:
-    """The next iteration a call must stop at: the end of the chunk, an evaluation, or the first
-    gradient step."""
-    cfg, every = self.config, self.setup.eval_every_iterations
-    end = min((iteration // cfg.iterations_per_chunk + 1) * cfg.iterations_per_chunk,
-              cfg.iterations)
-    if every:
-      end = min(end, (iteration // every + 1) * every)
-    first_update = cfg.prefill_iterations  # the cost per iteration changes there
-    return first_update if iteration < first_update < end else end
+    cfg = self.config
+    return call_boundary(iteration, cfg.iterations_per_chunk, cfg.iterations,
+                         self.setup.eval_every_iterations, cfg.prefill_iterations)
 
   def loop(self, state, interrupts: Interrupts, bar):
     """Chunks of ``iterations_per_chunk`` iterations, each run in paced calls; one train record
@@ -295,7 +274,8 @@ def run(setup: Setup) -> int:
         env_steps = _first(state.env_steps)
         if setup.eval_every_iterations and not interrupts.requested \
             and runner.last_eval.get("env_steps") != env_steps:
-          runner.run_eval(state, env_steps, interrupts, bar)
+          runner.start_eval(state, env_steps, interrupts, bar)
+          runner.finish_eval(interrupts, bar)
       policy_steps = runner.last_eval.get("env_steps")
       if policy_steps != env_steps:  # the final state has no evaluation (none run, or one cut short)
         runner.save_policy(state)
@@ -308,23 +288,10 @@ def run(setup: Setup) -> int:
           "checkpoint_step": saved, "policy_env_steps": policy_steps, "train_chunk_traces": runner.traces,
           "time_to_return": reached})
   except BaseException as e:  # noqa: BLE001 - record why the run stopped, then re-raise
-    try:
-      if runner.logger is not None:  # None: it stopped before writing anything
-        runner.logger.log("event", -1, {"event": "error", "error": f"{type(e).__name__}: {e}"})
-    except Exception:  # noqa: BLE001 - never mask the original error
-      pass
+    if runner.logger is not None:  # None: it stopped before writing anything
+      runner.logger.log_error(e)
     raise
   finally:
     runner.close()
-  try:
-    plot_run(setup.run_dir)
-  except Exception as e:  # noqa: BLE001 - the run itself is done and saved
-    print(f"warning: could not draw curves.png: {e}", file=sys.stderr)
-  if runner.traces > 1:
-    print(f"warning: train_chunk was traced {runner.traces} times (expected 1)", file=sys.stderr)
-  for line in summary(setup, runner, env_steps, saved, reached, interrupts.requested):
-    print(line, flush=True)
-  if interrupts.requested:
-    print(f"resume with: python train.py --resume {setup.run_dir}", flush=True)
-    return interrupts.exit_code
-  return 0
+  report.finish(setup, runner, env_steps, saved, reached, interrupts.requested)
+  return interrupts.exit_code if interrupts.requested else 0

@@ -21,7 +21,9 @@ from ctc_jax.sac.config import TrainConfig
 from ctc_jax.sac.networks import Networks, networks_of
 from ctc_jax.sharding import Placement
 from ctc_jax.sac.state import Learner, TrainState
-from ctc_jax.sac.updates import Optimisers, ParamLayout, Terms, make_gradient_step, make_sampler, step_keys
+from ctc_jax.sac.sampling import make_sampler, step_keys
+from ctc_jax.sac.terms import Terms
+from ctc_jax.sac.updates import Optimisers, ParamLayout, make_gradient_step
 
 __all__ = ["Learner", "TrainState", "make_train", "make_update"]
 

@@ -3,7 +3,8 @@ entropy temperature, the dual λ (Eq. 14) and the Polyak average of the target c
 
 ``make_gradient_step`` composes the step from loss factories (``make_losses``, one pass per loss;
 ``make_joint_loss``, one pass for all) and the update each form runs; the loss arithmetic itself
-is ``ctc_jax/sac/losses.py``, the λ update ``ctc_jax/sac/dual.py``.
+is ``ctc_jax/sac/losses.py``, the λ update ``ctc_jax/sac/dual.py``, what the losses need from the env
+and the mode ``ctc_jax/sac/terms.py`` and the replay batches ``ctc_jax/sac/sampling.py``.
 """
 
 from __future__ import annotations
@@ -16,16 +17,14 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
-from ctc_jax import replay
 from ctc_jax.sac import dual as dual_lib
 from ctc_jax.sac import losses
-from ctc_jax import normalizer as obs_norm
-from ctc_jax.sac import returns
 from ctc_jax.sac.config import TrainConfig
-from ctc_jax.deployed import deterministic_policy_action
 from ctc_jax.sac.networks import Networks, sample_tanh_gaussian, tanh_gaussian
-from ctc_jax.sharding import Placement
+from ctc_jax.sac.sampling import make_recent_penalty
 from ctc_jax.sac.state import Learner
+from ctc_jax.sac.terms import Terms
+from ctc_jax.sharding import Placement
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,46 +81,6 @@ def optimiser_step(optimiser: optax.GradientTransformation, params, opt_state, g
   """(new params, new optimiser state) after one step on ``grads``."""
   updates, opt_state = optimiser.update(grads, opt_state, params)
   return optax.apply_updates(params, updates), opt_state
-
-
-class Terms:
-  """What the losses need from the env and the mode: penalty(δ), entropy weight, λ, normalising."""
-
-  def __init__(self, config: TrainConfig, env_config, constrained: bool):
-    self.config, self.env_config, self.constrained = config, env_config, constrained
-
-  def normalize(self, normalizer, obs):
-    return obs_norm.network_input(normalizer, obs, self.config.normalize_observations)
-
-  def penalty(self, action: jax.Array) -> jax.Array:
-    """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
-    if not self.env_config.learns_dt:
-      return jnp.zeros(action.shape[:-1], jnp.float32)
-    return losses.time_penalty(self.env_config.decision_dt(action), self.env_config.target_decision_dt)
-
-  def discount(self, decision_dt: jax.Array) -> jax.Array:
-    """γ^(n·δ/Δ_ref) of decisions of ``decision_dt`` s (γ in mdp mode)."""
-    return losses.decision_discount(self.config.gamma, decision_dt, self.env_config.decision_dt_ori,
-                                    self.env_config.learns_dt)
-
-  def decision_penalty(self, decision_dt: jax.Array) -> jax.Array:
-    """penalty = n·δ/Δ − 1 of decisions of ``decision_dt`` s (zeros in mdp mode)."""
-    if not self.env_config.learns_dt:
-      return jnp.zeros_like(decision_dt)
-    return losses.time_penalty(decision_dt, self.env_config.target_decision_dt)
-
-  def window_penalty(self, batch: returns.Batch):
-    """The discounted penalties inside an n-step window (None for one-step returns: no term)."""
-    return batch.penalty if self.config.n_step > 1 else None
-
-  def entropy_weight(self, action: jax.Array):
-    """w in −w·α·logπ: n·δ/Δ_ref per unit of time (``entropy_per_time``), else 1 per decision."""
-    if not (self.config.entropy_per_time and self.env_config.learns_dt):
-      return 1.0
-    return self.env_config.decision_dt(action) / self.env_config.decision_dt_ori
-
-  def lam(self, learner: Learner) -> jax.Array:
-    return learner.dual.lam if self.constrained else jnp.zeros((), jnp.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -251,25 +210,6 @@ def make_batched_update(opt: Optimisers, joint_loss: Callable) -> Callable:
   return update
 
 
-def make_recent_penalty(config: TrainConfig, terms: Terms, networks: Networks,
-                        placement: Placement) -> Callable:
-  """``dual_estimator=recent``: ``(actor_params, normalizer, buffer, key) ->`` the mean penalty of
-  the current policy on states of the last ``dual_window`` iterations, the smaller of the sampled
-  δ's and the deployed rule's."""
-
-  def recent_penalty(actor_params, normalizer, buffer, key) -> jax.Array:
-    key_batch, key_policy = jax.random.split(key)
-    batch = replay.sample_recent(buffer, key_batch, config.batch_size, config.dual_window,
-                                 placement.num_devices)
-    mean, log_std = networks.actor_apply(actor_params, terms.normalize(normalizer, batch.obs))
-    sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)
-    deployed, _ = deterministic_policy_action(terms.env_config, config.eval_time_action, mean, log_std)
-    return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
-                                             jnp.mean(terms.penalty(deployed))))
-
-  return recent_penalty
-
-
 def delayed(updated: Learner, before: Learner, step_actor: jax.Array) -> Learner:
   """``updated`` with the actor's and α's parameters and optimiser states of ``before`` unless
   ``step_actor``: their update skipped (SBX's and TD3's policy delay)."""
@@ -279,28 +219,6 @@ def delayed(updated: Learner, before: Learner, step_actor: jax.Array) -> Learner
       actor_opt_state=keep(updated.actor_opt_state, before.actor_opt_state),
       log_alpha=keep(updated.log_alpha, before.log_alpha),
       alpha_opt_state=keep(updated.alpha_opt_state, before.alpha_opt_state))
-
-
-def make_sampler(config: TrainConfig, terms: Terms, placement: Placement) -> Callable:
-  """``sample(buffer, key, num_batches) -> returns.Batch`` with leaves (num_batches, batch_size,
-  ...): independent uniform draws from the replay, as one-step or ``n_step`` returns."""
-
-  def sample(buffer, key, num_batches):
-    draws = num_batches * config.batch_size
-    if config.n_step == 1:
-      batch = returns.one_step(replay.sample(buffer, key, draws, placement.num_devices), terms.discount)
-    else:
-      window, available = replay.sample_windows(buffer, key, draws, config.n_step, placement.num_devices)
-      batch = returns.n_step(window, available, terms.discount, terms.decision_penalty)
-    return replay.batches_of(batch, num_batches, config.batch_size, placement.num_devices)
-
-  return sample
-
-
-def step_keys(key: jax.Array) -> jax.Array:
-  """A gradient step's keys (next-state action, actor, ``recent``) from its key. Split four ways,
-  the first unused, so that a seed draws the streams of the recorded runs."""
-  return jax.random.split(key, 4)[1:]
 
 
 def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, opt: Optimisers,
