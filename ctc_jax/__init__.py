@@ -3,11 +3,21 @@
     config = TrainConfig(num_envs=64, total_env_steps=1_000_000)
     init, train_chunk, train = make_train(config, envs.make("hopper", mode="constrained"))
     state, metrics = jax.jit(jax.vmap(train))(jax.random.split(key, 4))   # 4 seeds at once
+
+The names below load on first use, so that importing ``ctc_jax.cli`` (the command line) sets up
+the process before jax is imported.
 """
 
-from ctc_jax.sac.config import TrainConfig
-from ctc_jax.evaluate import make_evaluate
-from ctc_jax.policy import make_policy
-from ctc_jax.sac.train import TrainState, make_train
+import importlib
 
-__all__ = ["TrainConfig", "TrainState", "make_evaluate", "make_policy", "make_train"]
+_EXPORTS = {"TrainConfig": "ctc_jax.sac.config", "TrainState": "ctc_jax.sac.train",
+            "make_evaluate": "ctc_jax.evaluate", "make_policy": "ctc_jax.policy",
+            "make_train": "ctc_jax.sac.train"}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+  if name in _EXPORTS:
+    return getattr(importlib.import_module(_EXPORTS[name]), name)
+  raise AttributeError(f"module 'ctc_jax' has no attribute {name!r}")

@@ -9,14 +9,21 @@ width. ``help`` in a field's metadata is used as given, so this hands tyro the d
 
 from __future__ import annotations
 
-import ast
+import os
+
+# XLA's C++ code logs every long compile as an error ("slow_operation_alarm ... Very slow
+# compile?"), which on a 2-core CPU reads as a failure; a run shows none of XLA's C++ logs (its
+# failures reach Python as exceptions). It takes effect only before jax is first imported, so it
+# comes first; set TF_CPP_MIN_LOG_LEVEL yourself to see them.
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
+import ast  # noqa: E402
 import contextlib
 import dataclasses
 import functools
 import inspect
 import io
 import json
-import os
 import pathlib
 import sys
 import textwrap

@@ -231,6 +231,18 @@ def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
   assert checked > 50
 
 
+def test_the_command_line_keeps_xlas_cpp_logs_out_unless_asked():
+  """XLA logs a long compile as an error ("Very slow compile?"): the CLI sets TF_CPP_MIN_LOG_LEVEL
+  before jax is imported (``import ctc_jax`` imports no jax), unless the user set it."""
+  probe = ("import sys, os, ctc_jax; assert 'jax' not in sys.modules; import ctc_jax.cli; "
+           "print(os.environ['TF_CPP_MIN_LOG_LEVEL'])")
+  env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+  for given, expected in ((None, "3"), ("0", "0")):
+    out = subprocess.run([sys.executable, "-c", probe], env=env if given is None else {**env, "TF_CPP_MIN_LOG_LEVEL": given},
+                         capture_output=True, text=True, check=True).stdout
+    assert out.split() == [expected]
+
+
 def test_help_is_under_120_lines_and_says_what_the_options_do_today(cli, capsys, monkeypatch):
   monkeypatch.setenv("COLUMNS", "80")
   with pytest.raises(SystemExit):
