@@ -1,5 +1,5 @@
 """What the learner needs from an environment, and nothing more (``envs.CTCEnv`` and the probe in
-``envs/probe.py`` both provide it; ``tests/test_envs.py`` checks that they do).
+``envs/probe.py`` both provide it; ``tests/envs/test_envs.py`` checks that they do).
 
 The learner never reads the action layout itself: the time action's meaning (which entry, which
 map to δ, the warm-up rule) is the env config's business, through the methods below.

@@ -1,5 +1,5 @@
 """Fidelity of the MJX ports against Gymnasium and between physics profiles: the measurements
-tests/test_parity.py and tests/test_physics.py share.
+tests/envs/test_parity.py and tests/envs/test_physics.py share.
 
 ``Batched`` is an env with its jitted, vmapped reset / reset_to / step. The one-decision check
 restarts MJX from every state of Gymnasium random-action episodes; the statistics check runs the
@@ -118,7 +118,7 @@ def parity_passes(err: dict, env_name: str) -> bool:
   return bool(err["obs_err"] < obs_tol and err["reward_err"] < rew_tol and err["terminal_ok"])
 
 
-# The short statistics check (tests/test_physics.py, tests/test_backend.py,
+# The short statistics check (tests/envs/test_physics.py, tests/envs/test_backend.py,
 # experiments/results/linesearch_fidelity_fast.json): 120 fixed episodes, run 120 at a time (the
 # batch shape the parity tests compile, so no extra compilation). Ant's random episodes run up to
 # 1000 decisions, so here they are cut at 50 (the statistics of 2.5 s episodes;

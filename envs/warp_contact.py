@@ -7,7 +7,7 @@ MJX does: when the capsule axis projected onto the plane is shorter than 0.5 (th
 projection. C MuJoCo (``mjc_PlaneCapsule``, then ``mju_makeFrame``) keeps the projected axis at every
 tilt down to ``mjMINVAL``. ``envs/mjx_contact.py`` explains why that changes the friction pyramid,
 and why only Ant, whose capsule legs stand steeply on the floor, is affected. Measured without this
-module (``tests/test_backend.py``'s one-decision check, float32): Ant's qpos/qvel leave Gymnasium by
+module (``tests/envs/test_backend.py``'s one-decision check, float32): Ant's qpos/qvel leave Gymnasium by
 0.86 and its clipped contact forces by 2.0; with it, by 3e-6 and 3e-5, as with the JAX backend.
 
 ``use_c_mujoco_plane_capsule_frame()`` puts the ``plane_capsule`` below where Warp's collision

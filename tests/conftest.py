@@ -68,9 +68,9 @@ def env_name(request):
 #   float32: self-contained modules (they share no compiled program with the rest of the suite),
 #     moved out of this process while their waiting test is collected; run alone, they run here.
 SIDE_RUNS = {
-    "float64": {"modules": ("test_parity.py", "test_mjx_contact.py"), "env": {"JAX_ENABLE_X64": "1"},
+    "float64": {"modules": ("envs/test_parity.py", "envs/test_mjx_contact.py"), "env": {"JAX_ENABLE_X64": "1"},
                 "moved": False, "waiter": "test_parity_and_contact_frames_hold_in_float64"},
-    "float32": {"modules": ("test_mjx_linesearch.py", "test_notebook.py"), "env": {},
+    "float32": {"modules": ("envs/test_mjx_linesearch.py", "test_notebook.py"), "env": {},
                 "moved": True, "waiter": "test_line_search_and_notebook_pass_in_their_own_process"},
 }
 _WAITERS = {run["waiter"]: name for name, run in SIDE_RUNS.items()}  # waiting test -> side run
@@ -101,7 +101,8 @@ def side_run_result(name: str) -> tuple[int, str]:
 def pytest_collection_modifyitems(session, config, items):
   collected = {_WAITERS[item.name] for item in items if item.name in _WAITERS}
   if not X64:  # a float64 session skips the waiting tests, so it keeps every module
-    moved = {m for name in collected if SIDE_RUNS[name]["moved"] for m in SIDE_RUNS[name]["modules"]}
+    moved = {pathlib.Path(m).name for name in collected if SIDE_RUNS[name]["moved"]
+             for m in SIDE_RUNS[name]["modules"]}
     gone = [item for item in items if item.path.name in moved]
     if gone:
       config.hook.pytest_deselected(items=gone)

@@ -51,7 +51,7 @@ def test_every_results_file_a_document_names_exists():
 
 
 def test_every_committed_results_file_is_named_by_a_document_or_loaded_by_a_test():
-  named = text_of(DOCS) + text_of(sorted((ROOT / "tests").glob("*.py")))
+  named = text_of(DOCS) + text_of(sorted((ROOT / "tests").rglob("*.py")))
   unnamed = [name for name in committed_results()
              if name not in named and pathlib.PurePath(name).name not in named
              and not any(parent.as_posix() + "/" in named for parent in pathlib.PurePath(name).parents

@@ -18,7 +18,7 @@ import envs
 from ctc_jax import TrainConfig, make_evaluate, make_train
 from envs.probe import TrackingProbe
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 2, iterations_per_chunk=20, batch_size=16,
                    updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
@@ -476,7 +476,7 @@ def test_deterministic_envs_act_with_the_deployed_policy_and_feed_the_dual():
   from ctc_jax import normalizer as obs_norm
   from ctc_jax.sac.networks import make_networks
   env = TrackingProbe("constrained")
-  # the same config as tests/test_budget_guard.py's (one compilation for both)
+  # the same config as tests/sac/test_budget_guard.py's (one compilation for both)
   cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2)
   init, train_chunk, _ = make_train(cfg, env)
   state0 = init(jax.random.PRNGKey(6))

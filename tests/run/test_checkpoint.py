@@ -20,7 +20,7 @@ from ctc_jax import TrainConfig, make_train
 from ctc_jax.run.checkpoint import CheckpointError, Checkpointer, check_compatible, resolved_config
 from envs.probe import TrackingProbe
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
                    updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),

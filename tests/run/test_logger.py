@@ -10,7 +10,7 @@ import numpy as np
 from ctc_jax.run.logger import RunLogger, read_metrics
 from ctc_jax.run.plot import plot_run
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 def test_logger_flushes_every_line_and_appends_on_resume(tmp_path):

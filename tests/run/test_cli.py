@@ -26,7 +26,7 @@ import tyro
 from conftest import _CACHE, TINY_CLI_LEARNER, untimed
 from ctc_jax.run.logger import read_metrics
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 CHUNK = 4 * 25  # env steps per chunk of TINY
 TINY = [*TINY_CLI_LEARNER, "--checkpoint-every", "1", "--keep-checkpoints", "2", "--no-progress",
         "--chunk-seconds", "0"]

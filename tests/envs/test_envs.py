@@ -32,7 +32,7 @@ def _short_hopper():
 
 
 def _expected_sim_dt(cfg, u):
-  return np.asarray(cfg.sim_dt_from_action(jnp.asarray(u)))  # the map itself: tests/test_time_map.py
+  return np.asarray(cfg.sim_dt_from_action(jnp.asarray(u)))  # the map itself: tests/envs/test_time_map.py
 
 
 def test_each_element_advances_its_own_physical_time(env_name):
@@ -201,7 +201,7 @@ def test_importing_envs_prints_nothing_without_warp():
   if importlib.util.find_spec("warp") is not None:
     pytest.skip("warp-lang is installed")
   out = subprocess.run([sys.executable, "-c", "import envs, ctc_jax"], capture_output=True, text=True,
-                       timeout=120, cwd=str(__import__("pathlib").Path(__file__).resolve().parent.parent))
+                       timeout=120, cwd=str(__import__("pathlib").Path(__file__).resolve().parents[2]))
   assert out.returncode == 0, out.stderr[-2000:]
   assert out.stdout == ""
 
