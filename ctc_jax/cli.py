@@ -205,14 +205,10 @@ RECIPES: dict[str, dict[str, Any]] = {
     "fast": {"train": dict(num_envs=1024, total_env_steps=2_000_000, iterations_per_chunk=100, batch_size=2048,
                            updates_per_step=64, critic_layer_norm=True)},
 }
-PRESET_RECIPES = {"cpu": "sac"}  # the recipe a preset runs unless --recipe is given
-
-
 def default_recipe(preset: Optional[str], backend: str) -> str:
-  """The recipe a run without ``--recipe`` uses: its preset's, else ``fast`` on a GPU, else ``sac``."""
-  if preset is not None:
-    return PRESET_RECIPES.get(preset, "sac")
-  return "fast" if backend == "gpu" else "sac"
+  """The recipe a run without ``--recipe`` uses: ``sac`` under a preset (its scale is the CPU's),
+  else ``fast`` on a GPU and ``sac`` elsewhere."""
+  return "fast" if preset is None and backend == "gpu" else "sac"
 
 
 def _with_defaults(args: "Args", values: dict[str, Any]) -> "Args":

@@ -26,6 +26,7 @@ import json
 import pathlib
 import shlex
 import signal
+import statistics
 import subprocess
 import sys
 
@@ -131,11 +132,9 @@ def table(rows: list[dict]) -> str:
   def cell(values):
     if any(v is None for v in values):
       return "—"
-    mean = sum(values) / len(values)
     if len(values) == 1:
-      return f"{mean:.0f}"
-    sd = (sum((v - mean) ** 2 for v in values) / max(1, len(values) - 1)) ** 0.5
-    return f"{mean:.0f} ± {sd:.0f}"
+      return f"{values[0]:.0f}"
+    return f"{statistics.mean(values):.0f} ± {statistics.stdev(values):.0f}"
   keys = sorted({(r["env"], r["recipe"], r["mode"], r["card"]) for r in rows})
   lines = ["| env | recipe | mode | card | seeds | 1M env steps | " + " | ".join(f"{m} min" for m in MINUTES) + " |",
            "|" + " --- |" * (6 + len(MINUTES))]
