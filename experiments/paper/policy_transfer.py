@@ -39,7 +39,7 @@ from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.evaluate import make_evaluate_policy  # noqa: E402
 from ctc_jax.run.logger import write_json  # noqa: E402
 from ctc_jax.saved import policy_action  # noqa: E402
-from envs import mjx_linesearch, reference  # noqa: E402
+from envs import mjx_linesearch, physics, reference  # noqa: E402
 from envs.state import EpisodeStats  # noqa: E402
 from eval_rules import load_run, load_run_dir, run_env  # noqa: E402
 
@@ -203,6 +203,15 @@ def gym_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: i
   return out
 
 
+def simulator_profile(sim: str) -> str:
+  """The physics profile that simulator name ``sim`` runs (``gymnasium`` checks against exact)."""
+  if sim == "gymnasium":
+    return "exact"
+  if sim.startswith("warp_"):
+    return sim[len("warp_"):]
+  return sim.removesuffix("_closed_form")
+
+
 def simulator_env(run: dict, args: Args, sim: str):
   """The env to run ``sim`` in (Gymnasium's episodes take their settings from the exact one)."""
   if sim == "gymnasium":
@@ -254,9 +263,14 @@ def main(args: Args) -> dict:
     args = dataclasses.replace(args, env=run["env"], mode=run["args"]["mode"], tag=args.run_dir.name,
                                out=args.out or str(args.run_dir / "policy_transfer.json"))
   else:
+    for sim in args.simulators:  # a bad name fails before the committed run is read
+      try:
+        physics.get(args.env, simulator_profile(sim))
+      except ValueError as e:
+        raise SystemExit(f"policy_transfer.py: error: simulator {sim!r}: {e}") from None
     run, train, policy = load_run(args.results, args.env, args.tag, args.mode)
   sim_envs = {}
-  for sim in args.simulators:  # a bad name (or warp without warp-lang) fails before anything runs
+  for sim in args.simulators:  # warp without warp-lang fails before anything runs
     try:
       sim_envs[sim] = simulator_env(run, args, sim)
     except ValueError as e:
