@@ -1,6 +1,7 @@
 """The ctc-jax learner: SAC over (a, δ) for the three modes (mdp, ctc, constrained).
 
-    config = TrainConfig(num_envs=64, total_env_steps=1_000_000)
+    config = TrainConfig.of(num_envs=64, total_env_steps=1_000_000, batch_size=512)  # flat names
+    config = TrainConfig(num_envs=64, sac=SACConfig(batch_size=512))  # the same, by part
     init, train_chunk, train = make_train(config, envs.make("hopper", mode="constrained"))
     state, metrics = jax.jit(jax.vmap(train))(jax.random.split(key, 4))   # 4 seeds at once
 
@@ -10,7 +11,9 @@ the process before jax is imported.
 
 import importlib
 
-_EXPORTS = {"TrainConfig": "ctc_jax.sac.config", "TrainState": "ctc_jax.sac.train",
+_EXPORTS = {"TrainConfig": "ctc_jax.sac.config", "SACConfig": "ctc_jax.sac.config",
+            "DualConfig": "ctc_jax.sac.config", "GuardConfig": "ctc_jax.sac.config",
+            "ImplConfig": "ctc_jax.sac.config", "TrainState": "ctc_jax.sac.train",
             "make_evaluate": "ctc_jax.evaluate", "make_policy": "ctc_jax.policy",
             "make_train": "ctc_jax.sac.train"}
 

@@ -130,9 +130,9 @@ class Args:
   backend: Literal[BACKENDS] = "jax"
   """MJX's jax, or warp (the [warp] extra)."""
   target_decision_dt: MaybeFloat = None
-  """Mean decision time Δ (s); None: Table 3."""
+  """Mean decision time Δ (s), else Table 3."""
   decisions_per_episode: MaybeFloat = None
-  """Decisions per full episode, instead of Δ."""
+  """Decisions per episode, instead of Δ."""
   sim_dt_min: MaybeFloat = None
   """Smallest δ (s); None: Table 3."""
   sim_dt_max: MaybeFloat = None
@@ -148,7 +148,7 @@ class Args:
   max_minutes: MaybeFloat = None
   """Wall-clock budget of training."""
   eval_every_env_steps: MaybeInt = None
-  """Evaluation cadence; None: ten a run; 0: never."""
+  """Eval cadence; None: ten a run; 0: none."""
   chunk_seconds: float = 5.0
   """Seconds per compiled call."""
   checkpoint_every: int = 5
@@ -158,7 +158,7 @@ class Args:
   log_dir: str = "runs"
   """Parent of run directories."""
   run_name: MaybeStr = None
-  """Run directory; None: env, mode, seed, time."""
+  """Run dir; None: env, mode, seed, time."""
   resume: MaybeStr = None
   """Continue the run in this directory."""
   progress: bool = True
@@ -168,7 +168,7 @@ class Args:
   preset: MaybeStr = None
   """Named scale: cpu."""
   recipe: MaybeStr = None
-  """fast (GPU default), sac (CPU default) or paper."""
+  """fast (GPU default), sac (CPU) or paper."""
 
 
 # -- parsing ---------------------------------------------------------------------------------------
@@ -214,7 +214,7 @@ def default_recipe(preset: Optional[str], backend: str) -> str:
 def _with_defaults(args: "Args", values: dict[str, Any]) -> "Args":
   """``args`` with the options of a preset or recipe (``values``, ``train`` for TrainConfig's)."""
   return dataclasses.replace(args, **{k: v for k, v in values.items() if k != "train"},
-                             train=dataclasses.replace(args.train, **values.get("train", {})))
+                             train=args.train.replace(**values.get("train", {})))
 
 
 def named_defaults(argv: list[str]) -> "Args":
@@ -234,7 +234,7 @@ def named_defaults(argv: list[str]) -> "Args":
 
 
 def _args_from_json(tree: dict[str, Any]) -> Args:
-  return Args(**{**json_fields(Args, tree), "train": TrainConfig(**json_fields(TrainConfig, tree["train"]))})
+  return Args(**{**json_fields(Args, tree), "train": TrainConfig.from_json(tree["train"])})
 
 
 def parse_args(argv: list[str]) -> Args:

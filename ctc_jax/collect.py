@@ -26,7 +26,7 @@ EPISODE_SUMS = ("episodes", "episode_return_sum", "episode_decisions_sum", "epis
 
 def batched_step(env, chunk: int):
   """``jax.vmap(env.step)``, or for ``chunk`` > 0 the same over ``chunk`` envs at a time, one chunk
-  after another (``TrainConfig.env_chunk``; ``chunk`` divides the batch)."""
+  after another (``ImplConfig.env_chunk``; ``chunk`` divides the batch)."""
   step = jax.vmap(env.step)
   if not chunk:
     return step
@@ -40,8 +40,8 @@ def batched_step(env, chunk: int):
 
 
 def env_chunk(config: TrainConfig, env, batch: int, placement: Placement) -> int:
-  """``config.env_chunk`` resolved for ``batch`` envs of ``env`` on ``placement``'s devices."""
-  return config.resolved_env_chunk(batch, placement.devices[0].platform, placement.num_devices,
+  """``config.impl.env_chunk`` resolved for ``batch`` envs of ``env`` on ``placement``'s devices."""
+  return config.impl.resolved_env_chunk(batch, placement.devices[0].platform, placement.num_devices,
                                    env.config.backend, getattr(env, "cpu_env_chunk", 16))
 
 
@@ -106,7 +106,7 @@ class Collector:
     cfg, env_config = self.config, self.env_config
     key_policy, key_random = jax.random.split(key)
     obs = ts.env_state.obs
-    normalizer = obs_norm.update(ts.normalizer, obs) if cfg.normalize_observations else ts.normalizer
+    normalizer = obs_norm.update(ts.normalizer, obs) if cfg.sac.normalize_observations else ts.normalizer
     params = {"normalizer": normalizer, "actor_params": ts.learner.actor_params}
     mean, log_std = self.sampled.distribution(params, obs)  # one actor pass for both groups of envs
     policy_action, _ = self.sampled.act(mean, log_std, key=key_policy)
@@ -114,12 +114,12 @@ class Collector:
       deployed, _ = self.deployed.act(mean, log_std, ts.env_state.episode)
       policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
     random_action = env_config.random_action(key_random, policy_action.shape)
-    action = jnp.where(ts.env_steps < cfg.learning_starts, random_action, policy_action)
+    action = jnp.where(ts.env_steps < cfg.sac.learning_starts, random_action, policy_action)
     # the dual sees the behaviour policy's own δ, before the training guard lengthens any
     intended_dt = env_config.decision_dt(action)
     lengthened = jnp.zeros(intended_dt.shape, bool)
     chunk_credit = ts.chunk_credit
-    per_chunk = cfg.train_budget_guard == "chunk_pooled"
+    per_chunk = cfg.guard.train_budget_guard == "chunk_pooled"
     if per_chunk:
       length = cfg.iterations_per_chunk if chunk_length is None else chunk_length
       chunk_credit = jnp.where(ts.iteration % length == 0, 0.0, chunk_credit)
@@ -140,7 +140,7 @@ class Collector:
                     env_steps=ts.env_steps + cfg.num_envs,
                     sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
                     episode_decision_dt=self._update_episode_ema(ts.episode_decision_dt, sampled),
-                    dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual_window].set(dual_dt),
+                    dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual.dual_window].set(dual_dt),
                     dt_window_count=ts.dt_window_count + 1,
                     chunk_credit=chunk_credit)
     metrics = {"reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
@@ -164,12 +164,12 @@ class Collector:
     """Mean decision time (sampling envs, deterministic envs) of the decisions taken in the last
     ``dual_window`` iterations (each iteration has the same number of decisions per group, so
     this is the decision-weighted mean)."""
-    filled = jnp.minimum(ts.dt_window_count, self.config.dual_window)
-    valid = (jnp.arange(self.config.dual_window) < filled)[:, None]
+    filled = jnp.minimum(ts.dt_window_count, self.config.dual.dual_window)
+    valid = (jnp.arange(self.config.dual.dual_window) < filled)[:, None]
     return jnp.sum(jnp.where(valid, ts.dt_window, 0.0), 0) / jnp.maximum(filled, 1).astype(jnp.float32)
 
   def _update_episode_ema(self, ema, sums):
     n = sums["episodes"]
     batch_mean = sums["episode_decision_dt_sum"] / jnp.maximum(n, 1.0)
-    rate = self.config.episode_ema_rate
+    rate = self.config.dual.episode_ema_rate
     return jnp.where(n > 0, (1.0 - rate) * ema + rate * batch_mean, ema).astype(jnp.float32)

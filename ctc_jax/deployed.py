@@ -89,7 +89,7 @@ def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: j
   ``deterministic_policy_action``, then, with λ on, the budget guard on the episode's running
   totals. Returns (action, n·δ under each time rule, lengthened by the guard)."""
   action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
-  if config.lambda_on(env_config):
+  if config.dual.lambda_on(env_config):
     action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode))
   else:
     lengthened = jnp.zeros(rules.shape[1:], bool)

@@ -20,7 +20,7 @@ def evaluation_limit(config: TrainConfig, env_config) -> int:
   (+ 1), or, under the budget guard, H / Δ (+ 2 for rounding), since a guarded episode's mean
   decision time never falls below Δ. Ant's exact bound drops from 5 001 to 1 002 that way."""
   limit = env_config.max_decisions
-  if config.lambda_on(env_config):
+  if config.dual.lambda_on(env_config):
     limit = min(limit, int(math.ceil(env_config.episode_seconds / env_config.target_decision_dt)) + 2)
   return limit
 

@@ -35,7 +35,7 @@ class Policy:
 
   def distribution(self, params, obs: jax.Array):
     """(mean, log_std) of the pre-tanh Gaussian at the normalised observations."""
-    obs = obs_norm.network_input(params["normalizer"], obs, self.config.normalize_observations)
+    obs = obs_norm.network_input(params["normalizer"], obs, self.config.sac.normalize_observations)
     return self.networks.actor_apply(params["actor_params"], obs)
 
   def act(self, mean: jax.Array, log_std: jax.Array, episode=None, key: Optional[jax.Array] = None):
@@ -57,4 +57,4 @@ class Policy:
 def make_policy(config: TrainConfig, env_config, action_size: int, deterministic: bool = True) -> Policy:
   """The deployed policy (``deterministic``) or the sampling one, for actions of ``action_size``
   (``Policy``)."""
-  return Policy(config, env_config, networks_of(config, action_size), deterministic)
+  return Policy(config, env_config, networks_of(config.sac, action_size), deterministic)

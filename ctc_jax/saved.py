@@ -90,4 +90,4 @@ def load(run_dir: str | pathlib.Path, env=None) -> SavedRun:
   policy = with_seed_axis(load_policy(path), record["derived"].get("num_seeds", 1))
   if env is None:  # the run's own env; fields of EnvConfig it no longer has are dropped
     env = envs.make(record["env"], **json_fields(envs.EnvConfig, record["env_config"]))
-  return SavedRun(run_dir, record, env, TrainConfig(**json_fields(TrainConfig, record["train"])), policy)
+  return SavedRun(run_dir, record, env, TrainConfig.from_json(record["train"]), policy)

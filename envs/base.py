@@ -46,7 +46,7 @@ class MujocoTask(abc.ABC):
   """Returns whose first crossing a run's summary times (the learning goals of the task)."""
   cpu_env_chunk: ClassVar[int] = 16
   """On a CPU, batches above twice this are stepped in chunks of half this to this many envs
-  (``TrainConfig.env_chunk``): past 16-32 envs a vmapped solver's arrays outgrow the caches."""
+  (``ImplConfig.env_chunk``): past 16-32 envs a vmapped solver's arrays outgrow the caches."""
 
   def __init__(self, physics_profile: str = "exact", backend: str = "jax", max_worlds: int = 1):
     # Before anything is traced: contact frames as C MuJoCo builds them (README, "Deviations").

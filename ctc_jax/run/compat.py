@@ -10,7 +10,7 @@ from typing import Any
 from ctc_jax.sac.config import TrainConfig
 
 
-FORMAT = 4
+FORMAT = 5
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
 
 RESUMABLE_FIELDS = frozenset({
@@ -21,7 +21,7 @@ RESUMABLE_FIELDS = frozenset({
     # search's loop and the env chunk change the physics at most by float32 round-off (closed_form:
     # within MJX's line-search tolerance).
     "train.total_env_steps", "train.iterations_per_chunk", "train.eval_envs",
-    "env_config.linesearch", "train.env_chunk",
+    "env_config.linesearch", "train.impl.env_chunk",
 })
 
 class CheckpointError(ValueError):
@@ -62,6 +62,10 @@ def incompatibilities(stored: dict[str, Any], current: dict[str, Any]) -> list[s
 
 def check_compatible(stored: dict[str, Any], current: dict[str, Any], where: str = "checkpoint"):
   """Raises ValueError naming each field (old -> new) in which ``current`` cannot resume ``stored``."""
+  if stored.get("format") != current.get("format"):  # another layout: its fields need not compare
+    raise CheckpointError(f"{where} was written in format {stored.get('format', MISSING)!r}, this "
+                          f"version reads format {current.get('format')!r}: it cannot resume "
+                          f"(CHANGELOG.md says what changed)")
   diffs = incompatibilities(stored, current)
   if diffs:
     raise CheckpointError(f"{where} was written with an incompatible config ({len(diffs)} field(s) "

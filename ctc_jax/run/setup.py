@@ -56,11 +56,11 @@ def resolved(setup: Setup) -> dict[str, Any]:
           "steps_per_chunk": setup.steps_per_chunk, "num_chunks": config.num_chunks,
           "num_seeds": setup.num_seeds,
           "eval_every_iterations": setup.eval_every_iterations,
-          "target_entropy": config.resolved_target_entropy(env.action_size, env.config.learns_dt),
+          "target_entropy": config.sac.resolved_target_entropy(env.action_size, env.config.learns_dt),
           "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
           "observation_size": env.observation_size, "devices": jax.device_count(),
           "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
-          "update_passes": config.resolved_update_passes(jax.default_backend()),
+          "update_passes": config.impl.resolved_update_passes(jax.default_backend()),
           "env_chunk": collect.env_chunk(config, env, config.num_envs, Placement()),
           "jax": jax.__version__,
       },
@@ -164,8 +164,8 @@ def prepare(args: Args) -> Setup:
                   **warp_sizes(args), **env_overrides(args))
   config = args.train.validate(jax.device_count())
   init, train_chunk, _ = make_train(config, env)
-  if config.learning_starts >= config.trained_env_steps:
-    raise ValueError(f"learning_starts={config.learning_starts} is not below the budget of "
+  if config.sac.learning_starts >= config.trained_env_steps:
+    raise ValueError(f"learning_starts={config.sac.learning_starts} is not below the budget of "
                      f"{config.trained_env_steps} env steps: no gradient step would run")
   evaluation = make_evaluation_steps(config, env)
 

@@ -14,6 +14,8 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from ctc_jax.sac.parts import DualConfig
+
 
 @flax.struct.dataclass
 class DualState:
@@ -22,12 +24,12 @@ class DualState:
   prev_error: jax.Array  # e of the previous step (derivative term)
 
 
-def init(config) -> DualState:
+def init(config: DualConfig) -> DualState:
   lam = jnp.asarray(config.init_lambda, jnp.float32)
   return DualState(lam=lam, integral=lam, prev_error=jnp.zeros((), jnp.float32))
 
 
-def update(config, dual: DualState, mean_penalty: jax.Array) -> DualState:
+def update(config: DualConfig, dual: DualState, mean_penalty: jax.Array) -> DualState:
   """One step of λ on the measured mean penalty n·δ̄/Δ − 1 (below ``dual_margin`` = violated)."""
   mean_penalty = jax.lax.stop_gradient(mean_penalty).astype(jnp.float32)
   error = config.dual_margin - mean_penalty  # > 0: below (1 + margin)·Δ

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from ctc_jax.sac import losses
+from ctc_jax.sac.parts import SACConfig
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
@@ -160,8 +161,8 @@ def make_networks(action_size: int, actor_hidden: Sequence[int], critic_hidden: 
                   critic=TwinCritic(tuple(critic_hidden), layer_norm=critic_layer_norm, head=head))
 
 
-def networks_of(config, action_size: int) -> Networks:
-  """The networks a ``TrainConfig`` describes, for an action of ``action_size``."""
+def networks_of(config: SACConfig, action_size: int) -> Networks:
+  """The networks a ``SACConfig`` describes, for an action of ``action_size``."""
   return make_networks(action_size, config.actor_hidden, config.critic_hidden,
                        config.actor_layer_norm, config.critic_layer_norm,
                        ValueHead(config.critic_bins, config.critic_v_min, config.critic_v_max))

@@ -23,13 +23,13 @@ def make_sampler(config: TrainConfig, terms: Terms, placement: Placement) -> Cal
   ...): independent uniform draws from the replay, as one-step or ``n_step`` returns."""
 
   def sample(buffer, key, num_batches):
-    draws = num_batches * config.batch_size
-    if config.n_step == 1:
+    draws = num_batches * config.sac.batch_size
+    if config.sac.n_step == 1:
       batch = returns.one_step(replay.sample(buffer, key, draws, placement.num_devices), terms.discount)
     else:
-      window, available = replay.sample_windows(buffer, key, draws, config.n_step, placement.num_devices)
+      window, available = replay.sample_windows(buffer, key, draws, config.sac.n_step, placement.num_devices)
       batch = returns.n_step(window, available, terms.discount, terms.decision_penalty)
-    return replay.batches_of(batch, num_batches, config.batch_size, placement.num_devices)
+    return replay.batches_of(batch, num_batches, config.sac.batch_size, placement.num_devices)
 
   return sample
 
@@ -48,7 +48,7 @@ def make_recent_penalty(config: TrainConfig, terms: Terms, networks: Networks,
 
   def recent_penalty(actor_params, normalizer, buffer, key) -> jax.Array:
     key_batch, key_policy = jax.random.split(key)
-    batch = replay.sample_recent(buffer, key_batch, config.batch_size, config.dual_window,
+    batch = replay.sample_recent(buffer, key_batch, config.sac.batch_size, config.dual.dual_window,
                                  placement.num_devices)
     mean, log_std = networks.actor_apply(actor_params, terms.normalize(normalizer, batch.obs))
     sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)

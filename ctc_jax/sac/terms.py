@@ -20,7 +20,7 @@ class Terms:
     self.config, self.env_config, self.constrained = config, env_config, constrained
 
   def normalize(self, normalizer, obs):
-    return obs_norm.network_input(normalizer, obs, self.config.normalize_observations)
+    return obs_norm.network_input(normalizer, obs, self.config.sac.normalize_observations)
 
   def penalty(self, action: jax.Array) -> jax.Array:
     """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
@@ -30,7 +30,7 @@ class Terms:
 
   def discount(self, decision_dt: jax.Array) -> jax.Array:
     """γ^(n·δ/Δ_ref) of decisions of ``decision_dt`` s (γ in mdp mode)."""
-    return losses.decision_discount(self.config.gamma, decision_dt, self.env_config.decision_dt_ori,
+    return losses.decision_discount(self.config.sac.gamma, decision_dt, self.env_config.decision_dt_ori,
                                     self.env_config.learns_dt)
 
   def decision_penalty(self, decision_dt: jax.Array) -> jax.Array:
@@ -41,11 +41,11 @@ class Terms:
 
   def window_penalty(self, batch: returns.Batch):
     """The discounted penalties inside an n-step window (None for one-step returns: no term)."""
-    return batch.penalty if self.config.n_step > 1 else None
+    return batch.penalty if self.config.sac.n_step > 1 else None
 
   def entropy_weight(self, action: jax.Array):
     """w in −w·α·logπ: n·δ/Δ_ref per unit of time (``entropy_per_time``), else 1 per decision."""
-    if not (self.config.entropy_per_time and self.env_config.learns_dt):
+    if not (self.config.sac.entropy_per_time and self.env_config.learns_dt):
       return 1.0
     return self.env_config.decision_dt(action) / self.env_config.decision_dt_ori
 

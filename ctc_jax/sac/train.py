@@ -3,7 +3,7 @@
 One iteration = one decision from every environment, insertion into the on-device replay, then G
 gradient steps (critics, actor, temperature, dual, Polyak). All three functions are pure (keys live
 in the state): ``jax.jit(jax.vmap(train))(keys)`` trains seeds at once, a restored state resumes
-bit-for-bit. What the dual measures and why: ``TrainConfig.dual_estimator`` and docs/paper.md.
+bit-for-bit. What the dual measures and why: ``DualConfig.dual_estimator`` and docs/paper.md.
 """
 
 from __future__ import annotations
@@ -44,23 +44,23 @@ class _Trainer:
     self.env = env
     self.env_config = env.config
     self.mode = env.config.mode
-    self.constrained = self.config.lambda_on(env.config)
-    held = (1 + config.dual_margin) * env.config.target_decision_dt
+    self.constrained = self.config.dual.lambda_on(env.config)
+    held = (1 + config.dual.dual_margin) * env.config.target_decision_dt
     if self.constrained and held > env.config.decision_dt_max * (1 + 1e-9):
       raise ValueError(
           f"the dual holds (1 + dual_margin)*target_decision_dt = {held:g} s, longer than the longest "
           f"decision frame_skip*sim_dt_max = {env.config.decision_dt_max:g} s: its error could never "
           f"reach 0; lower target_decision_dt to at most "
-          f"{env.config.decision_dt_max / (1 + config.dual_margin):g} s or dual_margin")
-    self.networks: Networks = networks_of(config, env.action_size)
-    self.opt = Optimisers.of(config)
+          f"{env.config.decision_dt_max / (1 + config.dual.dual_margin):g} s or dual_margin")
+    self.networks: Networks = networks_of(config.sac, env.action_size)
+    self.opt = Optimisers.of(config.sac)
     self.terms = Terms(self.config, env.config, self.constrained)
-    self.target_entropy = config.resolved_target_entropy(env.action_size, env.config.learns_dt)
+    self.target_entropy = config.sac.resolved_target_entropy(env.action_size, env.config.learns_dt)
     self.gradient_step = make_gradient_step(self.config, self.terms, self.networks, self.opt,
                                             self.target_entropy, self.placement)
     self.sample = make_sampler(self.config, self.terms, self.placement)
     self.collector = Collector(self.config, env, self.placement,
-                               train_guard=config.train_budget_guard != "off" and self.constrained)
+                               train_guard=config.guard.train_budget_guard != "off" and self.constrained)
 
   # -- init -------------------------------------------------------------------------------------
 
@@ -69,13 +69,13 @@ class _Trainer:
     key_net, key_env, key_loop = jax.random.split(key, 3)
     actor_params, critic_params = self.networks.init(key_net, self.env.observation_size,
                                                      self.env.action_size)
-    log_alpha = _f32(jnp.log(cfg.init_alpha))
+    log_alpha = _f32(jnp.log(cfg.sac.init_alpha))
     learner = Learner(
         actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
         actor_opt_state=self.opt.actor.init(actor_params),
         critic_opt_state=self.opt.critic.init(critic_params),
         alpha_opt_state=self.opt.alpha.init(log_alpha), log_alpha=log_alpha,
-        dual=dual_lib.init(cfg))
+        dual=dual_lib.init(cfg.dual))
     env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, cfg.num_envs))
     # Strip weak types an env's reset may leave, so init's state and a chunk's output state have
     # the same types and train_chunk compiles once.
@@ -87,7 +87,7 @@ class _Trainer:
         learner=learner, normalizer=obs_norm.init(self.env.observation_size), buffer=buffer,
         env_state=env_state, key=key_loop, iteration=zero_i, env_steps=zero_i, grad_steps=zero_i,
         sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.env_config.decision_dt_ori),
-        dt_window=jnp.zeros((cfg.dual_window, 2), jnp.float32), dt_window_count=zero_i,
+        dt_window=jnp.zeros((cfg.dual.dual_window, 2), jnp.float32), dt_window_count=zero_i,
         chunk_credit=self.placement.split(jnp.zeros((cfg.num_envs,), jnp.float32)), chunk_sums={})
     return ts.replace(chunk_sums=self._zero_sums(ts))
 
@@ -95,7 +95,7 @@ class _Trainer:
 
   def measured_decision_dt(self, ts: TrainState) -> jax.Array:
     """The mean decision time an on-policy dual estimator sees (unused by ``policy``)."""
-    if self.config.dual_estimator == "collected":
+    if self.config.dual.dual_estimator == "collected":
       return jnp.min(self.collector.pooled_decision_dt(ts))  # the budget holds for both groups
     return ts.episode_decision_dt
 
@@ -109,9 +109,9 @@ class _Trainer:
     def run(learner):
       layout, learner = ParamLayout.flatten(learner)  # the G steps carry each network's as one vector
       key_batches, step_key = jax.random.split(key)  # all G batches in one gather, as Brax's SAC
-      batches = self.sample(ts.buffer, key_batches, cfg.updates_per_step)
-      keys = jax.vmap(step_keys)(jax.random.split(step_key, cfg.updates_per_step))
-      indices = ts.grad_steps + jnp.arange(cfg.updates_per_step, dtype=jnp.int32)
+      batches = self.sample(ts.buffer, key_batches, cfg.sac.updates_per_step)
+      keys = jax.vmap(step_keys)(jax.random.split(step_key, cfg.sac.updates_per_step))
+      indices = ts.grad_steps + jnp.arange(cfg.sac.updates_per_step, dtype=jnp.int32)
 
       names = []
 
@@ -121,16 +121,16 @@ class _Trainer:
                                               measured_decision_dt, key_step, layout, index)
         names[:] = metrics  # the step's scalars stacked into one row: one write per step
         return learner, jnp.stack([metrics[name] for name in names])
-      learner, rows = jax.lax.scan(body, learner, (keys, batches, indices), unroll=cfg.learner_unroll)
+      learner, rows = jax.lax.scan(body, learner, (keys, batches, indices), unroll=cfg.impl.learner_unroll)
       return layout.trees(learner), dict(zip(names, jnp.mean(rows, axis=0)))
 
     def skip(learner):
       shapes = jax.eval_shape(run, learner)[1]
       return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-    ready = ts.env_steps >= self.config.learning_starts if learn is None else jnp.asarray(learn)
+    ready = ts.env_steps >= self.config.sac.learning_starts if learn is None else jnp.asarray(learn)
     learner, metrics = jax.lax.cond(ready, run, skip, ts.learner)
-    steps = jnp.where(ready, self.config.updates_per_step, 0).astype(jnp.int32)
+    steps = jnp.where(ready, self.config.sac.updates_per_step, 0).astype(jnp.int32)
     return ts.replace(learner=learner, grad_steps=ts.grad_steps + steps), metrics
 
   # -- loops ------------------------------------------------------------------------------------
@@ -214,7 +214,7 @@ class _Trainer:
 
 def make_train(config: TrainConfig, env, devices=None) -> tuple[Callable, Callable, Callable]:
   """(init, train_chunk, train) for ``env`` (its ``config.mode`` picks mdp / ctc / constrained;
-  ``TrainConfig.constrained`` can turn λ on or off whatever the mode).
+  ``DualConfig.constrained`` can turn λ on or off whatever the mode).
 
   ``init(key) -> TrainState``; ``train_chunk(state, num_iterations=None, first_iteration=None,
   chunk_length=None) -> (state, metrics)``;

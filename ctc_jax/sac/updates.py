@@ -19,7 +19,7 @@ from jax.flatten_util import ravel_pytree
 
 from ctc_jax.sac import dual as dual_lib
 from ctc_jax.sac import losses
-from ctc_jax.sac.config import TrainConfig
+from ctc_jax.sac.config import SACConfig, TrainConfig
 from ctc_jax.sac.networks import Networks, sample_tanh_gaussian, tanh_gaussian
 from ctc_jax.sac.sampling import make_recent_penalty
 from ctc_jax.sac.state import Learner
@@ -34,7 +34,7 @@ class Optimisers:
   alpha: optax.GradientTransformation
 
   @classmethod
-  def of(cls, config: TrainConfig) -> "Optimisers":
+  def of(cls, config: SACConfig) -> "Optimisers":
     # on each network's parameters raveled into one vector: one fused kernel per optimiser
     adam = lambda lr: optax.adamw(lr, weight_decay=config.weight_decay) if config.weight_decay else optax.adam(lr)
     return cls(actor=optax.flatten(adam(config.actor_lr)), critic=optax.flatten(adam(config.critic_lr)),
@@ -105,7 +105,7 @@ def make_losses(config: TrainConfig, terms: Terms, networks: Networks, target_en
     alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
     next_action, next_log_prob = policy(learner.actor_params, next_obs, key)
     next_q = networks.critic_q(learner.target_critic_params, next_obs, next_action).min(0)
-    target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, batch.discount,
+    target = losses.critic_target(config.sac.reward_scale * batch.reward, batch.terminal, batch.discount,
                                   next_q, next_log_prob, terms.penalty(next_action), alpha, lam,
                                   terms.entropy_weight(next_action), terms.window_penalty(batch))
     return networks.head.loss(networks.critic_apply(critic_params, obs, batch.action), target), ()
@@ -151,7 +151,7 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
     out = networks.ensemble_apply(stacked, jnp.concatenate([jnp.broadcast_to(x, (n,) + x.shape)
                                                             for x in inputs]))
     q = networks.head.q(out)
-    target = losses.critic_target(config.reward_scale * batch.reward, batch.terminal, batch.discount,
+    target = losses.critic_target(config.sac.reward_scale * batch.reward, batch.terminal, batch.discount,
                                   q[2 * n:].min(0), next_log_prob, terms.penalty(next_action), alpha,
                                   lam, terms.entropy_weight(next_action), terms.window_penalty(batch))
     c_loss = networks.head.loss(out[:n], target)
@@ -230,7 +230,7 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
   which leaves the loop's body two kernels fewer, counted for an H100); ``layout``: how
   ``learner`` holds its parameters, trees or raveled (``ParamLayout``); ``index``: the gradient
   step's number in the run (int32), which ``policy_delay`` reads."""
-  if config.resolved_update_passes(placement.devices[0].platform) == "batched":
+  if config.impl.resolved_update_passes(placement.devices[0].platform) == "batched":
     update_networks = make_batched_update(opt, make_joint_loss(config, terms, networks, target_entropy))
   else:
     update_networks = make_separate_update(opt, make_losses(config, terms, networks, target_entropy))
@@ -244,20 +244,20 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     before = learner
     learner, (c_loss, a_loss, t_loss, log_prob, penalty) = update_networks(
         learner, batch, obs, next_obs, key_next, key_actor, layout)
-    if config.policy_delay > 1:  # the actor and α step only on every policy_delay-th gradient step
-      learner = delayed(learner, before, index % config.policy_delay == 0)
-    if config.dual_estimator == "policy":
+    if config.sac.policy_delay > 1:  # the actor and α step only on every policy_delay-th gradient step
+      learner = delayed(learner, before, index % config.sac.policy_delay == 0)
+    if config.dual.dual_estimator == "policy":
       mean_penalty = jnp.mean(penalty)
-    elif config.dual_estimator == "recent":
+    elif config.dual.dual_estimator == "recent":
       mean_penalty = recent_penalty(layout.actor(learner.actor_params), normalizer, buffer, key_recent)
     else:
       mean_penalty = losses.time_penalty(measured_decision_dt, terms.env_config.target_decision_dt)
     d_loss = jnp.zeros((), jnp.float32)
     if terms.constrained:  # static: λ stays put outside the constrained mode
       d_loss = dual_lib.loss(learner.dual.lam, mean_penalty)
-      learner = learner.replace(dual=dual_lib.update(config, learner.dual, mean_penalty))
+      learner = learner.replace(dual=dual_lib.update(config.dual, learner.dual, mean_penalty))
     learner = learner.replace(target_critic_params=optax.incremental_update(
-        learner.critic_params, learner.target_critic_params, config.tau))
+        learner.critic_params, learner.target_critic_params, config.sac.tau))
     metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
                "dual_loss": d_loss, "entropy": -jnp.mean(log_prob),
                "policy_penalty": jnp.mean(penalty), "dual_penalty": mean_penalty}

@@ -206,7 +206,7 @@ class Args:
   """MJX's line-search loops to run (envs.mjx_linesearch); each is a case of its own."""
   batch_sizes: tuple[int, ...] = (1, 4, 16, 64, 256)
   env_chunks: tuple[int, ...] = (0,)
-  """Envs per vmapped step (TrainConfig.env_chunk; 0: the whole batch), each a case of its own for
+  """Envs per vmapped step (ImplConfig.env_chunk; 0: the whole batch), each a case of its own for
   the fixed and per_element variants of every batch it divides and is smaller than."""
   variants: tuple[Literal["fixed", "per_element", "ceiling"], ...] = VARIANTS
   decisions: int = 20

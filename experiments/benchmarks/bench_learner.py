@@ -112,10 +112,10 @@ VARIANTS = {"ours": {},
 
 def learner_config(a: Args, **overrides) -> TrainConfig:
   """Our learner's settings for ``a``: one iteration of G steps per call, learning from the start."""
-  return TrainConfig(**overrides, num_envs=a.num_envs, batch_size=a.batch_size, updates_per_step=a.updates_per_step,
-                     buffer_size=a.buffer_size, actor_hidden=a.hidden, critic_hidden=a.hidden,
-                     total_env_steps=a.num_envs, iterations_per_chunk=1, learning_starts=0,
-                     seed=a.seed)
+  return TrainConfig.of(**overrides, num_envs=a.num_envs, batch_size=a.batch_size, updates_per_step=a.updates_per_step,
+                        buffer_size=a.buffer_size, actor_hidden=a.hidden, critic_hidden=a.hidden,
+                        total_env_steps=a.num_envs, iterations_per_chunk=1, learning_starts=0,
+                        seed=a.seed)
 
 
 def ours(a: Args, env, **overrides):

@@ -105,7 +105,7 @@ def measure_ceiling(env, n: int, s: Settings) -> dict:
 def measure_ours(env, n: int, s: Settings, row: dict) -> int:
   """Sets row["collect"] (update skipped) and row["ours"] (training); returns the timed calls."""
   g = s.updates(n)
-  config = TrainConfig(
+  config = TrainConfig.of(
       num_envs=n, total_env_steps=n * s.iters, iterations_per_chunk=s.iters, batch_size=s.batch_size,
       updates_per_step=g, buffer_size=s.buffer_size, learning_starts=LEARNING_STARTS_NEVER,
       actor_lr=s.learning_rate, critic_lr=s.learning_rate, alpha_lr=3e-4, gamma=s.gamma, tau=s.tau,

@@ -9,7 +9,7 @@ For each env (``--envs``) and number of parallel environments N (``--num-envs``)
                forward, observation normaliser, env step and replay insertion. Env steps/s and its
                share of the ceiling.
   ours         our trainer's ``train_chunk`` doing G gradient steps per iteration
-               (``ctc_jax.make_train(TrainConfig(...), envs.make(env, mode="mdp"))``).
+               (``ctc_jax.make_train(TrainConfig.of(...), envs.make(env, mode="mdp"))``).
   brax         ``brax.training.agents.sac.train`` on the same ``mdp``-mode env (experiments/
                benchmarks/brax_adapter.py), the same N, batch size, networks and update-to-data ratio.
 

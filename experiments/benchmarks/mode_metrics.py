@@ -17,9 +17,9 @@ import numpy as np
 import envs
 from ctc_jax import TrainConfig, make_evaluate, make_train
 
-CONFIG = TrainConfig(num_envs=8, total_env_steps=8 * 40, iterations_per_chunk=20, batch_size=32,
-                     updates_per_step=2, buffer_size=2000, learning_starts=80, actor_hidden=(32, 32),
-                     critic_hidden=(32, 32), eval_envs=2)
+CONFIG = TrainConfig.of(num_envs=8, total_env_steps=8 * 40, iterations_per_chunk=20, batch_size=32,
+                        updates_per_step=2, buffer_size=2000, learning_starts=80, actor_hidden=(32, 32),
+                        critic_hidden=(32, 32), eval_envs=2)
 
 
 def mode_metrics(mode: str) -> dict:

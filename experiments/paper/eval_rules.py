@@ -45,7 +45,7 @@ def load_run(results: pathlib.Path, env: str, tag: str, mode: str) -> tuple[dict
   """A ``train_modes.py`` run: its record, its TrainConfig fields (keyword arguments) and its
   saved policy (seeds stacked)."""
   run = json.loads((results / f"run_{env}_{tag}.json").read_text())
-  train = json_fields(TrainConfig, run["train_config"])
+  train = TrainConfig.from_json(run["train_config"]).flat()
   return run, train, load_policy(results / f"policy_{env}_{mode}_{tag}.msgpack")
 
 
@@ -55,7 +55,7 @@ def load_run_dir(run_dir: pathlib.Path) -> tuple[dict, dict, dict]:
   stacked; one seed on an axis of length 1). ValueError where it holds no policy yet."""
   run = saved.load(run_dir)
   record = {**run.record, "device": f"{run.record['derived']['backend']}:{run.record['derived']['device_kind']}"}
-  return record, dataclasses.asdict(run.config), run.policy
+  return record, run.config.flat(), run.policy
 
 
 def run_env(run: dict, env: str, mode: str, physics: str | None = None, **backend):
@@ -83,7 +83,7 @@ def main(args: Args) -> dict:
     for guard in (False, True):
       name = rule + ("+guard" if guard else "")
       # without the guard: λ off (the learned policy alone)
-      config = TrainConfig(**{**train, "eval_envs": args.episodes, "eval_time_action": rule,
+      config = TrainConfig.of(**{**train, "eval_envs": args.episodes, "eval_time_action": rule,
                               "constrained": None if guard else False})
       metrics = jax.device_get(jax.jit(jax.vmap(make_evaluate_policy(config, env)))(policy, keys))
       out["rules"][name] = {k: np.asarray(v).round(5).tolist() for k, v in metrics.items()}

@@ -52,7 +52,7 @@ def foot_on_floor(env, data) -> jax.Array:
 def rollout(env, hidden, normalizer, actor_params, key):
   """One deterministic episode; per-decision arrays, ``alive`` marks decisions of that episode."""
   # the learned policy's own tanh-mean action: λ off, so no budget guard lengthens its decisions
-  config = TrainConfig(actor_hidden=hidden, critic_hidden=hidden, constrained=False, eval_time_action="tanh_mean")
+  config = TrainConfig.of(actor_hidden=hidden, critic_hidden=hidden, constrained=False, eval_time_action="tanh_mean")
   policy = make_policy(config, env.config, env.action_size)
   params = {"normalizer": normalizer, "actor_params": actor_params}
 

@@ -158,7 +158,7 @@ def gym_seed(episode_seed: int, seed: int, episode: int) -> int:
 def mjx_episodes(env, config: TrainConfig, policy: dict, seeds: int, episodes: int,
                  episode_seed: int = 0) -> dict:
   """Per-episode metrics (seeds, episodes) in MJX: one episode per evaluation key."""
-  evaluate = make_evaluate_policy(dataclasses.replace(config, eval_envs=1), env)
+  evaluate = make_evaluate_policy(config.replace(eval_envs=1), env)
   keys = mjx_keys(episode_seed, seeds, episodes)
   names = ("eval_return", "eval_decisions", "eval_decision_dt")
   if env.config.backend == "warp":
@@ -278,7 +278,7 @@ def main(args: Args) -> dict:
   if "gymnasium" in args.simulators and args.episodes > GYM_EPISODES_PER_SEED:
     raise SystemExit(f"policy_transfer.py: error: at most {GYM_EPISODES_PER_SEED} episodes per seed "
                      f"with gymnasium, got {args.episodes}")
-  config = TrainConfig(**train)
+  config = TrainConfig.of(**train)
   trained_with = run["args"].get("physics", "exact")
   seeds = jax.tree.leaves(policy)[0].shape[0]
   out = {"env": args.env, "tag": args.tag, "mode": args.mode, "trained_with": trained_with,

@@ -22,9 +22,9 @@ from envs.probe import TrackingProbe
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
-TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
-                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
-                   critic_hidden=(16, 16), eval_envs=4)
+TINY = TrainConfig.of(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
+                      updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
+                      critic_hidden=(16, 16), eval_envs=4)
 
 
 @pytest.fixture(scope="module")
@@ -61,14 +61,14 @@ def test_incompatible_config_is_refused_naming_each_field_old_to_new(trained, tm
   env, _, state0, state1, _, _ = trained
   with Checkpointer(tmp_path, resolved_config(TINY, env)) as ckpt:
     ckpt.save(state1, wait=True)
-  other = dataclasses.replace(TINY, batch_size=8, critic_hidden=(32, 32), total_env_steps=10**6)
+  other = TINY.replace(batch_size=8, critic_hidden=(32, 32), total_env_steps=10**6)
   with Checkpointer(tmp_path, resolved_config(other, TrackingProbe("ctc"))) as ckpt:
     with pytest.raises(ValueError) as info:
       ckpt.restore(state0)
   message = str(info.value)
   assert "3 field(s) differ" in message
-  assert "train.batch_size: 16 -> 8" in message
-  assert "train.critic_hidden: [16, 16] -> [32, 32]" in message
+  assert "train.sac.batch_size: 16 -> 8" in message
+  assert "train.sac.critic_hidden: [16, 16] -> [32, 32]" in message
   assert "env_config.mode: 'constrained' -> 'ctc'" in message
   assert "total_env_steps" not in message  # the budget may change on resume
 
@@ -79,7 +79,7 @@ def test_budget_chunking_and_eval_envs_may_change_on_resume():
   check_compatible(stored, resolved_config(dataclasses.replace(
       TINY, total_env_steps=10**7, iterations_per_chunk=7, eval_envs=32), env))
   with pytest.raises(ValueError, match=r"train.seed: 0 -> 1"):
-    check_compatible(stored, resolved_config(dataclasses.replace(TINY, seed=1), env))
+    check_compatible(stored, resolved_config(TINY.replace(seed=1), env))
   with pytest.raises(ValueError, match=r"env_config.target_decision_dt: 0.1 -> 0.12"):
     check_compatible(stored, resolved_config(TINY, TrackingProbe(target_decision_dt=0.12)))
 
@@ -88,10 +88,10 @@ def test_a_checkpoint_of_another_format_or_without_a_field_of_today_is_refused_n
   env = TrackingProbe("constrained")
   stored = resolved_config(TINY, env)
   old_format = {**stored, "format": stored["format"] - 1}
-  with pytest.raises(ValueError, match=r"format: 3 -> 4"):
+  with pytest.raises(ValueError, match=r"written in format 4, this version reads format 5: it cannot resume"):
     check_compatible(old_format, resolved_config(TINY, env))
-  del stored["train"]["critic_bins"]  # written before the option existed
-  with pytest.raises(ValueError, match=r"train.critic_bins: '<missing>' -> 0"):
+  del stored["train"]["sac"]["critic_bins"]  # written before the option existed
+  with pytest.raises(ValueError, match=r"train.sac.critic_bins: '<missing>' -> 0"):
     check_compatible(stored, resolved_config(TINY, env))
 
 

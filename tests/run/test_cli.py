@@ -219,7 +219,8 @@ def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
     cli.parse_args(["--help"])
   out = capsys.readouterr().out
   checked = 0
-  for cls in (cli.Args, cli.TrainConfig):
+  from ctc_jax.sac.parts import PARTS
+  for cls in (cli.Args, cli.TrainConfig, *PARTS.values()):
     hints = typing.get_type_hints(cls, include_extras=True)
     for field in dataclasses.fields(cls):
       help_text = field.metadata.get("help")
@@ -348,10 +349,10 @@ def test_the_line_search_run_is_recorded_and_a_resume_may_change_it_or_the_env_c
 
 def test_the_paper_recipe_sets_its_method_and_options_beside_it_override_it(cli):
   paper = cli.parse_args(["--recipe", "paper", "--env", "hopper"])
-  assert (paper.recipe, paper.time_map, paper.train.dual_estimator, paper.train.train_budget_guard) == (
+  assert (paper.recipe, paper.time_map, paper.train.dual.dual_estimator, paper.train.guard.train_budget_guard) == (
       "paper", "linear", "policy", "off")
   ours = cli.parse_args([])
-  assert (ours.recipe, ours.time_map, ours.train.dual_estimator, ours.train.train_budget_guard) == (
+  assert (ours.recipe, ours.time_map, ours.train.dual.dual_estimator, ours.train.guard.train_budget_guard) == (
       "sac", "log", "collected", "chunk_pooled")
   both = cli.parse_args(["--preset", "cpu", "--recipe", "paper", "--num-envs", "16"])
   assert (both.train.num_envs, both.train.total_env_steps, both.time_map) == (16, 96_000, "linear")
@@ -371,9 +372,9 @@ def test_the_gpu_runs_the_fast_recipe_by_default_and_the_cpu_preset_keeps_sac(cl
   assert {k: getattr(mission.train, k) for k in fast if k != "num_envs"} == {
       k: v for k, v in fast.items() if k != "num_envs"}
   assert cli.parse_args([]).train.num_envs == fast["num_envs"]
-  assert cli.parse_args(["--recipe", "sac"]).train.critic_bins == 0
+  assert cli.parse_args(["--recipe", "sac"]).train.sac.critic_bins == 0
   preset = cli.parse_args(["--preset", "cpu"])
-  assert (preset.recipe, preset.train.updates_per_step, preset.train.critic_layer_norm) == ("sac", 8, False)
+  assert (preset.recipe, preset.train.sac.updates_per_step, preset.train.sac.critic_layer_norm) == ("sac", 8, False)
 
 
 def test_config_json_records_the_env_chunk_the_env_step_runs(cli):
@@ -388,7 +389,7 @@ def test_config_json_records_the_env_chunk_the_env_step_runs(cli):
 
 def test_preset_cpu_sets_the_small_scale_and_explicit_options_override_it(cli):
   args = cli.parse_args(["--env", "hopper", "--preset", "cpu"])
-  assert (args.train.num_envs, args.train.total_env_steps, args.train.actor_hidden,
+  assert (args.train.num_envs, args.train.total_env_steps, args.train.sac.actor_hidden,
           args.eval_every_env_steps) == (32, 96_000, (128, 128), 16_000)
   args = cli.parse_args(["--preset", "cpu", "--num-envs", "16", "--eval-every-env-steps", "3000"])
   assert (args.train.num_envs, args.train.total_env_steps, args.eval_every_env_steps) == (16, 96_000, 3000)
@@ -508,8 +509,8 @@ def test_resume_with_an_incompatible_option_is_refused_naming_it(interrupted):
   result = _run("--resume", str(run_dir), "--batch-size", "8", "--actor-hidden", "32", "32",
                 timeout=120)
   assert result.returncode == 2, result.stderr[-2000:]
-  assert "train.batch_size: 16 -> 8" in result.stderr
-  assert "train.actor_hidden: [16, 16] -> [32, 32]" in result.stderr
+  assert "train.sac.batch_size: 16 -> 8" in result.stderr
+  assert "train.sac.actor_hidden: [16, 16] -> [32, 32]" in result.stderr
   assert (run_dir / "metrics.jsonl").read_text() == before
 
 

@@ -21,9 +21,9 @@ from ctc_jax.sac.train import make_train
 from envs.probe import TrackingProbe
 from ctc_jax.cli import Args
 
-TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
-                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
-                   critic_hidden=(16, 16), eval_envs=4)
+TINY = TrainConfig.of(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chunk=20, batch_size=16,
+                      updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
+                      critic_hidden=(16, 16), eval_envs=4)
 
 
 def _setup(run_dir, config=TINY, num_seeds=1, max_seconds=None, eval_every_iterations=TINY.iterations_per_chunk) -> Setup:
@@ -43,7 +43,7 @@ _COMPARED = ("episode_return", "decision_dt", "lam", "alpha", "critic_loss", "ev
 def two_seeds(tmp_path_factory):
   base = tmp_path_factory.mktemp("runner")
   assert run(_setup(base / "both", num_seeds=2)) == 0
-  assert run(_setup(base / "second", dataclasses.replace(TINY, seed=1))) == 0
+  assert run(_setup(base / "second", TINY.replace(seed=1))) == 0
   return base
 
 
@@ -76,7 +76,7 @@ def test_a_run_directory_loads_with_its_config_and_a_seed_axis_and_acts(two_seed
   actions = {}
   for name, seeds, seed in (("both", 2, 0), ("second", 1, 1)):
     run = saved.load(two_seeds / name, env=env)
-    assert run.config == dataclasses.replace(TINY, seed=seed) and run.num_seeds == seeds
+    assert run.config == TINY.replace(seed=seed) and run.num_seeds == seeds
     assert {np.shape(x)[0] for x in jax.tree_util.tree_leaves(run.policy)} == {seeds}
     actions[name] = [np.asarray(jax.jit(run.act, static_argnums=2)(obs, episode, i)) for i in range(seeds)]
   assert actions["both"][0].shape == (env.action_size,) and np.all(np.abs(actions["both"][0]) <= 1)
@@ -121,7 +121,7 @@ def test_the_default_cadence_is_a_tenth_of_the_budget():
 
 def test_a_budget_of_part_of_a_chunk_runs_to_the_budget(tmp_path):
   """2 chunks of 20 iterations and 7 more: the last chunk runs the 7, is logged, evaluated, saved."""
-  config = dataclasses.replace(TINY, total_env_steps=4 * (2 * 20 + 7) + 3)  # the 3 is not a whole iteration
+  config = TINY.replace(total_env_steps=4 * (2 * 20 + 7) + 3)  # the 3 is not a whole iteration
   assert (config.num_chunks, config.iterations) == (3, 47)
   assert run(_setup(tmp_path / "evaluated", config)) == 0
   metrics = read_metrics(tmp_path / "evaluated", kinds=("train", "eval", "event"))

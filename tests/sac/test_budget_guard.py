@@ -16,9 +16,9 @@ from envs.config import EnvConfig
 from envs.probe import PROBE_CONFIG, TrackingProbe
 from envs.state import EpisodeStats
 
-TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 2, iterations_per_chunk=20, batch_size=16,
-                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
-                   critic_hidden=(16, 16), eval_envs=4)
+TINY = TrainConfig.of(num_envs=4, total_env_steps=4 * 20 * 2, iterations_per_chunk=20, batch_size=16,
+                      updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
+                      critic_hidden=(16, 16), eval_envs=4)
 
 
 @pytest.mark.parametrize("time_map", ["log", "linear"])
@@ -77,13 +77,13 @@ def test_evaluation_under_the_guard_keeps_the_budget_and_without_lambda_it_does_
   assert float(guarded["eval_finished"]) == 1.0 and float(guarded["eval_decisions"]) <= limit
   assert limit < env.config.max_decisions // 4
   # with λ off there is no budget, so the guard never acts
-  free = jax.jit(make_evaluate(dataclasses.replace(TINY, constrained=False), env))(state, jax.random.PRNGKey(5))
+  free = jax.jit(make_evaluate(TINY.replace(constrained=False), env))(state, jax.random.PRNGKey(5))
   assert float(free["eval_guard_share"]) == 0.0 and float(free["eval_decision_dt"]) < 0.2 * target
 
 
 def test_deterministic_envs_act_under_the_guard():
   env = TrackingProbe("constrained")
-  cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2)
+  cfg = TINY.replace(learning_starts=0, deterministic_envs=2)
   init, train_chunk, _ = make_train(cfg, env)
   state, metrics = jax.jit(train_chunk)(_short_sighted(init(jax.random.PRNGKey(6)), env))
   # the guard keeps every deployed lane's running episode mean at or above Δ
@@ -97,8 +97,8 @@ def test_deterministic_envs_act_under_the_guard():
 def test_training_guard_keeps_collected_decisions_at_budget_and_the_dual_sees_the_policy():
   env = TrackingProbe("constrained")
   target = env.config.target_decision_dt
-  cfg = dataclasses.replace(TINY, learning_starts=0)
-  assert cfg.train_budget_guard == "chunk_pooled"
+  cfg = TINY.replace(learning_starts=0)
+  assert cfg.guard.train_budget_guard == "chunk_pooled"
   init, train_chunk, _ = make_train(cfg, env)
   state, metrics = jax.jit(train_chunk)(_short_sighted(init(jax.random.PRNGKey(7)), env))
   # the chunk's decisions, pooled over the envs, keep a mean decision time >= Δ ...
@@ -126,7 +126,7 @@ def test_the_guard_keeps_every_chunk_at_budget_even_after_a_chunk_that_banked_ti
   spent: the second chunk's collected mean is held at Δ, and no higher."""
   env = TrackingProbe("constrained")
   target = env.config.target_decision_dt
-  cfg = dataclasses.replace(TINY, learning_starts=0, iterations_per_chunk=10, total_env_steps=4 * 10 * 2)
+  cfg = TINY.replace(learning_starts=0, iterations_per_chunk=10, total_env_steps=4 * 10 * 2)
   init, train_chunk, _ = make_train(cfg, env)
   step = jax.jit(train_chunk)
   state, first = step(_time_bias(init(jax.random.PRNGKey(8)), env, 8.0))
@@ -135,7 +135,7 @@ def test_the_guard_keeps_every_chunk_at_budget_even_after_a_chunk_that_banked_ti
   assert float(first["decision_dt"]) > 1.5 * target  # long decisions pass unchanged
   assert target * (1 - 1e-5) <= float(second["decision_dt"]) < 1.1 * target
   with pytest.raises(ValueError, match="train_budget_guard must be one of"):
-    dataclasses.replace(cfg, train_budget_guard="episode").validate()
+    cfg.replace(train_budget_guard="episode").validate()
 
 
 @pytest.mark.parametrize("time_map", ["log", "linear"])

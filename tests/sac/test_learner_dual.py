@@ -10,10 +10,10 @@ import pytest
 
 from ctc_jax import make_train
 from ctc_jax.sac import dual
-from ctc_jax.sac.config import TrainConfig
+from ctc_jax.sac.config import DualConfig, TrainConfig
 from envs.probe import TrackingProbe
 
-PROJECTED = TrainConfig(dual_lr=1e-3, dual_kp=0.0, init_lambda=1e-10, dual_margin=0.0)
+PROJECTED = DualConfig(dual_lr=1e-3, dual_kp=0.0, init_lambda=1e-10, dual_margin=0.0)
 
 
 def _run(config, penalties, state=None):
@@ -77,7 +77,7 @@ def test_negative_or_bad_dual_settings_are_refused():
                           (dict(dual_kp_slack=-1.0), "dual_kp_slack must be a finite number >= 0"),
                           (dict(episode_ema_rate=5.0), r"episode_ema_rate must be in \(0, 1\]")):
     with pytest.raises(ValueError, match=message):
-      TrainConfig(**kwargs).validate()
+      TrainConfig.of(**kwargs).validate()
 
 
 # -- closed loop on the probe (which rewards short δ, so the budget binds) --------------------
@@ -92,11 +92,11 @@ def test_negative_or_bad_dual_settings_are_refused():
 BOUND = 500
 MEAN_AFTER = 0.94
 PHASES = (("A_violated_from_frozen", 0.1), ("B_slack", 0.07), ("C_violated_again", 0.125))
-PROBE = TrainConfig(num_envs=16, total_env_steps=16 * 25, iterations_per_chunk=25, batch_size=128,
-                    updates_per_step=1, buffer_size=50_000, learning_starts=320, actor_hidden=(64, 64),
-                    critic_hidden=(64, 64), target_entropy=0.0, actor_lr=1e-3, critic_lr=1e-3,
-                    alpha_lr=1e-3, init_lambda=1e-10, eval_envs=8,
-                    train_budget_guard="off")  # the dual alone: no guard lengthens the decisions
+PROBE = TrainConfig.of(num_envs=16, total_env_steps=16 * 25, iterations_per_chunk=25, batch_size=128,
+                       updates_per_step=1, buffer_size=50_000, learning_starts=320, actor_hidden=(64, 64),
+                       critic_hidden=(64, 64), target_entropy=0.0, actor_lr=1e-3, critic_lr=1e-3,
+                       alpha_lr=1e-3, init_lambda=1e-10, eval_envs=8,
+                       train_budget_guard="off")  # the dual alone: no guard lengthens the decisions
 
 
 def _set_time_action(state, env, decision_dt):

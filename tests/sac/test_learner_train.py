@@ -16,13 +16,14 @@ import pytest
 
 import envs
 from ctc_jax import TrainConfig, make_evaluate, make_train
+from ctc_jax.sac.config import ImplConfig
 from envs.probe import TrackingProbe
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-TINY = TrainConfig(num_envs=4, total_env_steps=4 * 20 * 2, iterations_per_chunk=20, batch_size=16,
-                   updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
-                   critic_hidden=(16, 16), eval_envs=4)
+TINY = TrainConfig.of(num_envs=4, total_env_steps=4 * 20 * 2, iterations_per_chunk=20, batch_size=16,
+                      updates_per_step=2, buffer_size=400, learning_starts=40, actor_hidden=(16, 16),
+                      critic_hidden=(16, 16), eval_envs=4)
 
 LOSSES = ("critic_loss", "actor_loss", "alpha_loss", "dual_loss")
 
@@ -92,8 +93,8 @@ def test_a_traced_chunk_length_makes_one_program_for_every_chunk_length():
   argument (as train.py does), configs that differ only in it lower to the same program (so the
   persistent cache serves a resume with another --iterations-per-chunk), and the run is that
   config's run; the length is not ignored (another one gives another credit)."""
-  long_chunks, short_chunks = TINY, dataclasses.replace(TINY, iterations_per_chunk=10)
-  assert long_chunks.train_budget_guard == "chunk_pooled"
+  long_chunks, short_chunks = TINY, TINY.replace(iterations_per_chunk=10)
+  assert long_chunks.guard.train_budget_guard == "chunk_pooled"
   (init, told, _), (_, default, _) = (make_train(cfg, TrackingProbe("constrained"))
                                       for cfg in (long_chunks, short_chunks))
   told, default = jax.jit(told), jax.jit(default)
@@ -122,7 +123,7 @@ def test_train_chunk_is_deterministic_given_the_state():
 
 
 def test_train_runs_a_last_chunk_shorter_than_the_others():
-  config = dataclasses.replace(TINY, total_env_steps=4 * (20 + 7))
+  config = TINY.replace(total_env_steps=4 * (20 + 7))
   state, metrics = jax.jit(make_train(config, TrackingProbe("constrained"))[2])(jax.random.PRNGKey(0))
   assert config.num_chunks == 2 and metrics["critic_loss"].shape == (2,)
   assert int(state.env_steps) == 4 * 27 and list(np.asarray(metrics["env_steps"])) == [80, 108]
@@ -152,22 +153,22 @@ def test_other_modes_run_with_lambda_fixed_at_zero(mode):
 
 def test_the_learner_config_turns_lambda_on_or_off_whatever_the_env_mode():
   # λ on over a ctc env: the dual moves (the graph is the constrained probe's: a cached compilation)
-  init, train_chunk, _ = make_train(dataclasses.replace(TINY, constrained=True), TrackingProbe("ctc"))
+  init, train_chunk, _ = make_train(TINY.replace(constrained=True), TrackingProbe("ctc"))
   _, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(3)))
   assert float(metrics["dual_loss"]) != 0.0
   # λ off over a constrained env
-  init, train_chunk, _ = make_train(dataclasses.replace(TINY, constrained=False), TrackingProbe("constrained"))
+  init, train_chunk, _ = make_train(TINY.replace(constrained=False), TrackingProbe("constrained"))
   _, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(3)))
   assert float(metrics["lam"]) == 0.0 and float(metrics["dual_loss"]) == 0.0
   with pytest.raises(ValueError, match="needs a time action"):
-    make_train(dataclasses.replace(TINY, constrained=True), TrackingProbe("mdp"))
+    make_train(TINY.replace(constrained=True), TrackingProbe("mdp"))
 
 
 def _learner_after_update(cfg, env, **options):
   """The learned leaves (actor, critics, log α, λ) after one ``make_update`` call (G steps) on a
   replay of random transitions, from seed 0."""
   from ctc_jax.sac.train import make_update
-  init, update = make_update(dataclasses.replace(cfg, **options), env)
+  init, update = make_update(cfg.replace(**options), env)
   state = jax.jit(init)(jax.random.PRNGKey(0))
   data = jax.tree.map(lambda x: jax.random.uniform(jax.random.PRNGKey(1), x.shape, x.dtype),
                       state.buffer.data)
@@ -184,7 +185,7 @@ def _max_diff(a: dict, b: dict, parts=("actor", "critic", "alpha", "lam")) -> fl
   return max(float(jnp.max(jnp.abs(x - y))) for part in parts for x, y in zip(a[part], b[part]))
 
 
-UPDATE_CFG = dataclasses.replace(TINY, updates_per_step=4, learning_starts=0)
+UPDATE_CFG = TINY.replace(updates_per_step=4, learning_starts=0)
 
 
 def test_unrolled_steps_and_batched_passes_compute_the_same_update():
@@ -224,7 +225,7 @@ def test_policy_delay_steps_the_actor_and_alpha_on_every_kth_gradient_step_of_th
   from ctc_jax.sac.train import make_update
   env = TrackingProbe("constrained")
   for delay, actor_steps in ((1, (4, 8)), (2, (2, 4)), (3, (2, 3))):  # 3: steps 0, 3 | 6
-    init, update = make_update(dataclasses.replace(UPDATE_CFG, policy_delay=delay), env)
+    init, update = make_update(UPDATE_CFG.replace(policy_delay=delay), env)
     state = jax.jit(init)(jax.random.PRNGKey(0))
     before = state.learner.actor_params
     counts = []
@@ -251,20 +252,20 @@ def test_n_step_returns_and_weight_decay_change_the_update_and_stay_finite():
 
 def test_distributional_critics_train_the_same_in_batched_and_separate_passes():
   env = TrackingProbe("constrained")
-  cfg = dataclasses.replace(UPDATE_CFG, critic_bins=21, critic_v_min=-20.0, critic_v_max=20.0)
+  cfg = UPDATE_CFG.replace(critic_bins=21, critic_v_min=-20.0, critic_v_max=20.0)
   batched = _learner_after_update(cfg, env, update_passes="batched")
   assert all(bool(jnp.all(jnp.isfinite(x))) for part in batched.values() for x in part)
   assert _max_diff(batched, _learner_after_update(cfg, env, update_passes="separate")) < 1e-5
   assert _max_diff(batched, _learner_after_update(UPDATE_CFG, env), ("actor",)) > 1e-6
   from ctc_jax.sac.networks import networks_of
-  networks = networks_of(cfg, env.action_size)
+  networks = networks_of(cfg.sac, env.action_size)
   _, critic_params = networks.init(jax.random.PRNGKey(0), env.observation_size, env.action_size)
   obs, action = jnp.zeros((3, env.observation_size)), jnp.zeros((3, env.action_size))
   assert networks.critic_apply(critic_params, obs, action).shape == (2, 3, 21)
   q = networks.critic_q(critic_params, obs, action)
   assert q.shape == (2, 3) and bool(jnp.all((q > -20.0) & (q < 20.0)))
   with pytest.raises(ValueError, match="critic_bins >= 2 and finite critic_v_min < critic_v_max"):
-    dataclasses.replace(cfg, critic_v_min=30.0).validate()
+    cfg.replace(critic_v_min=30.0).validate()
 
 
 def test_layer_norm_networks_normalise_each_hidden_layer():
@@ -301,12 +302,12 @@ def test_the_update_is_the_same_in_batched_and_separate_passes():
   """The joint loss's gradient in each network is that of its own loss, no more: with the critics
   fast (so that their step shows), one gradient of the sum trains what three separate ones do."""
   env = TrackingProbe("constrained")
-  cfg = dataclasses.replace(UPDATE_CFG, critic_lr=0.05)
+  cfg = UPDATE_CFG.replace(critic_lr=0.05)
   batched = _learner_after_update(cfg, env, update_passes="batched")
   assert _max_diff(batched, _learner_after_update(cfg, env, update_passes="separate")) < 1e-5
   assert _max_diff(batched, _learner_after_update(UPDATE_CFG, env, update_passes="batched")) > 1e-4
   # auto: batched where launches bound the step, separate on a CPU
-  assert (cfg.resolved_update_passes("gpu"), cfg.resolved_update_passes("cpu")) == ("batched", "separate")
+  assert (cfg.impl.resolved_update_passes("gpu"), cfg.impl.resolved_update_passes("cpu")) == ("batched", "separate")
 
 
 def test_evaluate_runs_one_full_episode_per_env():
@@ -326,7 +327,7 @@ def test_env_chunk_steps_the_batch_a_chunk_at_a_time_with_the_same_result():
   env = TrackingProbe("constrained")
   runs, scans = {}, {}
   for chunk in (0, 2):
-    cfg = dataclasses.replace(TINY, env_chunk=chunk)
+    cfg = TINY.replace(env_chunk=chunk)
     init, train_chunk, _ = make_train(cfg, env)
     state = init(jax.random.PRNGKey(6))
     scans[chunk] = str(jax.make_jaxpr(train_chunk)(state)).count(" scan[")
@@ -339,41 +340,41 @@ def test_env_chunk_steps_the_batch_a_chunk_at_a_time_with_the_same_result():
 
 def test_env_chunk_resolves_per_platform_and_bad_chunks_are_refused():
   auto = TrainConfig()
-  assert [auto.resolved_env_chunk(n, "cpu") for n in (16, 32, 36, 48, 100, 256, 97)] == [0, 0, 12, 16, 10, 16, 0]
-  assert [auto.resolved_env_chunk(n, "cpu", cpu_chunk=16) for n in (32, 256)] == [0, 16]
-  assert [auto.resolved_env_chunk(n, "cpu", cpu_chunk=8) for n in (16, 20, 32, 36, 256)] == [0, 5, 8, 6, 8]
+  assert [auto.impl.resolved_env_chunk(n, "cpu") for n in (16, 32, 36, 48, 100, 256, 97)] == [0, 0, 12, 16, 10, 16, 0]
+  assert [auto.impl.resolved_env_chunk(n, "cpu", cpu_chunk=16) for n in (32, 256)] == [0, 16]
+  assert [auto.impl.resolved_env_chunk(n, "cpu", cpu_chunk=8) for n in (16, 20, 32, 36, 256)] == [0, 5, 8, 6, 8]
   assert (envs.make("ant").cpu_env_chunk, envs.make("hopper").cpu_env_chunk) == (8, 16)
-  assert auto.resolved_env_chunk(256, "gpu") == 0 and auto.resolved_env_chunk(256, "cpu", 2) == 0
-  assert auto.resolved_env_chunk(256, "cpu", backend="warp") == 0
-  assert TrainConfig(env_chunk=0).resolved_env_chunk(256, "cpu") == 0
-  assert TrainConfig(env_chunk=64).resolved_env_chunk(256, "gpu") == 64
-  assert TrainConfig(env_chunk=64).resolved_env_chunk(16, "gpu") == 0  # a batch within one chunk
+  assert auto.impl.resolved_env_chunk(256, "gpu") == 0 and auto.impl.resolved_env_chunk(256, "cpu", 2) == 0
+  assert auto.impl.resolved_env_chunk(256, "cpu", backend="warp") == 0
+  assert ImplConfig(env_chunk=0).resolved_env_chunk(256, "cpu") == 0
+  assert ImplConfig(env_chunk=64).resolved_env_chunk(256, "gpu") == 64
+  assert ImplConfig(env_chunk=64).resolved_env_chunk(16, "gpu") == 0  # a batch within one chunk
   with pytest.raises(ValueError, match="env_chunk must be >= 0"):
-    TrainConfig(env_chunk=-1).validate()
+    TrainConfig.of(env_chunk=-1).validate()
   with pytest.raises(ValueError, match="env_chunk=3 does not divide num_envs=64"):
-    TrainConfig(env_chunk=3, eval_envs=3).validate()
+    TrainConfig.of(env_chunk=3, eval_envs=3).validate()
   with pytest.raises(ValueError, match="env_chunk=8 does not divide eval_envs=12"):
-    TrainConfig(env_chunk=8, eval_envs=12).validate()
+    TrainConfig.of(env_chunk=8, eval_envs=12).validate()
   with pytest.raises(ValueError, match="needs one device"):
-    TrainConfig(env_chunk=8).validate(num_devices=2)
+    TrainConfig.of(env_chunk=8).validate(num_devices=2)
   with pytest.raises(ValueError, match="needs backend 'jax'"):
-    TrainConfig(env_chunk=8).resolved_env_chunk(64, "gpu", backend="warp")
+    ImplConfig(env_chunk=8).resolved_env_chunk(64, "gpu", backend="warp")
 
 
 def test_invalid_sizes_raise_before_compiling():
   with pytest.raises(ValueError, match="less than one iteration"):
-    make_train(dataclasses.replace(TINY, total_env_steps=3), TrackingProbe())
+    make_train(TINY.replace(total_env_steps=3), TrackingProbe())
   with pytest.raises(ValueError, match="dual_estimator"):
-    make_train(dataclasses.replace(TINY, dual_estimator="host"), TrackingProbe())
+    make_train(TINY.replace(dual_estimator="host"), TrackingProbe())
 
 
 # -- learning on the probe ---------------------------------------------------------------------
 
-LEARN = TrainConfig(num_envs=16, total_env_steps=16 * 500 * 4, iterations_per_chunk=500,
-                    batch_size=128, updates_per_step=1, buffer_size=50_000, learning_starts=1000,
-                    actor_hidden=(64, 64), critic_hidden=(64, 64), target_entropy=0.0,
-                    actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, dual_lr=1e-2, eval_envs=8,
-                    train_budget_guard="off")  # the dual alone holds the budget here (the guard: test_budget_guard)
+LEARN = TrainConfig.of(num_envs=16, total_env_steps=16 * 500 * 4, iterations_per_chunk=500,
+                       batch_size=128, updates_per_step=1, buffer_size=50_000, learning_starts=1000,
+                       actor_hidden=(64, 64), critic_hidden=(64, 64), target_entropy=0.0,
+                       actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, dual_lr=1e-2, eval_envs=8,
+                       train_budget_guard="off")  # the dual alone holds the budget here (the guard: test_budget_guard)
 
 
 @pytest.fixture(scope="module")
@@ -382,7 +383,7 @@ def learned():
   on the probe (same seed); returns chunk metrics and evals."""
   runs = {}
   for name, mode, config in (("constrained", "constrained", LEARN), ("ctc", "ctc", LEARN),
-                             ("policy", "constrained", dataclasses.replace(LEARN, dual_estimator="policy"))):
+                             ("policy", "constrained", LEARN.replace(dual_estimator="policy"))):
     env = TrackingProbe(mode)
     init, _, train = make_train(config, env)
     evaluate = jax.jit(make_evaluate(LEARN, env))
@@ -429,19 +430,19 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     import jax, numpy as np
     from envs.probe import TrackingProbe
     from ctc_jax import TrainConfig, make_train, make_evaluate
-    cfg = TrainConfig(num_envs=4, total_env_steps=4 * 20, iterations_per_chunk=20, batch_size=16,
-                      updates_per_step=2, buffer_size=400, learning_starts=40,
-                      actor_hidden=(16, 16), critic_hidden=(16, 16), eval_envs=4)
+    cfg = TrainConfig.of(num_envs=4, total_env_steps=4 * 20, iterations_per_chunk=20, batch_size=16,
+                         updates_per_step=2, buffer_size=400, learning_starts=40,
+                         actor_hidden=(16, 16), critic_hidden=(16, 16), eval_envs=4)
     env = TrackingProbe("constrained")
     init, train_chunk, _ = make_train(cfg, env)
     state, metrics = jax.jit(train_chunk)(init(jax.random.PRNGKey(0)))
     ev = jax.jit(make_evaluate(cfg, env))(state, jax.random.PRNGKey(1))
     # the other form of the update (one joint gradient) and n-step windows across the shards
-    other = dataclasses.replace(cfg, update_passes="batched", n_step=3)
+    other = cfg.replace(update_passes="batched", n_step=3)
     init_f, chunk_f, _ = make_train(other, env)
     state_f, metrics_f = jax.jit(chunk_f)(init_f(jax.random.PRNGKey(0)))
     try:
-        make_train(dataclasses.replace(cfg, num_envs=3, total_env_steps=60), env)
+        make_train(cfg.replace(num_envs=3, total_env_steps=60), env)
         raised = ""
     except ValueError as e:
         raised = str(e)
@@ -477,13 +478,13 @@ def test_deterministic_envs_act_with_the_deployed_policy_and_feed_the_dual():
   from ctc_jax.sac.networks import make_networks
   env = TrackingProbe("constrained")
   # the same config as tests/sac/test_budget_guard.py's (one compilation for both)
-  cfg = dataclasses.replace(TINY, learning_starts=0, deterministic_envs=2)
+  cfg = TINY.replace(learning_starts=0, deterministic_envs=2)
   init, train_chunk, _ = make_train(cfg, env)
   state0 = init(jax.random.PRNGKey(6))
   state, metrics = jax.jit(train_chunk)(state0)
   # The first stored transition of the last two envs is tanh(mean) of the initial actor.
   normalizer = obs_norm.update(state0.normalizer, state0.env_state.obs)
-  mean, _ = make_networks(env.action_size, cfg.actor_hidden, cfg.critic_hidden).actor_apply(
+  mean, _ = make_networks(env.action_size, cfg.sac.actor_hidden, cfg.sac.critic_hidden).actor_apply(
       state0.learner.actor_params, obs_norm.normalize(normalizer, state0.env_state.obs))
   stored, deployed = np.asarray(state.buffer.data.action[0]), np.tanh(np.asarray(mean))
   np.testing.assert_allclose(stored[2:, :-1], deployed[2:, :-1], atol=1e-6)  # torques: tanh(mean)
