@@ -29,7 +29,7 @@ import sys
 import textwrap
 import types
 import typing
-from typing import Any, Literal, Optional
+from typing import Annotated, Any, Literal, Optional
 
 
 import jax
@@ -38,7 +38,8 @@ import tyro
 from envs.config import BACKENDS, MODES
 from ctc_jax.run import setup as run_setup
 from ctc_jax.run.checkpoint import CheckpointError, SaveError
-from ctc_jax.sac.config import MaybeFloat, MaybeInt, MaybeStr, TrainConfig, json_fields
+from ctc_jax.run.config import RunConfig
+from ctc_jax.sac.config import FLAT_GROUP, MaybeFloat, MaybeStr, TrainConfig, json_fields
 from ctc_jax.run.logger import CONFIG_FILE
 from ctc_jax.run.runner import run
 
@@ -142,27 +143,12 @@ class Args:
   time_map: tyro.conf.Suppress[Literal["log", "linear"]] = "log"
   """Time action -> δ: log (centred so the untrained policy takes decisions of Δ) or linear (the
   paper's affine map, whose midpoint is (δ_min + δ_max)/2); set by --recipe."""
-  train: tyro.conf.OmitArgPrefixes[TrainConfig] = dataclasses.field(default_factory=TrainConfig)
+  train: Annotated[tyro.conf.OmitArgPrefixes[TrainConfig], FLAT_GROUP] = dataclasses.field(default_factory=TrainConfig)
+  run: Annotated[tyro.conf.OmitArgPrefixes[RunConfig], FLAT_GROUP] = dataclasses.field(default_factory=RunConfig)
   num_seeds: int = 1
   """Seeds trained together (vmapped)."""
-  max_minutes: MaybeFloat = None
-  """Wall-clock budget of training."""
-  eval_every_env_steps: MaybeInt = None
-  """Eval cadence; None: ten a run; 0: none."""
-  chunk_seconds: float = 5.0
-  """Seconds per compiled call."""
-  checkpoint_every: int = 5
-  """Chunks between checkpoints."""
-  keep_checkpoints: int = 3
-  """Latest checkpoints kept."""
-  log_dir: str = "runs"
-  """Parent of run directories."""
-  run_name: MaybeStr = None
-  """Run dir; None: env, mode, seed, time."""
   resume: MaybeStr = None
   """Continue the run in this directory."""
-  progress: bool = True
-  """Show a progress bar."""
   compile_cache: MaybeStr = None
   """Compilation cache; None: ~/.cache/ctc-jax/jax; none: off."""
   preset: MaybeStr = None
@@ -175,7 +161,7 @@ class Args:
 
 PRESETS: dict[str, dict[str, Any]] = {
     # About 5 minutes of Hopper on a 2-core CPU: small nets, a short budget, frequent evaluation.
-    "cpu": {"eval_every_env_steps": 16_000, "train": dict(
+    "cpu": {"run": dict(eval_every_env_steps=16_000), "train": dict(
         num_envs=32, total_env_steps=96_000, iterations_per_chunk=250, updates_per_step=8,
         learning_starts=5000, buffer_size=100_000, actor_hidden=(128, 128), critic_hidden=(128, 128),
         eval_envs=8)},
@@ -212,9 +198,11 @@ def default_recipe(preset: Optional[str], backend: str) -> str:
 
 
 def _with_defaults(args: "Args", values: dict[str, Any]) -> "Args":
-  """``args`` with the options of a preset or recipe (``values``, ``train`` for TrainConfig's)."""
-  return dataclasses.replace(args, **{k: v for k, v in values.items() if k != "train"},
-                             train=args.train.replace(**values.get("train", {})))
+  """``args`` with the options of a preset or recipe (``values``; ``train`` and ``run`` for
+  TrainConfig's and RunConfig's)."""
+  return dataclasses.replace(args, **{k: v for k, v in values.items() if k not in ("train", "run")},
+                             train=args.train.replace(**values.get("train", {})),
+                             run=dataclasses.replace(args.run, **values.get("run", {})))
 
 
 def named_defaults(argv: list[str]) -> "Args":
@@ -234,7 +222,8 @@ def named_defaults(argv: list[str]) -> "Args":
 
 
 def _args_from_json(tree: dict[str, Any]) -> Args:
-  return Args(**{**json_fields(Args, tree), "train": TrainConfig.from_json(tree["train"])})
+  return Args(**{**json_fields(Args, tree), "train": TrainConfig.from_json(tree["train"]),
+                 "run": RunConfig(**json_fields(RunConfig, tree["run"]))})
 
 
 def parse_args(argv: list[str]) -> Args:

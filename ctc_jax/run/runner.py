@@ -76,11 +76,11 @@ class Runner:
     self.eval_advance = jax.jit(many(evaluation.advance, (0, 0, None)))
     self.eval_done = jax.jit(lambda carry: jnp.all(many(evaluation.done)(carry)))
     self.chunk_length = jnp.int32(self.config.iterations_per_chunk)  # an argument: not in the program
-    self.chunk_pacer = Pacer(setup.args.chunk_seconds, self.config.iterations_per_chunk)
-    self.eval_pacer = Pacer(setup.args.chunk_seconds, evaluation.limit, first=16)
+    self.chunk_pacer = Pacer(setup.run.chunk_seconds, self.config.iterations_per_chunk)
+    self.eval_pacer = Pacer(setup.run.chunk_seconds, evaluation.limit, first=16)
     self.ckpt = checkpoint.Checkpointer(setup.run_dir / "checkpoints",
                                         checkpoint.resolved_config(self.config, setup.env, n),
-                                        keep=setup.args.keep_checkpoints)
+                                        keep=setup.run.keep_checkpoints)
     self.resume_step = self.ckpt.latest_step() if setup.resuming else None
     self.logger: Optional[RunLogger] = None  # opened by initial_state: a refused resume writes nothing
     self.last_eval: dict[str, float] = {}
@@ -227,14 +227,14 @@ class Runner:
         self._show(bar, record)
         if not chunk_end:
           break
-        if setup.max_seconds is not None and time.perf_counter() - loop_start >= setup.max_seconds:
+        if setup.run.max_seconds is not None and time.perf_counter() - loop_start >= setup.run.max_seconds:
           self.out_of_time = iteration < cfg.iterations
       if setup.eval_every_iterations and iteration % setup.eval_every_iterations == 0:
         self.start_eval(state, _first(metrics["env_steps"]), interrupts, bar)
       if not chunk_end:
         continue
       chunk_index = iteration // cfg.iterations_per_chunk
-      if setup.args.checkpoint_every and chunk_index % setup.args.checkpoint_every == 0:
+      if setup.run.checkpoint_every and chunk_index % setup.run.checkpoint_every == 0:
         self.finish_eval(interrupts, bar)  # a checkpoint follows every evaluation of its steps
         self.ckpt.save(self._kept(state))  # written in the background, while the next calls run
       if self.out_of_time:
@@ -265,7 +265,7 @@ def run(setup: Setup) -> int:
       runner.logger.log("event", start_step, {"event": "compiled", "compile_seconds": compile_seconds})
       print(f"compiled in {compile_seconds:.0f} s", flush=True)
       with tqdm(total=total, initial=min(start_step, total), unit="step", unit_scale=True,
-                dynamic_ncols=True, disable=not setup.args.progress, smoothing=0.3) as bar:
+                dynamic_ncols=True, disable=not setup.run.progress, smoothing=0.3) as bar:
         if setup.eval_every_iterations and not setup.resuming:
           runner.start_eval(state, start_step, interrupts, bar)  # the untrained policy: the curve's start
           bar.unpause()  # the bar's rate and ETA start with training, not with a blocking evaluation

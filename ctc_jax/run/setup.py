@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import math
 import os
 import pathlib
 import shutil
@@ -17,6 +16,7 @@ import jax
 import envs
 from envs import physics as physics_profiles
 from ctc_jax.run import checkpoint
+from ctc_jax.run.config import RunConfig
 from ctc_jax.evaluate import make_evaluation_steps
 from ctc_jax import collect
 from ctc_jax.sac.config import TrainConfig
@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 @dataclasses.dataclass
 class Setup:
   """Everything the loop needs, resolved and validated."""
-  args: Any  # train.py's Args: the command-line options
+  args: Any  # train.py's Args: the command-line options, as config.json records them
   env: Any
   config: TrainConfig
   run_dir: pathlib.Path
@@ -40,8 +40,12 @@ class Setup:
   """Iterations between evaluations (at multiples of it, whatever the chunk length); 0: none."""
   make_fns: tuple  # (init, train_chunk, EvaluationSteps), unjitted
   num_seeds: int = 1
-  max_seconds: Optional[float] = None  # wall-clock budget of the training loop (compile excluded)
   donate_state: bool = True  # each chunk call updates the train state in place (False: copies it, replay included)
+
+  @property
+  def run(self) -> RunConfig:
+    """The host loop's settings (the runner reads nothing else of the options)."""
+    return self.args.run
 
 
 def resolved(setup: Setup) -> dict[str, Any]:
@@ -87,9 +91,9 @@ def warp_sizes(args: Args) -> dict[str, Any]:
 def _run_dir(args: Args) -> pathlib.Path:
   if args.resume is not None:
     return pathlib.Path(args.resume)
-  name = args.run_name or (f"{args.env}-{args.mode}-s{args.train.seed}-"
+  name = args.run.run_name or (f"{args.env}-{args.mode}-s{args.train.seed}-"
                            f"{datetime.datetime.now():%Y%m%d-%H%M%S}")
-  return pathlib.Path(args.log_dir) / name
+  return pathlib.Path(args.run.log_dir) / name
 
 
 DEFAULT_COMPILE_CACHE = "~/.cache/ctc-jax/jax"
@@ -143,21 +147,12 @@ def prepare(args: Args) -> Setup:
   """Builds and validates env, config and run directory (a ``Setup``); raises
   ValueError on bad input."""
 
-  if args.checkpoint_every < 0:
-    raise ValueError(f"checkpoint_every must be >= 0, got {args.checkpoint_every}")
-  if not (math.isfinite(args.chunk_seconds) and args.chunk_seconds >= 0):
-    raise ValueError(f"chunk_seconds must be a finite number >= 0, got {args.chunk_seconds}")
-  if args.eval_every_env_steps is not None and args.eval_every_env_steps < 0:
-    raise ValueError(f"eval_every_env_steps must be >= 0 (0: never), got {args.eval_every_env_steps}")
-  if args.keep_checkpoints < 1:
-    raise ValueError(f"keep_checkpoints must be >= 1, got {args.keep_checkpoints}")
+  args.run.validate()
   if args.num_seeds < 1:
     raise ValueError(f"num_seeds must be >= 1, got {args.num_seeds}")
   if args.backend == "warp" and args.num_seeds > 1:
     raise ValueError("backend 'warp' trains one seed per run: MJX 3.17's Warp bridge fails on a vmap "
                      "of seeds around the envs' own; run the seeds as separate runs, or use backend 'jax'")
-  if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
-    raise ValueError(f"max_minutes must be a finite number > 0, got {args.max_minutes}")
   args = dataclasses.replace(args, physics=physics_profiles.resolve(args.env, args.physics,
                                                                      jax.default_backend()))
   env = envs.make(args.env, mode=args.mode, physics=args.physics, backend=args.backend,
@@ -186,13 +181,9 @@ def prepare(args: Args) -> Setup:
   _check_disk_space(run_dir, init, args.num_seeds)
 
   steps_per_chunk = config.num_envs * config.iterations_per_chunk
-  if args.eval_every_env_steps is None:  # ten evaluations after the untrained policy's
-    eval_every = max(1, config.iterations // 10)
-  else:
-    eval_every = math.ceil(args.eval_every_env_steps / config.num_envs)
+  eval_every = args.run.eval_every_iterations(config.num_envs, config.iterations)
   return Setup(args=args, env=env, config=config, run_dir=run_dir, resuming=resuming,
                steps_per_chunk=steps_per_chunk, eval_every_iterations=eval_every,
-               make_fns=(init, train_chunk, evaluation), num_seeds=args.num_seeds,
-               max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
+               make_fns=(init, train_chunk, evaluation), num_seeds=args.num_seeds)
 
 

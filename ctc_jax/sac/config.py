@@ -5,12 +5,12 @@ name, so flat names (the CLI's options, ``TrainConfig.of``, ``replace``) say whe
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Annotated, Any
 
 import tyro
 
 from ctc_jax.sac.parts import (  # noqa: F401 - the parts' names are the config's
-    DUAL_ESTIMATORS, EVAL_TIME_ACTIONS, PARTS, TRAIN_BUDGET_GUARDS, UPDATE_PASSES, DualConfig,
+    DUAL_ESTIMATORS, EVAL_TIME_ACTIONS, FLAT_GROUP, PARTS, TRAIN_BUDGET_GUARDS, UPDATE_PASSES, DualConfig,
     GuardConfig, ImplConfig, MaybeBool, MaybeFloat, MaybeInt, MaybeStr, SACConfig, json_fields)
 
 
@@ -34,10 +34,10 @@ class TrainConfig:
   (the stochastic policy's expected δ)."""
   seed: int = 0
   """Seed of the run."""
-  sac: tyro.conf.OmitArgPrefixes[SACConfig] = dataclasses.field(default_factory=SACConfig)
-  dual: tyro.conf.OmitArgPrefixes[DualConfig] = dataclasses.field(default_factory=DualConfig)
-  guard: tyro.conf.OmitArgPrefixes[GuardConfig] = dataclasses.field(default_factory=GuardConfig)
-  impl: tyro.conf.OmitArgPrefixes[ImplConfig] = dataclasses.field(default_factory=ImplConfig)
+  sac: Annotated[tyro.conf.OmitArgPrefixes[SACConfig], FLAT_GROUP] = dataclasses.field(default_factory=SACConfig)
+  dual: Annotated[tyro.conf.OmitArgPrefixes[DualConfig], FLAT_GROUP] = dataclasses.field(default_factory=DualConfig)
+  guard: Annotated[tyro.conf.OmitArgPrefixes[GuardConfig], FLAT_GROUP] = dataclasses.field(default_factory=GuardConfig)
+  impl: Annotated[tyro.conf.OmitArgPrefixes[ImplConfig], FLAT_GROUP] = dataclasses.field(default_factory=ImplConfig)
 
   @classmethod
   def of(cls, **values: Any) -> "TrainConfig":

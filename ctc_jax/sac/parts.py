@@ -15,6 +15,9 @@ MaybeInt = Annotated[Optional[int], tyro.conf.arg(metavar="INT")]
 MaybeFloat = Annotated[Optional[float], tyro.conf.arg(metavar="FLOAT")]
 MaybeStr = Annotated[Optional[str], tyro.conf.arg(metavar="STR")]
 MaybeBool = Annotated[Optional[bool], tyro.conf.arg(metavar="{True,False}")]
+# A part's flags in --help: a group under the part's name, without the flag prefix or a description
+# (the class docstring, kept for readers of the code)
+FLAT_GROUP = tyro.conf.arg(help="")
 
 DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")

@@ -74,7 +74,7 @@ at the chunk's end."""
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-  run: tyro.conf.OmitArgPrefixes[train.Args] = dataclasses.field(default_factory=train.Args)
+  options: tyro.conf.OmitArgPrefixes[train.Args] = dataclasses.field(default_factory=train.Args)
   """Everything train.py takes (its --mode, --run-name and --resume are set here per mode)."""
   modes: tuple[Mode, ...] = ("mdp", "ctc", "constrained")
   tag: str = "gpu"
@@ -88,15 +88,15 @@ def parse(argv=None) -> Args:
   """tyro over ``Args``; ``--preset`` and ``--recipe`` give train.py's named defaults."""
   argv = sys.argv[1:] if argv is None else list(argv)
   named = train.named_defaults(argv)  # --preset's scale and --recipe's method
-  default = Args(run=named) if named is not None else None
+  default = Args(options=named) if named is not None else None
   args = cli(Args, args=argv, default=default, description=__doc__)
-  if args.run.resume is not None or args.run.run_name is not None:
+  if args.options.resume is not None or args.options.run.run_name is not None:
     raise ValueError("train_modes.py names each mode's run itself: drop --resume / --run-name")
   return args
 
 
 def run_dir(args: Args, mode: str) -> pathlib.Path:
-  return pathlib.Path(args.run.log_dir) / f"{args.run.env}-{args.tag}-{mode}"
+  return pathlib.Path(args.options.run.log_dir) / f"{args.options.env}-{args.tag}-{mode}"
 
 
 def curve_rows(mode: str, records: dict, steps_per_chunk: int, first_seed: int) -> list[dict]:
@@ -168,14 +168,13 @@ def collect(args: Args) -> None:
   """The committed files from the run directories of the modes that have one; the committed
   rows and records of the other modes are kept (their machine joins ``device`` where it differs)."""
   args.out.mkdir(parents=True, exist_ok=True)
-  cfg = args.run.train
-  flat = {**{k: v for k, v in dataclasses.asdict(args.run).items() if k not in ("train", "mode")},  # "modes" says which ran
-          **dataclasses.asdict(args.run.train), "seeds": args.run.num_seeds, "modes": list(args.modes),
-          "tag": args.tag}
-  info = {"env": args.run.env, **trained_on(args), "args": flat,
-          "train_config": dataclasses.asdict(cfg), "modes": {}}
-  curves = args.out / f"curves_{args.run.env}_{args.tag}.csv"
-  record = args.out / f"run_{args.run.env}_{args.tag}.json"
+  cfg = args.options.train
+  flat = {**{k: v for k, v in dataclasses.asdict(args.options).items() if k not in ("train", "run", "mode")},
+          **dataclasses.asdict(args.options.run), **cfg.flat(), "seeds": args.options.num_seeds,
+          "modes": list(args.modes), "tag": args.tag}  # "modes" says which ran
+  info = {"env": args.options.env, **trained_on(args), "args": flat, "train_config": cfg.flat(), "modes": {}}
+  curves = args.out / f"curves_{args.options.env}_{args.tag}.csv"
+  record = args.out / f"run_{args.options.env}_{args.tag}.json"
   collected = {mode for mode in args.modes if (run_dir(args, mode) / CONFIG_FILE).exists()}
   rows, old = _kept(curves, record, collected)
   if old["modes"]:
@@ -190,8 +189,8 @@ def collect(args: Args) -> None:
     info["modes"][mode] = mode_record(directory, cfg)
     if (directory / POLICY_FILE).exists():
       policy = flax.serialization.msgpack_restore((directory / POLICY_FILE).read_bytes())
-      policy = with_seed_axis(policy, args.run.num_seeds)  # the committed policies always have one
-      write_atomic(args.out / f"policy_{args.run.env}_{mode}_{args.tag}.msgpack",
+      policy = with_seed_axis(policy, args.options.num_seeds)  # the committed policies always have one
+      write_atomic(args.out / f"policy_{args.options.env}_{mode}_{args.tag}.msgpack",
                    flax.serialization.msgpack_serialize(policy))
   table = io.StringIO(newline="")
   writer = csv.DictWriter(table, COLUMNS)
@@ -206,14 +205,15 @@ def main(argv=None) -> int:
   try:
     args = parse(argv)
     setups = {} if args.collect_only else {
-        mode: run_setup.prepare(dataclasses.replace(args.run, mode=mode, run_name=run_dir(args, mode).name))
+        mode: run_setup.prepare(dataclasses.replace(args.options, mode=mode, run=dataclasses.replace(
+            args.options.run, run_name=run_dir(args, mode).name)))
         for mode in args.modes}  # every mode's options are checked before anything compiles
   except ValueError as e:
     print(f"train_modes.py: error: {e}", file=sys.stderr)
     return 2
   code = 0
   for mode, setup in setups.items():
-    print(f"[{args.run.env}/{mode}] run dir: {setup.run_dir}", flush=True)
+    print(f"[{args.options.env}/{mode}] run dir: {setup.run_dir}", flush=True)
     code = run(setup)
     collect(args)
     if code != 0:  # Ctrl-C: the modes after this one do not start

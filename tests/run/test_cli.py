@@ -220,7 +220,8 @@ def test_help_flows_each_docstring_as_one_paragraph(cli, capsys, monkeypatch):
   out = capsys.readouterr().out
   checked = 0
   from ctc_jax.sac.parts import PARTS
-  for cls in (cli.Args, cli.TrainConfig, *PARTS.values()):
+  from ctc_jax.run.config import RunConfig
+  for cls in (cli.Args, cli.TrainConfig, RunConfig, *PARTS.values()):
     hints = typing.get_type_hints(cls, include_extras=True)
     for field in dataclasses.fields(cls):
       help_text = field.metadata.get("help")
@@ -307,7 +308,7 @@ def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, ca
 
 def test_on_resume_a_given_target_replaces_the_stored_decision_budget(cli, tmp_path):
   (tmp_path / "config.json").write_text(json.dumps({"args": {"env": "walker2d", "decisions_per_episode": 500,
-                                                             "train": {}}}))
+                                                             "train": {}, "run": {}}}))
   args = cli.parse_args(["--resume", str(tmp_path), "--target-decision-dt", "0.01"])
   assert (args.target_decision_dt, args.decisions_per_episode) == (0.01, None)
   args = cli.parse_args(["--resume", str(tmp_path)])
@@ -369,7 +370,7 @@ def test_the_gpu_runs_the_fast_recipe_by_default_and_the_cpu_preset_keeps_sac(cl
   mission = cli.parse_args(["--env", "ant", "--num-envs", "256"])  # the mission's command
   fast = train_cli.RECIPES["fast"]["train"]
   assert mission.recipe == "fast" and mission.train.num_envs == 256
-  assert {k: getattr(mission.train, k) for k in fast if k != "num_envs"} == {
+  assert {k: mission.train.flat()[k] for k in fast if k != "num_envs"} == {
       k: v for k, v in fast.items() if k != "num_envs"}
   assert cli.parse_args([]).train.num_envs == fast["num_envs"]
   assert cli.parse_args(["--recipe", "sac"]).train.sac.critic_bins == 0
@@ -390,9 +391,9 @@ def test_config_json_records_the_env_chunk_the_env_step_runs(cli):
 def test_preset_cpu_sets_the_small_scale_and_explicit_options_override_it(cli):
   args = cli.parse_args(["--env", "hopper", "--preset", "cpu"])
   assert (args.train.num_envs, args.train.total_env_steps, args.train.sac.actor_hidden,
-          args.eval_every_env_steps) == (32, 96_000, (128, 128), 16_000)
+          args.run.eval_every_env_steps) == (32, 96_000, (128, 128), 16_000)
   args = cli.parse_args(["--preset", "cpu", "--num-envs", "16", "--eval-every-env-steps", "3000"])
-  assert (args.train.num_envs, args.train.total_env_steps, args.eval_every_env_steps) == (16, 96_000, 3000)
+  assert (args.train.num_envs, args.train.total_env_steps, args.run.eval_every_env_steps) == (16, 96_000, 3000)
   assert cli.main(["--preset", "gpu"]) == 2
 
 

@@ -120,7 +120,7 @@ def test_a_save_that_fails_in_the_background_is_raised_at_the_next_call_naming_t
 def test_a_failed_save_stops_the_run_at_once_with_its_checkpoints_intact(tmp_path, monkeypatch):
   _failing_writes(monkeypatch, good=1)
   setup = _setup(tmp_path / "run", config=TINY.replace(total_env_steps=4 * 20 * 6))
-  setup.args = dataclasses.replace(setup.args, checkpoint_every=1)
+  setup.args = dataclasses.replace(setup.args, run=dataclasses.replace(setup.run, checkpoint_every=1))
   with pytest.raises(SaveError, match=r"saving checkpoint 160 failed \(OSError: \[Errno 28\].*last good checkpoint is 80"):
     run(setup)
   records = read_metrics(tmp_path / "run", kinds=("train", "event"))

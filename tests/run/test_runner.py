@@ -15,6 +15,7 @@ import pytest
 from conftest import WALL_CLOCK, untimed
 from ctc_jax import TrainConfig
 from ctc_jax.evaluate import make_evaluation_steps
+from ctc_jax.run.config import RunConfig
 from ctc_jax.run.logger import read_metrics
 from ctc_jax.run.runner import POLICY_FILE, Setup, run
 from ctc_jax.sac.train import make_train
@@ -26,14 +27,15 @@ TINY = TrainConfig.of(num_envs=4, total_env_steps=4 * 20 * 3, iterations_per_chu
                       critic_hidden=(16, 16), eval_envs=4)
 
 
-def _setup(run_dir, config=TINY, num_seeds=1, max_seconds=None, eval_every_iterations=TINY.iterations_per_chunk) -> Setup:
+def _setup(run_dir, config=TINY, num_seeds=1, max_minutes=None, eval_every_iterations=TINY.iterations_per_chunk) -> Setup:
   env = TrackingProbe("constrained")
   init, train_chunk, _ = make_train(config, env)
-  return Setup(args=Args(train=config, progress=False, chunk_seconds=0.0), env=env, config=config,
+  run_config = RunConfig(progress=False, chunk_seconds=0.0, max_minutes=max_minutes)
+  return Setup(args=Args(train=config, run=run_config), env=env, config=config,
                run_dir=run_dir, resuming=False, steps_per_chunk=config.num_envs * config.iterations_per_chunk,
                eval_every_iterations=eval_every_iterations,
                make_fns=(init, train_chunk, make_evaluation_steps(config, env)),
-               num_seeds=num_seeds, max_seconds=max_seconds)
+               num_seeds=num_seeds)
 
 
 _COMPARED = ("episode_return", "decision_dt", "lam", "alpha", "critic_loss", "eval_return", "eval_decision_dt")
@@ -137,7 +139,7 @@ def test_a_budget_of_part_of_a_chunk_runs_to_the_budget(tmp_path):
 
 
 def test_a_wall_budget_stops_after_the_chunk_that_crosses_it_evaluated_and_saved(tmp_path):
-  assert run(_setup(tmp_path, max_seconds=1e-6)) == 0
+  assert run(_setup(tmp_path, max_minutes=1e-8)) == 0
   metrics = read_metrics(tmp_path, kinds=("train", "eval", "event"))
   assert [r["env_steps"] for r in metrics["train"]] == [80]
   assert [r["env_steps"] for r in metrics["eval"]] == [0, 80]  # untrained, then the last chunk
@@ -169,7 +171,7 @@ def test_the_bar_rate_starts_with_training_not_with_the_first_evaluation(tmp_pat
   monkeypatch.setattr(runner_module.Runner, "start_eval", slow_first_eval)
   monkeypatch.setattr(runner_module, "tqdm", Bar)
   setup = _setup(tmp_path)
-  setup.args = dataclasses.replace(setup.args, progress=True)
+  setup.args = dataclasses.replace(setup.args, run=dataclasses.replace(setup.run, progress=True))
   assert run(setup) == 0
   first = next(r for r in rates if r is not None)
   assert first > 2 * TINY.num_envs * TINY.iterations_per_chunk / pause  # one chunk's steps over far less than the pause
@@ -211,7 +213,7 @@ def _first_updates_see(run_dir, monkeypatch):
   monkeypatch.setattr(runner_module, "Pacer", _TwoPerCall)
   monkeypatch.setattr(runner_module, "tqdm", Bar)
   setup = _setup(run_dir)
-  setup.args = dataclasses.replace(setup.args, progress=True)
+  setup.args = dataclasses.replace(setup.args, run=dataclasses.replace(setup.run, progress=True))
   assert run(setup) == 0
   return seen, postfixes
 
@@ -245,7 +247,7 @@ def test_a_checkpoint_is_written_after_the_evaluations_of_its_steps_are_logged(t
   monkeypatch.setattr(runner_module, "Pacer", _TwoPerCall)
   monkeypatch.setattr(checkpoint.Checkpointer, "save", recording_save)
   setup = _setup(tmp_path)
-  setup.args = dataclasses.replace(setup.args, checkpoint_every=1)
+  setup.args = dataclasses.replace(setup.args, run=dataclasses.replace(setup.run, checkpoint_every=1))
   assert run(setup) == 0
   assert [step for step, _ in saves] == [80, 160, 240, 240]  # every chunk, and the end
   for step, logged in saves:
@@ -268,7 +270,7 @@ def test_ctrl_c_abandons_the_evaluation_in_progress_and_saves_the_training_done(
   monkeypatch.setattr(runner_module, "Pacer", _TwoPerCall)
   monkeypatch.setattr(runner_module, "tqdm", Bar)
   setup = _setup(tmp_path)
-  setup.args = dataclasses.replace(setup.args, progress=True)
+  setup.args = dataclasses.replace(setup.args, run=dataclasses.replace(setup.run, progress=True))
   assert run(setup) == 130
   metrics = read_metrics(tmp_path, kinds=("train", "eval", "event"))
   assert metrics["eval"] == []
@@ -290,7 +292,7 @@ def test_donating_the_train_state_to_each_call_changes_no_logged_number(tmp_path
   records = {}
   for donate in (True, False):
     setup = dataclasses.replace(_setup(tmp_path / str(donate)), donate_state=donate)
-    setup.args = dataclasses.replace(setup.args, checkpoint_every=1)
+    setup.args = dataclasses.replace(setup.args, run=dataclasses.replace(setup.run, checkpoint_every=1))
     assert run(setup) == 0
     records[donate] = read_metrics(tmp_path / str(donate))
   for kind in ("train", "eval"):
