@@ -13,7 +13,7 @@ import importlib
 
 _EXPORTS = {"TrainConfig": "ctc_jax.sac.config", "SACConfig": "ctc_jax.sac.config",
             "DualConfig": "ctc_jax.sac.config", "GuardConfig": "ctc_jax.sac.config",
-            "ImplConfig": "ctc_jax.sac.config", "TrainState": "ctc_jax.sac.train",
+            "ImplConfig": "ctc_jax.sac.config", "EnvSpec": "ctc_jax.spec", "TrainState": "ctc_jax.sac.train",
             "make_evaluate": "ctc_jax.evaluate", "make_policy": "ctc_jax.policy",
             "make_train": "ctc_jax.sac.train"}
 

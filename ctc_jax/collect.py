@@ -18,6 +18,7 @@ from ctc_jax.sac.config import TrainConfig
 from ctc_jax.deployed import pooled_guard
 from ctc_jax.policy import make_policy
 from ctc_jax.sharding import Placement
+from ctc_jax.spec import EnvSpec
 from ctc_jax.sac.state import TrainState
 
 EPISODE_SUMS = ("episodes", "episode_return_sum", "episode_decisions_sum", "episode_seconds_sum",
@@ -37,17 +38,6 @@ def batched_step(env, chunk: int):
     out = jax.lax.map(lambda args: step(*args), jax.tree.map(split, (env_state, action)))
     return jax.tree.map(lambda x: x.reshape((batch,) + x.shape[2:]), out)
   return chunked
-
-
-def env_chunk(config: TrainConfig, env, batch: int, placement: Placement) -> int:
-  """``config.impl.env_chunk`` resolved for ``batch`` envs of ``env`` on ``placement``'s devices."""
-  return config.impl.resolved_env_chunk(batch, placement.devices[0].platform, placement.num_devices,
-                                   env.config.backend, getattr(env, "cpu_env_chunk", 16))
-
-
-def placed_step(config: TrainConfig, env, batch: int, placement: Placement):
-  """``batched_step`` with ``env_chunk`` (training's and evaluation's batches)."""
-  return batched_step(env, env_chunk(config, env, batch, placement))
 
 
 def transition(env_state, action, next_state) -> replay.Transition:
@@ -84,16 +74,16 @@ def episode_summary(sums, prefix: str = "") -> dict[str, jax.Array]:
 class Collector:
   """The static pieces of acting; ``collect`` and ``pooled_decision_dt`` are pure."""
 
-  def __init__(self, config: TrainConfig, env, placement: Placement, train_guard: bool):
-    self.config, self.env, self.env_config = config, env, env.config
+  def __init__(self, config: TrainConfig, env, spec: EnvSpec, placement: Placement, train_guard: bool):
+    self.config, self.env, self.env_config = config, env, spec.time
     self.placement, self.train_guard = placement, train_guard
-    self.sampled = make_policy(config, env.config, env.action_size, deterministic=False)
-    self.deployed = make_policy(config, env.config, env.action_size)
+    self.sampled = make_policy(config, spec, deterministic=False)
+    self.deployed = make_policy(config, spec)
     # static: which envs act with the deployed policy (the last ``deterministic_envs``)
     self.deterministic = np.arange(config.num_envs) >= config.num_envs - config.deterministic_envs
     # jitted (XLA inlines it): the iteration is traced twice, for the loop's zero sums and for
     # its body, and the second trace of the physics, the slowest to trace, is then a cache hit
-    self.step = jax.jit(placed_step(config, env, config.num_envs, placement))
+    self.step = jax.jit(batched_step(env, spec.env_chunk))
 
   def place_buffer(self, buffer: replay.BufferState) -> replay.BufferState:
     return buffer.replace(data=self.placement.split(buffer.data, axis=1),

@@ -84,12 +84,13 @@ def pooled_guard(env_config, action: jax.Array, credit: jax.Array,
   return _lengthen(env_config, action, floor / n, lengthened), lengthened
 
 
-def deployed_action(config: TrainConfig, env_config, mean: jax.Array, log_std: jax.Array, episode):
+def deployed_action(config: TrainConfig, spec, mean: jax.Array, log_std: jax.Array, episode):
   """The action the deployed policy takes (evaluation and ``deterministic_envs``): the time rule of
   ``deterministic_policy_action``, then, with λ on, the budget guard on the episode's running
   totals. Returns (action, n·δ under each time rule, lengthened by the guard)."""
+  env_config = spec.time
   action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
-  if config.dual.lambda_on(env_config):
+  if spec.constrained:
     action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode))
   else:
     lengthened = jnp.zeros(rules.shape[1:], bool)

@@ -20,6 +20,9 @@ class TimeConfig(Protocol):
   frame_skip: int  # n: physics steps per decision
   decision_dt_ori: float  # Δ_ref = n·δ_ori (the discount's unit)
   decision_dt_min: float  # n·δ_min: the shortest decision
+  decision_dt_max: float  # n·δ_max: the longest decision
+  sim_dt_max: float  # δ_max
+  backend: str  # the physics backend: MJX's "jax" is stepped in env chunks, "warp" whole
   target_decision_dt: float  # Δ of the constraint
   max_decisions: int  # static bound on decisions per episode (H / the shortest decision, + 1)
   episode_seconds: float  # H

@@ -9,19 +9,21 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ctc_jax.collect import placed_step
+from ctc_jax.collect import batched_step
 from ctc_jax.sac.config import TrainConfig
 from ctc_jax.policy import deployed_policy, make_policy
 from ctc_jax.sharding import Placement
+from ctc_jax.spec import EnvSpec
 
 
-def evaluation_limit(config: TrainConfig, env_config) -> int:
+def evaluation_limit(spec: EnvSpec) -> int:
   """Decisions after which every evaluation episode has ended: H over the shortest decision
   (+ 1), or, under the budget guard, H / Δ (+ 2 for rounding), since a guarded episode's mean
   decision time never falls below Δ. Ant's exact bound drops from 5 001 to 1 002 that way."""
-  limit = env_config.max_decisions
-  if config.dual.lambda_on(env_config):
-    limit = min(limit, int(math.ceil(env_config.episode_seconds / env_config.target_decision_dt)) + 2)
+  time = spec.time
+  limit = time.max_decisions
+  if spec.constrained:
+    limit = min(limit, int(math.ceil(time.episode_seconds / time.target_decision_dt)) + 2)
   return limit
 
 
@@ -54,10 +56,10 @@ class EvaluationSteps(NamedTuple):
 def make_evaluation_steps(config: TrainConfig, env, devices=None) -> EvaluationSteps:
   placement = Placement(devices)
   config.validate(placement.num_devices)
-  step = placed_step(config, env, config.eval_envs, placement)
-  env_config = env.config
-  limit = evaluation_limit(config, env_config)
-  deployed = make_policy(config, env_config, env.action_size)
+  spec = EnvSpec.of(config, env, placement)
+  step = batched_step(env, spec.eval_env_chunk)
+  limit = evaluation_limit(spec)
+  deployed = make_policy(config, spec)
 
   def start(key: jax.Array):
     env_state = placement.split(jax.vmap(env.reset)(jax.random.split(key, config.eval_envs)))

@@ -8,7 +8,7 @@ once. Its parameters are ``{"normalizer", "actor_params"}`` (``deployed_policy``
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import Optional
 
 import jax
 
@@ -16,6 +16,7 @@ from ctc_jax import normalizer as obs_norm
 from ctc_jax.sac.config import TrainConfig
 from ctc_jax.deployed import deployed_action
 from ctc_jax.sac.networks import Networks, networks_of, sample_tanh_gaussian
+from ctc_jax.spec import EnvSpec
 
 
 def deployed_policy(train_state) -> dict:
@@ -29,7 +30,7 @@ class Policy:
   ``act`` on ``distribution``. Callers that take both actions at once (training's sampling and
   deterministic envs) compute the distribution once and call ``act`` of each."""
   config: TrainConfig
-  env_config: Any
+  spec: EnvSpec
   networks: Networks
   deterministic: bool
 
@@ -45,7 +46,7 @@ class Policy:
     ``"lengthened"``: where the guard acted``}``. Otherwise a reparameterised sample of the
     tanh-Gaussian from ``key``; ``info`` = ``{"log_prob"}``."""
     if self.deterministic:
-      action, rules, lengthened = deployed_action(self.config, self.env_config, mean, log_std, episode)
+      action, rules, lengthened = deployed_action(self.config, self.spec, mean, log_std, episode)
       return action, {"rule_decision_dt": rules, "lengthened": lengthened}
     action, log_prob = sample_tanh_gaussian(key, mean, log_std)
     return action, {"log_prob": log_prob}
@@ -54,7 +55,7 @@ class Policy:
     return self.act(*self.distribution(params, obs), episode, key)
 
 
-def make_policy(config: TrainConfig, env_config, action_size: int, deterministic: bool = True) -> Policy:
-  """The deployed policy (``deterministic``) or the sampling one, for actions of ``action_size``
-  (``Policy``)."""
-  return Policy(config, env_config, networks_of(config.sac, action_size), deterministic)
+def make_policy(config: TrainConfig, spec: EnvSpec, deterministic: bool = True) -> Policy:
+  """The deployed policy (``deterministic``) or the sampling one, for the env of ``spec``
+  (``EnvSpec.of(config, env)``; see ``Policy``)."""
+  return Policy(config, spec, networks_of(config.sac, spec.action_size), deterministic)

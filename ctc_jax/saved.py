@@ -28,6 +28,7 @@ from ctc_jax import normalizer as obs_norm
 from ctc_jax.sac.config import TrainConfig, json_fields
 from ctc_jax.run.logger import CONFIG_FILE
 from ctc_jax.policy import make_policy
+from ctc_jax.spec import EnvSpec
 
 POLICY_FILE = "policy.msgpack"
 """The deployed policy (``{"normalizer", "actor_params"}``, seeds stacked on a leading axis when
@@ -51,7 +52,7 @@ def with_seed_axis(policy, num_seeds: int):
 def policy_action(config: TrainConfig, env, policy: dict, obs: jax.Array, episode) -> jax.Array:
   """The deployed action of one seed's ``policy`` at ``obs`` (the env's full action: torques, then
   the time action in the CTC modes)."""
-  return make_policy(config, env.config, env.action_size)(policy, obs, episode)[0]
+  return make_policy(config, EnvSpec.of(config, env))(policy, obs, episode)[0]
 
 
 @dataclasses.dataclass(frozen=True)

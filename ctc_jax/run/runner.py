@@ -87,7 +87,7 @@ class Runner:
     self.evals: list[tuple[int, float, Any]] = []  # (env steps, policy's process seconds, returns per seed)
     self.last_record: dict[str, float] = {}
     # λ on: every chunk's (env steps, its lowest seed's mean decision time), for the budget's verdict
-    self.target = setup.env.config.target_decision_dt if self.config.dual.lambda_on(setup.env.config) else None
+    self.target = setup.spec.target
     self.chunk_decision_dt: list[tuple[int, float]] = []
     self.train_rate: Optional[float] = None  # the last training call's env steps/s, in the bar's unit
     self.pending: Optional[_Evaluation] = None  # the evaluation in progress

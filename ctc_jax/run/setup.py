@@ -5,6 +5,7 @@ the learner's functions, the run directory, the compilation cache and the disk s
 from __future__ import annotations
 
 import dataclasses
+import functools
 import datetime
 import os
 import pathlib
@@ -18,9 +19,8 @@ from envs import physics as physics_profiles
 from ctc_jax.run import checkpoint
 from ctc_jax.run.config import RunConfig
 from ctc_jax.evaluate import make_evaluation_steps
-from ctc_jax import collect
 from ctc_jax.sac.config import TrainConfig
-from ctc_jax.sharding import Placement
+from ctc_jax.spec import EnvSpec
 from ctc_jax.sac.train import make_train
 
 if TYPE_CHECKING:
@@ -42,6 +42,11 @@ class Setup:
   num_seeds: int = 1
   donate_state: bool = True  # each chunk call updates the train state in place (False: copies it, replay included)
 
+  @functools.cached_property
+  def spec(self) -> EnvSpec:
+    """What the learner knows of the env under this config (resolved once)."""
+    return EnvSpec.of(self.config, self.env)
+
   @property
   def run(self) -> RunConfig:
     """The host loop's settings (the runner reads nothing else of the options)."""
@@ -60,12 +65,12 @@ def resolved(setup: Setup) -> dict[str, Any]:
           "steps_per_chunk": setup.steps_per_chunk, "num_chunks": config.num_chunks,
           "num_seeds": setup.num_seeds,
           "eval_every_iterations": setup.eval_every_iterations,
-          "target_entropy": config.sac.resolved_target_entropy(env.action_size, env.config.learns_dt),
+          "target_entropy": setup.spec.target_entropy,
           "decision_dt_ori": env.config.decision_dt_ori, "action_size": env.action_size,
           "observation_size": env.observation_size, "devices": jax.device_count(),
           "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
           "update_passes": config.impl.resolved_update_passes(jax.default_backend()),
-          "env_chunk": collect.env_chunk(config, env, config.num_envs, Placement()),
+          "env_chunk": setup.spec.env_chunk,
           "jax": jax.__version__,
       },
   }

@@ -52,7 +52,7 @@ def make_recent_penalty(config: TrainConfig, terms: Terms, networks: Networks,
                                  placement.num_devices)
     mean, log_std = networks.actor_apply(actor_params, terms.normalize(normalizer, batch.obs))
     sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)
-    deployed, _ = deterministic_policy_action(terms.env_config, config.eval_time_action, mean, log_std)
+    deployed, _ = deterministic_policy_action(terms.spec.time, config.eval_time_action, mean, log_std)
     return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
                                              jnp.mean(terms.penalty(deployed))))
 

@@ -10,34 +10,35 @@ from ctc_jax import normalizer as obs_norm
 from ctc_jax.sac import losses
 from ctc_jax.sac import returns
 from ctc_jax.sac.config import TrainConfig
+from ctc_jax.spec import EnvSpec
 from ctc_jax.sac.state import Learner
 
 
 class Terms:
   """What the losses need from the env and the mode: penalty(δ), entropy weight, λ, normalising."""
 
-  def __init__(self, config: TrainConfig, env_config, constrained: bool):
-    self.config, self.env_config, self.constrained = config, env_config, constrained
+  def __init__(self, config: TrainConfig, spec: EnvSpec):
+    self.config, self.spec, self.constrained = config, spec, spec.constrained
 
   def normalize(self, normalizer, obs):
     return obs_norm.network_input(normalizer, obs, self.config.sac.normalize_observations)
 
   def penalty(self, action: jax.Array) -> jax.Array:
     """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
-    if not self.env_config.learns_dt:
+    if not self.spec.time.learns_dt:
       return jnp.zeros(action.shape[:-1], jnp.float32)
-    return losses.time_penalty(self.env_config.decision_dt(action), self.env_config.target_decision_dt)
+    return losses.time_penalty(self.spec.time.decision_dt(action), self.spec.time.target_decision_dt)
 
   def discount(self, decision_dt: jax.Array) -> jax.Array:
     """γ^(n·δ/Δ_ref) of decisions of ``decision_dt`` s (γ in mdp mode)."""
-    return losses.decision_discount(self.config.sac.gamma, decision_dt, self.env_config.decision_dt_ori,
-                                    self.env_config.learns_dt)
+    return losses.decision_discount(self.config.sac.gamma, decision_dt, self.spec.time.decision_dt_ori,
+                                    self.spec.time.learns_dt)
 
   def decision_penalty(self, decision_dt: jax.Array) -> jax.Array:
     """penalty = n·δ/Δ − 1 of decisions of ``decision_dt`` s (zeros in mdp mode)."""
-    if not self.env_config.learns_dt:
+    if not self.spec.time.learns_dt:
       return jnp.zeros_like(decision_dt)
-    return losses.time_penalty(decision_dt, self.env_config.target_decision_dt)
+    return losses.time_penalty(decision_dt, self.spec.time.target_decision_dt)
 
   def window_penalty(self, batch: returns.Batch):
     """The discounted penalties inside an n-step window (None for one-step returns: no term)."""
@@ -45,9 +46,9 @@ class Terms:
 
   def entropy_weight(self, action: jax.Array):
     """w in −w·α·logπ: n·δ/Δ_ref per unit of time (``entropy_per_time``), else 1 per decision."""
-    if not (self.config.sac.entropy_per_time and self.env_config.learns_dt):
+    if not (self.config.sac.entropy_per_time and self.spec.time.learns_dt):
       return 1.0
-    return self.env_config.decision_dt(action) / self.env_config.decision_dt_ori
+    return self.spec.time.decision_dt(action) / self.spec.time.decision_dt_ori
 
   def lam(self, learner: Learner) -> jax.Array:
     return learner.dual.lam if self.constrained else jnp.zeros((), jnp.float32)

@@ -23,6 +23,7 @@ from ctc_jax.sharding import Placement
 from ctc_jax.sac.state import Learner, TrainState
 from ctc_jax.sac.sampling import make_sampler, step_keys
 from ctc_jax.sac.terms import Terms
+from ctc_jax.spec import EnvSpec
 from ctc_jax.sac.updates import Optimisers, ParamLayout, make_gradient_step
 
 __all__ = ["Learner", "TrainState", "make_train", "make_update"]
@@ -42,24 +43,16 @@ class _Trainer:
       raise ValueError(f"total_env_steps={config.total_env_steps} is less than one iteration "
                        f"(num_envs={config.num_envs} decisions)")
     self.env = env
-    self.env_config = env.config
-    self.mode = env.config.mode
-    self.constrained = self.config.dual.lambda_on(env.config)
-    held = (1 + config.dual.dual_margin) * env.config.target_decision_dt
-    if self.constrained and held > env.config.decision_dt_max * (1 + 1e-9):
-      raise ValueError(
-          f"the dual holds (1 + dual_margin)*target_decision_dt = {held:g} s, longer than the longest "
-          f"decision frame_skip*sim_dt_max = {env.config.decision_dt_max:g} s: its error could never "
-          f"reach 0; lower target_decision_dt to at most "
-          f"{env.config.decision_dt_max / (1 + config.dual.dual_margin):g} s or dual_margin")
+    self.spec = EnvSpec.of(self.config, env, self.placement)
+    self.constrained = self.spec.constrained
     self.networks: Networks = networks_of(config.sac, env.action_size)
     self.opt = Optimisers.of(config.sac)
-    self.terms = Terms(self.config, env.config, self.constrained)
-    self.target_entropy = config.sac.resolved_target_entropy(env.action_size, env.config.learns_dt)
+    self.terms = Terms(self.config, self.spec)
+    self.target_entropy = self.spec.target_entropy
     self.gradient_step = make_gradient_step(self.config, self.terms, self.networks, self.opt,
                                             self.target_entropy, self.placement)
     self.sample = make_sampler(self.config, self.terms, self.placement)
-    self.collector = Collector(self.config, env, self.placement,
+    self.collector = Collector(self.config, env, self.spec, self.placement,
                                train_guard=config.guard.train_budget_guard != "off" and self.constrained)
 
   # -- init -------------------------------------------------------------------------------------
@@ -67,8 +60,8 @@ class _Trainer:
   def init(self, key: jax.Array) -> TrainState:
     cfg = self.config
     key_net, key_env, key_loop = jax.random.split(key, 3)
-    actor_params, critic_params = self.networks.init(key_net, self.env.observation_size,
-                                                     self.env.action_size)
+    actor_params, critic_params = self.networks.init(key_net, self.spec.observation_size,
+                                                     self.spec.action_size)
     log_alpha = _f32(jnp.log(cfg.sac.init_alpha))
     learner = Learner(
         actor_params=actor_params, critic_params=critic_params, target_critic_params=critic_params,
@@ -86,7 +79,7 @@ class _Trainer:
     ts = TrainState(
         learner=learner, normalizer=obs_norm.init(self.env.observation_size), buffer=buffer,
         env_state=env_state, key=key_loop, iteration=zero_i, env_steps=zero_i, grad_steps=zero_i,
-        sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.env_config.decision_dt_ori),
+        sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.spec.time.decision_dt_ori),
         dt_window=jnp.zeros((cfg.dual.dual_window, 2), jnp.float32), dt_window_count=zero_i,
         chunk_credit=self.placement.split(jnp.zeros((cfg.num_envs,), jnp.float32)), chunk_sums={})
     return ts.replace(chunk_sums=self._zero_sums(ts))

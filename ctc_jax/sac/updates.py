@@ -251,7 +251,7 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     elif config.dual.dual_estimator == "recent":
       mean_penalty = recent_penalty(layout.actor(learner.actor_params), normalizer, buffer, key_recent)
     else:
-      mean_penalty = losses.time_penalty(measured_decision_dt, terms.env_config.target_decision_dt)
+      mean_penalty = losses.time_penalty(measured_decision_dt, terms.spec.time.target_decision_dt)
     d_loss = jnp.zeros((), jnp.float32)
     if terms.constrained:  # static: λ stays put outside the constrained mode
       d_loss = dual_lib.loss(learner.dual.lam, mean_penalty)

@@ -38,7 +38,7 @@ import numpy as np
 from scipy import stats
 
 import envs  # noqa: E402
-from ctc_jax import TrainConfig, make_policy  # noqa: E402
+from ctc_jax import EnvSpec, TrainConfig, make_policy  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
 from ctc_jax.saved import load_policy  # noqa: E402
 
@@ -53,7 +53,7 @@ def rollout(env, hidden, normalizer, actor_params, key):
   """One deterministic episode; per-decision arrays, ``alive`` marks decisions of that episode."""
   # the learned policy's own tanh-mean action: λ off, so no budget guard lengthens its decisions
   config = TrainConfig.of(actor_hidden=hidden, critic_hidden=hidden, constrained=False, eval_time_action="tanh_mean")
-  policy = make_policy(config, env.config, env.action_size)
+  policy = make_policy(config, EnvSpec.of(config, env))
   params = {"normalizer": normalizer, "actor_params": actor_params}
 
   def decision(carry, _):

@@ -9,6 +9,7 @@ from ctc_jax.sac import losses
 from ctc_jax.collect import transition
 from ctc_jax.sac.config import TrainConfig
 from ctc_jax.sac.terms import Terms
+from ctc_jax.spec import EnvSpec
 from envs.probe import TrackingProbe
 
 
@@ -70,7 +71,7 @@ def test_actor_loss_includes_lambda_times_penalty():
 
 
 def test_penalty_maps_time_action_to_decision_time_over_target():
-  terms = Terms(TrainConfig(), TrackingProbe("constrained").config, constrained=True)
+  terms = Terms(TrainConfig(), EnvSpec.of(TrainConfig(), TrackingProbe("constrained")))
   # Probe: n=4, δ ∈ [0.005, 0.05], Δ = 0.1, log map centred on Δ/n = 0.025:
   # u=-1: 0.02/0.1-1; u=0: 0.1/0.1-1; u=1/2: 4·sqrt(0.025·0.05)/0.1-1; u=+1: 0.2/0.1-1.
   pen = terms.penalty(jnp.array([[0.0, -1.0], [0.0, 0.0], [0.0, 0.5], [0.0, 1.0]]))

@@ -1,0 +1,51 @@
+"""``EnvSpec``: what the learner knows of its env and mode, resolved once per run from the config
+and the env (``EnvSpec.of``): the sizes, the time interface (the action layout, δ, Δ, n), whether
+λ is on, α's target entropy and the env chunk of the training and of the evaluation batch. The
+learner's pieces take the spec, not the env's config, and ask nothing of the env again."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Optional
+
+from ctc_jax.sac.config import TrainConfig
+from ctc_jax.sharding import Placement
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+  name: str
+  observation_size: int
+  action_size: int
+  time: Any  # the env's TimeConfig (ctc_jax/env_api.py): the time action, δ, Δ, n
+  constrained: bool  # λ on
+  target_entropy: float
+  env_chunk: int  # envs per vmapped step of the training batch (0: all at once)
+  eval_env_chunk: int  # the same for the evaluation batch
+
+  @property
+  def target(self) -> Optional[float]:
+    """Δ where λ holds it, else None."""
+    return self.time.target_decision_dt if self.constrained else None
+
+  @classmethod
+  def of(cls, config: TrainConfig, env, placement: Optional[Placement] = None) -> "EnvSpec":
+    """The spec of ``env`` under ``config`` on ``placement``'s devices; ValueError where λ is
+    asked of an env without a time action, or could never be satisfied."""
+    placement = placement or Placement()
+    time = env.config
+    constrained = config.dual.lambda_on(time)
+    held = (1 + config.dual.dual_margin) * time.target_decision_dt
+    if constrained and held > time.decision_dt_max * (1 + 1e-9):
+      raise ValueError(
+          f"the dual holds (1 + dual_margin)*target_decision_dt = {held:g} s, longer than the longest "
+          f"decision frame_skip*sim_dt_max = {time.decision_dt_max:g} s: its error could never "
+          f"reach 0; lower target_decision_dt to at most "
+          f"{time.decision_dt_max / (1 + config.dual.dual_margin):g} s or dual_margin")
+    chunk = lambda batch: config.impl.resolved_env_chunk(
+        batch, placement.devices[0].platform, placement.num_devices, time.backend,
+        getattr(env, "cpu_env_chunk", 16))
+    return cls(name=env.name, observation_size=env.observation_size, action_size=env.action_size,
+               time=time, constrained=constrained,
+               target_entropy=config.sac.resolved_target_entropy(env.action_size, time.learns_dt),
+               env_chunk=chunk(config.num_envs), eval_env_chunk=chunk(config.eval_envs))
