@@ -313,7 +313,7 @@ def test_policy_transfer_refuses_an_unknown_simulator_before_running(tmp_path):
 def test_policy_transfer_pooled_interval_and_verdicts():
   """Pooled over seeds: one seed reduces to Welch's interval; with several, the mean of the per-seed
   differences and the variance of that mean; the one-sided verdict reads only the lower side."""
-  import policy_transfer as pt
+  import transfer_stats as pt
   rng = np.random.default_rng(0)
   a, b = rng.normal(size=(1, 10)), 2 * rng.normal(size=(1, 7))
   assert np.allclose(pt.pooled_interval(a, b)[:3], pt.welch_interval(a[0], b[0]))
@@ -344,7 +344,7 @@ def stats_t(level: float, dof: float) -> float:
 
 def test_policy_transfer_episode_seed_keeps_the_committed_episodes_and_draws_disjoint_ones():
   """Episode seed 0 gives the committed runs' episodes; another gives new ones in both simulators."""
-  import policy_transfer as pt
+  import transfer_stats as pt
   committed = jax.random.split(jax.random.PRNGKey(30_000), 6).reshape(2, 3, -1)
   assert np.array_equal(pt.mjx_keys(0, 2, 3), committed)
   fresh = pt.mjx_keys(1, 2, 3).reshape(6, -1)

@@ -11,16 +11,12 @@ records, for every decision, the δ the policy chose, and the state it chose it 
     python experiments/paper/fig3_fig5.py --pool gpu gpu_s345 --name gpu_6seeds   # the seeds of two runs
 Writes results/fig3_<tag>.png, results/fig5_<tag>.png and results/fig3_fig5_<tag>.csv (the first
 episode of each seed) and, with --episodes K, results/fig3_fig5_stats_<tag>.json from K further
-episodes per seed: per seed and episode, the mean δ in contact and in flight; per seed, over its
-episodes, the difference contact − flight with a two-sided Wilcoxon signed-rank test (the episodes
-of one policy are independent; the decisions within an episode are not, so an episode is the
-unit); over seeds, a two-sided sign test on the seeds' mean differences (3 seeds cannot reach
-p < 0.05: a claim about what training gives needs more seeds than a claim about one policy) and,
-from 6 seeds, a Wilcoxon signed-rank test of them; ``--pool`` gives these over the seeds of several runs.
-The same statistics again over each episode's steady phase (``steady_phase``: the first 0.5 s or 1 s
-and, where the episode fell, as much at its end left out), and per seed the rank correlation of episode
-length with the episode's difference: whether the difference belongs to hopping or to the start
-and the fall.
+episodes per seed. Per seed: the mean δ in contact and in flight per episode, and their difference
+with a two-sided Wilcoxon signed-rank test over episodes (the unit: decisions within an episode
+are not independent). Over seeds: a two-sided sign test on the seeds' mean differences (3 seeds
+cannot reach p < 0.05) and, from 6 seeds, a Wilcoxon signed-rank test; ``--pool`` pools the seeds
+of several runs. The same again over each episode's steady phase (``steady_phase``), and per seed
+the rank correlation of episode length with the episode's difference.
 """
 
 from __future__ import annotations
@@ -275,8 +271,7 @@ def draw(rec, tag, seeds):
   ax[1].plot(t, rec["height"][0][alive], lw=0.8, color="tab:green")
   ax[1].set_ylabel("torso height (m)")
   ax[2].fill_between(t, 0, rec["contact"][0][alive].astype(float), step="post", color="tab:red", alpha=0.5)
-  ax[2].set_ylabel("foot contact")
-  ax[2].set_xlabel("physical time (s)")
+  ax[2].set(ylabel="foot contact", xlabel="physical time (s)")
   fig.suptitle(f"Fig. 3: Hopper (constrained), learned δ over one episode, seed 0 [{tag}]", fontsize=10)
   fig.tight_layout()
   fig.savefig(os.path.join(RESULTS, f"fig3_{tag}.png"), dpi=110)
@@ -291,9 +286,8 @@ def draw(rec, tag, seeds):
       ax[0].scatter(rec["height"][s][m][sel], 1e3 * rec["sim_dt"][s][m][sel], s=4, marker=marker,
                     label=f"seed {s}, {'contact' if on else 'flight'}")
       ax[1].scatter(rec["vz"][s][m][sel], 1e3 * rec["sim_dt"][s][m][sel], s=4, marker=marker)
-  ax[0].set_xlabel("torso height (m)")
+  ax[0].set(xlabel="torso height (m)", ylabel="δ (ms)")
   ax[1].set_xlabel("vertical velocity (m/s)")
-  ax[0].set_ylabel("δ (ms)")
   ax[0].legend(fontsize=7, markerscale=3)
   fig.suptitle(f"Fig. 5: Hopper (constrained), δ against the state it was chosen in [{tag}]", fontsize=10)
   fig.tight_layout()

@@ -25,14 +25,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import pathlib
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats
 
 from ctc_jax import TrainConfig  # noqa: E402
 from ctc_jax.cli import cli  # noqa: E402
@@ -42,6 +40,7 @@ from ctc_jax.saved import policy_action  # noqa: E402
 from envs import mjx_linesearch, physics, reference  # noqa: E402
 from envs.state import EpisodeStats  # noqa: E402
 from eval_rules import load_run, load_run_dir, run_env  # noqa: E402
+from transfer_stats import pooled_comparison, verdict, welch_interval  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent.parent / "results"
 
@@ -73,68 +72,6 @@ class Args:
   merge: bool = False
   """Keep the simulators already in the JSON at --out that are not run now (e.g. MJX on a GPU,
   then Gymnasium on a CPU), and compare them all."""
-
-
-def welch_interval(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
-  """Mean of a − b and its Welch 95 % interval (half-width); NaN when a sample has < 2 values."""
-  diff = float(np.mean(a) - np.mean(b))
-  va, vb = np.var(a, ddof=1) / len(a), np.var(b, ddof=1) / len(b)
-  if len(a) < 2 or len(b) < 2:
-    return diff, math.nan, math.nan
-  se = math.sqrt(va + vb)
-  if se == 0:
-    return diff, 0.0, math.inf
-  dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
-  half = float(stats.t.ppf(0.975, dof) * se)
-  return diff, half, dof
-
-
-def pooled_interval(sim: np.ndarray, base: np.ndarray, level: float = 0.975
-                    ) -> tuple[float, float, float]:
-  """Mean over seeds of (sim − base) per-seed mean differences, the half-width of its interval at
-  one-sided ``level`` (Welch–Satterthwaite degrees of freedom over the 2·seeds samples), and the
-  degrees of freedom. ``sim`` and ``base`` are (seeds, episodes)."""
-  seeds = sim.shape[0]
-  diff = float(np.mean(sim.mean(1) - base.mean(1)))
-  parts = [np.var(x, axis=1, ddof=1) / x.shape[1] / seeds ** 2 for x in (sim, base)]
-  parts = np.concatenate(parts)
-  counts = np.concatenate([np.full(seeds, sim.shape[1]), np.full(seeds, base.shape[1])])
-  se = math.sqrt(float(parts.sum()))
-  if se == 0 or np.any(counts < 2):
-    return diff, (0.0 if se == 0 else math.nan), math.inf
-  dof = float(parts.sum() ** 2 / np.sum(parts ** 2 / (counts - 1)))
-  return diff, float(stats.t.ppf(level, dof) * se), dof
-
-
-def no_worse(diff: float, half: float, bound: float) -> str:
-  """One-sided: holds if diff − half > −bound, fails if diff + half < −bound."""
-  if not math.isfinite(half):
-    return "not established"
-  if diff - half > -bound:
-    return "holds"
-  if diff + half < -bound:
-    return "fails"
-  return "not established"
-
-
-def pooled_comparison(sim: np.ndarray, base: np.ndarray, margin: float) -> dict:
-  """The pooled row of one simulator against the training one (module docstring)."""
-  bound = margin * abs(float(base.mean()))
-  diff, half, dof = pooled_interval(sim, base)
-  _, half_one, _ = pooled_interval(sim, base, level=0.95)
-  return {"mean": float(sim.mean()), "trained_sim_mean": float(base.mean()), "difference": diff,
-          "ci95_half_width": half, "one_sided95_half_width": half_one, "dof": dof, "bound": bound,
-          "within": verdict(diff, half, bound), "no_worse": no_worse(diff, half_one, bound)}
-
-
-def verdict(diff: float, half: float, bound: float) -> str:
-  if not math.isfinite(half):
-    return "not established"
-  if abs(diff) + half <= bound:
-    return "holds"
-  if abs(diff) - half > bound:
-    return "fails"
-  return "not established"
 
 
 GYM_EPISODES_PER_SEED = 1000  # Gymnasium seeds of one policy seed and episode seed: a block this long
