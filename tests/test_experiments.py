@@ -468,3 +468,30 @@ def test_device_paper_runs_modes_at_once_or_one_after_another(tmp_path, serial):
   assert overlap == (serial == "0")
   assert {p.name for p in out.iterdir()} == {"ctc.tgz", "constrained.tgz", "logs"}
   assert "ctc rc=0" in (out / "logs" / "ctc.log").read_text()
+
+
+def test_device_learning_runs_each_env_and_mode_in_turn_and_keeps_what_finished(tmp_path):
+  """device_learning.sh runs bench_learning.py once per (env, mode), in order, with the recipe's
+  label and the extra options after ``--``, and copies the benchmark's JSON and each run's log
+  (with its exit code) under $OUT after each run: stand-ins for python and nvidia-smi."""
+  import os
+  import subprocess
+  stub, out, work, calls = tmp_path / "bin", tmp_path / "out", tmp_path / "work", tmp_path / "calls.txt"
+  stub.mkdir()
+  (stub / "python").write_text(
+      f"#!/bin/bash\necho \"$*\" >> {calls}\nmkdir -p {work}/learning\n"
+      f"echo '{{\"rows\": []}}' > {work}/learning/learning_gpu_h100.json\n")
+  (stub / "nvidia-smi").write_text("#!/bin/bash\necho 'GPU 0: NVIDIA H100 80GB HBM3'\n")
+  for f in stub.iterdir():
+    f.chmod(0o755)
+  env = dict(os.environ, PATH=f"{stub}:{os.environ['PATH']}", OUT=str(out), WORK=str(work),
+             ENVS="hopper ant", MODES="mdp constrained", LABEL="fast_256", OPTIONS="--num-envs 256")
+  subprocess.run(["bash", str(ROOT / "experiments" / "benchmarks" / "device_learning.sh")], env=env,
+                 check=True, cwd=ROOT, timeout=60)
+  lines = calls.read_text().splitlines()
+  assert [(l.split("--envs ")[1].split()[0], l.split("--modes ")[1].split()[0]) for l in lines] == [
+      ("hopper", "mdp"), ("hopper", "constrained"), ("ant", "mdp"), ("ant", "constrained")]
+  assert all("--recipe fast_256" in l and l.endswith("-- --recipe fast --num-envs 256") for l in lines)
+  assert {p.name for p in out.iterdir()} == {"gpu.txt", "learning_gpu_h100.json"} | {
+      f"fast_256_{e}_{m}.log" for e in ("hopper", "ant") for m in ("mdp", "constrained")}
+  assert "ant constrained rc=0" in (out / "fast_256_ant_constrained.log").read_text()
