@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctc_jax.sac.config import TrainConfig
-from ctc_jax.sac.networks import deterministic_action
+from ctc_jax.sac.distributions import ActionDistribution
 
 
 _NODES, _WEIGHTS = np.polynomial.hermite.hermgauss(16)
@@ -24,14 +24,20 @@ def expected_sim_dt(env_config, mean: jax.Array, log_std: jax.Array) -> jax.Arra
   return jnp.sum(sim_dt * _WEIGHTS, axis=-1) / math.sqrt(math.pi)
 
 
-def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std: jax.Array):
+def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std: jax.Array,
+                                dist: ActionDistribution = ActionDistribution()):
   """The deployed action: tanh(mean) torques; the time action by ``rule`` (see
-  ``TrainConfig.eval_time_action``). Returns (action, n·δ under each rule (expected, tanh_mean))."""
-  action = deterministic_action(mean)
+  ``TrainConfig.eval_time_action``; ``tanh_mean`` is a Beta time action's mode). Returns (action,
+  n·δ under each rule (expected, tanh_mean))."""
+  action = dist.deterministic(mean, log_std)
   if not env_config.learns_dt:
     return action, jnp.zeros((2, *action.shape[:-1]))
   n = env_config.frame_skip
-  expected = expected_sim_dt(env_config, env_config.time_action(mean), env_config.time_action(log_std))
+  mean_t, log_std_t = env_config.time_action(mean), env_config.time_action(log_std)
+  if dist.time is None:
+    expected = expected_sim_dt(env_config, mean_t, log_std_t)
+  else:  # a Beta time action: δ at its mean (ctc_jax/sac/distributions.py)
+    expected = env_config.sim_dt_from_action(dist.mean_time_action(mean_t, log_std_t))
   rules = jnp.stack([n * expected, env_config.decision_dt(action)])
   if rule == "expected":
     action = env_config.with_time_action(action, env_config.action_from_sim_dt(expected))
@@ -89,7 +95,8 @@ def deployed_action(config: TrainConfig, spec, mean: jax.Array, log_std: jax.Arr
   ``deterministic_policy_action``, then, with λ on, the budget guard on the episode's running
   totals. Returns (action, n·δ under each time rule, lengthened by the guard)."""
   env_config = spec.time
-  action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std)
+  dist = ActionDistribution.of(config.sac.time_distribution, env_config)
+  action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std, dist)
   if spec.constrained:
     action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode))
   else:

@@ -15,7 +15,8 @@ import jax
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.sac.config import TrainConfig
 from ctc_jax.deployed import deployed_action
-from ctc_jax.sac.networks import Networks, networks_of, sample_tanh_gaussian
+from ctc_jax.sac.distributions import ActionDistribution
+from ctc_jax.sac.networks import Networks, networks_of
 from ctc_jax.spec import EnvSpec
 
 
@@ -35,7 +36,8 @@ class Policy:
   deterministic: bool
 
   def distribution(self, params, obs: jax.Array):
-    """(mean, log_std) of the pre-tanh Gaussian at the normalised observations."""
+    """The actor's (mean, log_std) per action entry at the normalised observations (the policy's
+    distribution: ctc_jax/sac/distributions.py)."""
     obs = obs_norm.network_input(params["normalizer"], obs, self.config.sac.normalize_observations)
     return self.networks.actor_apply(params["actor_params"], obs)
 
@@ -44,12 +46,16 @@ class Policy:
     by ``eval_time_action`` and, with λ on, the budget guard on ``episode``, the running totals of
     each element's episode); ``info`` = ``{"rule_decision_dt"``: n·δ under each time rule,
     ``"lengthened"``: where the guard acted``}``. Otherwise a reparameterised sample of the
-    tanh-Gaussian from ``key``; ``info`` = ``{"log_prob"}``."""
+    policy's distribution from ``key`` (ctc_jax/sac/distributions.py); ``info`` = ``{"log_prob"}``."""
     if self.deterministic:
       action, rules, lengthened = deployed_action(self.config, self.spec, mean, log_std, episode)
       return action, {"rule_decision_dt": rules, "lengthened": lengthened}
-    action, log_prob = sample_tanh_gaussian(key, mean, log_std)
+    action, log_prob = self.dist.sample(key, mean, log_std)
     return action, {"log_prob": log_prob}
+
+  @property
+  def dist(self) -> ActionDistribution:
+    return ActionDistribution.of(self.config.sac.time_distribution, self.spec.time)
 
   def __call__(self, params, obs: jax.Array, episode=None, key: Optional[jax.Array] = None):
     return self.act(*self.distribution(params, obs), episode, key)

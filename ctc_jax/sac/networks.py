@@ -1,7 +1,5 @@
-"""Actor and twin critics (flax.linen) and the tanh-squashed Gaussian over the full action (a, u).
-
-The time action u ∈ [-1, 1] is simply the last action dimension; the environment maps it to δ.
-"""
+"""Actor and twin critics (flax.linen). The actor gives (mean, log_std) per action entry, which
+ctc_jax/sac/distributions.py reads as the policy's distribution; the env maps the time action to δ."""
 
 from __future__ import annotations
 
@@ -96,24 +94,6 @@ class TwinCritic(nn.Module):
     ensemble = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
                        out_axes=0, axis_size=self.num_critics)
     return self.head.read(ensemble(self.hidden, self.head.outputs, self.layer_norm)(x))
-
-
-def sample_tanh_gaussian(key: jax.Array, mean: jax.Array, log_std: jax.Array):
-  """Reparameterised sample of tanh(N(mean, std)) and its log-density (with the tanh Jacobian)."""
-  return tanh_gaussian(jax.random.normal(key, mean.shape, mean.dtype), mean, log_std)
-
-
-def tanh_gaussian(eps: jax.Array, mean: jax.Array, log_std: jax.Array):
-  """``sample_tanh_gaussian`` from given standard-normal draws ``eps``."""
-  pre_tanh = mean + jnp.exp(log_std) * eps
-  gaussian_log_prob = -0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)
-  # log(1 - tanh(x)^2) = 2·(log 2 - x - softplus(-2x)), stable for large |x|.
-  log_det = 2.0 * (math.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
-  return jnp.tanh(pre_tanh), jnp.sum(gaussian_log_prob - log_det, axis=-1)
-
-
-def deterministic_action(mean: jax.Array) -> jax.Array:
-  return jnp.tanh(mean)
 
 
 @dataclasses.dataclass(frozen=True)

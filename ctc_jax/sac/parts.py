@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import tyro
 
@@ -23,6 +23,7 @@ DUAL_ESTIMATORS = ("collected", "recent", "policy", "episodes")
 EVAL_TIME_ACTIONS = ("expected", "tanh_mean")
 UPDATE_PASSES = ("auto", "batched", "separate")
 TRAIN_BUDGET_GUARDS = ("off", "chunk_pooled")
+TIME_DISTRIBUTIONS = ("tanh_gaussian", "beta")  # ctc_jax/sac/distributions.py
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +66,8 @@ class SACConfig:
   """Lowest bin of the critics."""
   critic_v_max: float = 1000.0
   """Highest bin of the critics."""
+  time_distribution: Literal[TIME_DISTRIBUTIONS] = "tanh_gaussian"
+  """Time action distribution."""
   n_step: int = 1
   """Decisions per critic target."""
   policy_delay: int = 1
@@ -104,6 +107,8 @@ class SACConfig:
     for name in ("actor_lr", "critic_lr", "alpha_lr", "weight_decay"):  # a learning rate of 0 freezes that part
       if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
         raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+    if self.time_distribution not in TIME_DISTRIBUTIONS:
+      raise ValueError(f"time_distribution must be one of {TIME_DISTRIBUTIONS}, got {self.time_distribution!r}")
     if not (0 < self.gamma <= 1 and 0 < self.tau <= 1 and math.isfinite(self.gamma)):
       raise ValueError(f"need 0 < gamma <= 1 and 0 < tau <= 1, got {self.gamma}, {self.tau}")
     return self

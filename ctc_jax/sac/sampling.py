@@ -13,7 +13,7 @@ from ctc_jax import replay
 from ctc_jax.deployed import deterministic_policy_action
 from ctc_jax.sac import returns
 from ctc_jax.sac.config import TrainConfig
-from ctc_jax.sac.networks import Networks, sample_tanh_gaussian
+from ctc_jax.sac.networks import Networks
 from ctc_jax.sac.terms import Terms
 from ctc_jax.sharding import Placement
 
@@ -51,8 +51,9 @@ def make_recent_penalty(config: TrainConfig, terms: Terms, networks: Networks,
     batch = replay.sample_recent(buffer, key_batch, config.sac.batch_size, config.dual.dual_window,
                                  placement.num_devices)
     mean, log_std = networks.actor_apply(actor_params, terms.normalize(normalizer, batch.obs))
-    sampled, _ = sample_tanh_gaussian(key_policy, mean, log_std)
-    deployed, _ = deterministic_policy_action(terms.spec.time, config.eval_time_action, mean, log_std)
+    sampled, _ = terms.dist.sample(key_policy, mean, log_std)
+    deployed, _ = deterministic_policy_action(terms.spec.time, config.eval_time_action, mean, log_std,
+                                              terms.dist)
     return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
                                              jnp.mean(terms.penalty(deployed))))
 

@@ -20,7 +20,8 @@ from jax.flatten_util import ravel_pytree
 from ctc_jax.sac import dual as dual_lib
 from ctc_jax.sac import losses
 from ctc_jax.sac.config import SACConfig, TrainConfig
-from ctc_jax.sac.networks import Networks, sample_tanh_gaussian, tanh_gaussian
+from ctc_jax.sac.distributions import tanh_gaussian
+from ctc_jax.sac.networks import Networks
 from ctc_jax.sac.sampling import make_recent_penalty
 from ctc_jax.sac.state import Learner
 from ctc_jax.sac.terms import Terms
@@ -99,7 +100,7 @@ def make_losses(config: TrainConfig, terms: Terms, networks: Networks, target_en
 
   def policy(actor_params, obs, key):
     mean, log_std = networks.actor_apply(actor_params, obs)
-    return sample_tanh_gaussian(key, mean, log_std)
+    return terms.dist.sample(key, mean, log_std)
 
   def critic_loss(critic_params, learner, batch, obs, next_obs, key):
     alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
@@ -140,7 +141,12 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
     mean, log_std = networks.actor_apply(actor_params, jnp.concatenate([obs, next_obs]))
     eps = jnp.concatenate([jax.random.normal(key_actor, mean[:b].shape, mean.dtype),
                            jax.random.normal(key_next, mean[b:].shape, mean.dtype)])
-    action, log_prob = tanh_gaussian(eps, mean, log_std)
+    if terms.dist.time is None:
+      action, log_prob = tanh_gaussian(eps, mean, log_std)
+    else:  # the Beta time action draws from each half's own key
+      halves = [terms.dist.from_noise(eps[s], k, mean[s], log_std[s])
+                for s, k in ((slice(None, b), key_actor), (slice(b, None), key_next))]
+      action, log_prob = (jnp.concatenate(x) for x in zip(*halves))
     pi_action, pi_log_prob = action[:b], log_prob[:b]
     next_action, next_log_prob = sg(action[b:]), sg(log_prob[b:])
     stacked = jax.tree.map(lambda p, t: jnp.concatenate([p, sg(p), t]), critic_params,
