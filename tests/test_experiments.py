@@ -313,6 +313,7 @@ def test_policy_transfer_refuses_an_unknown_simulator_before_running(tmp_path):
 def test_policy_transfer_pooled_interval_and_verdicts():
   """Pooled over seeds: one seed reduces to Welch's interval; with several, the mean of the per-seed
   differences and the variance of that mean; the one-sided verdict reads only the lower side."""
+  import policy_transfer
   import transfer_stats as pt
   rng = np.random.default_rng(0)
   a, b = rng.normal(size=(1, 10)), 2 * rng.normal(size=(1, 7))
@@ -333,7 +334,7 @@ def test_policy_transfer_pooled_interval_and_verdicts():
   assert pt.no_worse(0.0, math.nan, 5.0) == "not established"
   out = {"trained_with": "fast", "simulators": {"fast": {"eval_return": base.tolist()},
                                                 "exact": {"eval_return": sim.tolist()}}}
-  pt.compare(out, margin=0.10)
+  policy_transfer.compare(out, margin=0.10)
   assert out["pooled"]["exact"] == row and [r["seed"] for r in out["comparisons"]["exact"]] == [0, 1]
 
 
@@ -344,7 +345,7 @@ def stats_t(level: float, dof: float) -> float:
 
 def test_policy_transfer_episode_seed_keeps_the_committed_episodes_and_draws_disjoint_ones():
   """Episode seed 0 gives the committed runs' episodes; another gives new ones in both simulators."""
-  import transfer_stats as pt
+  import policy_transfer as pt
   committed = jax.random.split(jax.random.PRNGKey(30_000), 6).reshape(2, 3, -1)
   assert np.array_equal(pt.mjx_keys(0, 2, 3), committed)
   fresh = pt.mjx_keys(1, 2, 3).reshape(6, -1)
