@@ -95,8 +95,7 @@ def deployed_action(config: TrainConfig, spec, mean: jax.Array, log_std: jax.Arr
   ``deterministic_policy_action``, then, with λ on, the budget guard on the episode's running
   totals. Returns (action, n·δ under each time rule, lengthened by the guard)."""
   env_config = spec.time
-  dist = ActionDistribution.of(config.sac.time_distribution, env_config)
-  action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std, dist)
+  action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std, spec.dist)
   if spec.constrained:
     action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode))
   else:

@@ -15,7 +15,6 @@ import jax
 from ctc_jax import normalizer as obs_norm
 from ctc_jax.sac.config import TrainConfig
 from ctc_jax.deployed import deployed_action
-from ctc_jax.sac.distributions import ActionDistribution
 from ctc_jax.sac.networks import Networks, networks_of
 from ctc_jax.spec import EnvSpec
 
@@ -50,12 +49,8 @@ class Policy:
     if self.deterministic:
       action, rules, lengthened = deployed_action(self.config, self.spec, mean, log_std, episode)
       return action, {"rule_decision_dt": rules, "lengthened": lengthened}
-    action, log_prob = self.dist.sample(key, mean, log_std)
+    action, log_prob = self.spec.dist.sample(key, mean, log_std)
     return action, {"log_prob": log_prob}
-
-  @property
-  def dist(self) -> ActionDistribution:
-    return ActionDistribution.of(self.config.sac.time_distribution, self.spec.time)
 
   def __call__(self, params, obs: jax.Array, episode=None, key: Optional[jax.Array] = None):
     return self.act(*self.distribution(params, obs), episode, key)

@@ -1,6 +1,7 @@
 """``EnvSpec``: what the learner knows of its env and mode, resolved once per run from the config
 and the env (``EnvSpec.of``): the sizes, the time interface (the action layout, δ, Δ, n), whether
-λ is on, α's target entropy and the env chunk of the training and of the evaluation batch. The
+λ is on, α's target entropy, the policy's action distribution and the env chunk of the training
+and of the evaluation batch. The
 learner's pieces take the spec, not the env's config, and ask nothing of the env again."""
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ import dataclasses
 from typing import Any, Optional
 
 from ctc_jax.sac.config import TrainConfig
+from ctc_jax.sac.distributions import ActionDistribution
 from ctc_jax.sharding import Placement
 
 
@@ -20,6 +22,7 @@ class EnvSpec:
   time: Any  # the env's TimeConfig (ctc_jax/env_api.py): the time action, δ, Δ, n
   constrained: bool  # λ on
   target_entropy: float
+  dist: ActionDistribution  # the policy's distribution over full actions
   env_chunk: int  # envs per vmapped step of the training batch (0: all at once)
   eval_env_chunk: int  # the same for the evaluation batch
 
@@ -48,4 +51,5 @@ class EnvSpec:
     return cls(name=env.name, observation_size=env.observation_size, action_size=env.action_size,
                time=time, constrained=constrained,
                target_entropy=config.sac.resolved_target_entropy(env.action_size, time.learns_dt),
+               dist=ActionDistribution.of(config.sac.time_distribution, time),
                env_chunk=chunk(config.num_envs), eval_env_chunk=chunk(config.eval_envs))

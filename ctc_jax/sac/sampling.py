@@ -51,9 +51,9 @@ def make_recent_penalty(config: TrainConfig, terms: Terms, networks: Networks,
     batch = replay.sample_recent(buffer, key_batch, config.sac.batch_size, config.dual.dual_window,
                                  placement.num_devices)
     mean, log_std = networks.actor_apply(actor_params, terms.normalize(normalizer, batch.obs))
-    sampled, _ = terms.dist.sample(key_policy, mean, log_std)
+    sampled, _ = terms.spec.dist.sample(key_policy, mean, log_std)
     deployed, _ = deterministic_policy_action(terms.spec.time, config.eval_time_action, mean, log_std,
-                                              terms.dist)
+                                              terms.spec.dist)
     return jax.lax.stop_gradient(jnp.minimum(jnp.mean(terms.penalty(sampled)),
                                              jnp.mean(terms.penalty(deployed))))
 

@@ -10,7 +10,6 @@ from ctc_jax import normalizer as obs_norm
 from ctc_jax.sac import losses
 from ctc_jax.sac import returns
 from ctc_jax.sac.config import TrainConfig
-from ctc_jax.sac.distributions import ActionDistribution
 from ctc_jax.spec import EnvSpec
 from ctc_jax.sac.state import Learner
 
@@ -20,7 +19,6 @@ class Terms:
 
   def __init__(self, config: TrainConfig, spec: EnvSpec):
     self.config, self.spec, self.constrained = config, spec, spec.constrained
-    self.dist = ActionDistribution.of(config.sac.time_distribution, spec.time)  # the policy's
 
   def normalize(self, normalizer, obs):
     return obs_norm.network_input(normalizer, obs, self.config.sac.normalize_observations)

@@ -100,7 +100,7 @@ def make_losses(config: TrainConfig, terms: Terms, networks: Networks, target_en
 
   def policy(actor_params, obs, key):
     mean, log_std = networks.actor_apply(actor_params, obs)
-    return terms.dist.sample(key, mean, log_std)
+    return terms.spec.dist.sample(key, mean, log_std)
 
   def critic_loss(critic_params, learner, batch, obs, next_obs, key):
     alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
@@ -141,10 +141,10 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
     mean, log_std = networks.actor_apply(actor_params, jnp.concatenate([obs, next_obs]))
     eps = jnp.concatenate([jax.random.normal(key_actor, mean[:b].shape, mean.dtype),
                            jax.random.normal(key_next, mean[b:].shape, mean.dtype)])
-    if terms.dist.time is None:
+    if terms.spec.dist.time is None:
       action, log_prob = tanh_gaussian(eps, mean, log_std)
     else:  # the Beta time action draws from each half's own key
-      halves = [terms.dist.from_noise(eps[s], k, mean[s], log_std[s])
+      halves = [terms.spec.dist.from_noise(eps[s], k, mean[s], log_std[s])
                 for s, k in ((slice(None, b), key_actor), (slice(b, None), key_next))]
       action, log_prob = (jnp.concatenate(x) for x in zip(*halves))
     pi_action, pi_log_prob = action[:b], log_prob[:b]
