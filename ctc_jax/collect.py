@@ -40,11 +40,13 @@ def batched_step(env, chunk: int):
   return chunked
 
 
-def transition(env_state, action, next_state) -> replay.Transition:
+def transition(env_state, action, next_state, observe=lambda obs: obs) -> replay.Transition:
+  """The replayed decision; ``observe``: what the networks see of an observation (under
+  contextual Δ, with the episode's Δ appended: s' is still that episode's)."""
   return replay.Transition(
-      obs=env_state.obs.astype(jnp.float32), action=action.astype(jnp.float32),
+      obs=observe(env_state.obs).astype(jnp.float32), action=action.astype(jnp.float32),
       reward=next_state.reward.astype(jnp.float32),
-      next_obs=next_state.final_obs.astype(jnp.float32),
+      next_obs=observe(next_state.final_obs).astype(jnp.float32),
       terminal=next_state.terminal.astype(jnp.float32),
       decision_dt=next_state.decision_dt.astype(jnp.float32), done=next_state.done.astype(jnp.float32))
 
@@ -75,7 +77,7 @@ class Collector:
   """The static pieces of acting; ``collect`` and ``pooled_decision_dt`` are pure."""
 
   def __init__(self, config: TrainConfig, env, spec: EnvSpec, placement: Placement, train_guard: bool):
-    self.config, self.env, self.env_config = config, env, spec.time
+    self.config, self.env, self.env_config, self.spec = config, env, spec.time, spec
     self.placement, self.train_guard = placement, train_guard
     self.sampled = make_policy(config, spec, deterministic=False)
     self.deployed = make_policy(config, spec)
@@ -93,15 +95,16 @@ class Collector:
     """One decision from every environment; inserts the finite transitions (nonfinite masked).
     ``chunk_length``: the iterations of a chunk, where a per-chunk guard's credit starts again
     (default ``iterations_per_chunk``; a traced int32 keeps the program the same for any length)."""
-    cfg, env_config = self.config, self.env_config
+    cfg, env_config, context = self.config, self.env_config, self.spec.context
     key_policy, key_random = jax.random.split(key)
-    obs = ts.env_state.obs
-    normalizer = obs_norm.update(ts.normalizer, obs) if cfg.sac.normalize_observations else ts.normalizer
+    obs, target = ts.env_state.obs, ts.target_dt
+    observe = lambda o: self.spec.observe(o, target)
+    normalizer = obs_norm.update(ts.normalizer, observe(obs)) if cfg.sac.normalize_observations else ts.normalizer
     params = {"normalizer": normalizer, "actor_params": ts.learner.actor_params}
-    mean, log_std = self.sampled.distribution(params, obs)  # one actor pass for both groups of envs
+    mean, log_std = self.sampled.distribution(params, obs, target)  # one actor pass for both groups of envs
     policy_action, _ = self.sampled.act(mean, log_std, key=key_policy)
     if cfg.deterministic_envs:
-      deployed, _ = self.deployed.act(mean, log_std, ts.env_state.episode)
+      deployed, _ = self.deployed.act(mean, log_std, ts.env_state.episode, target=target)
       policy_action = jnp.where(self.deterministic[:, None], deployed, policy_action)
     random_action = env_config.random_action(key_random, policy_action.shape)
     action = jnp.where(ts.env_steps < cfg.sac.learning_starts, random_action, policy_action)
@@ -114,26 +117,37 @@ class Collector:
       length = cfg.iterations_per_chunk if chunk_length is None else chunk_length
       chunk_credit = jnp.where(ts.iteration % length == 0, 0.0, chunk_credit)
     if self.train_guard:
-      action, lengthened = pooled_guard(env_config, action, chunk_credit[0], ~self.deterministic)
+      action, lengthened = pooled_guard(env_config, action, chunk_credit[0], ~self.deterministic,
+                                        None if context is None else target)
     action = self.placement.split(action)
     next_state = self.placement.split(self.step(ts.env_state, action))
     buffer = self.place_buffer(replay.insert(
-        ts.buffer, transition(ts.env_state, action, next_state), valid=~next_state.nonfinite))
+        ts.buffer, transition(ts.env_state, action, next_state, observe), valid=~next_state.nonfinite))
     sampled = episode_metrics(next_state, ~self.deterministic)
     decision_dt = self._group_means(next_state.decision_dt)
     dual_dt = self._group_means(jnp.where(self.deterministic, next_state.decision_dt, intended_dt))
     if per_chunk:
-      spent = next_state.decision_dt.astype(jnp.float32) - env_config.target_decision_dt
+      spent = next_state.decision_dt.astype(jnp.float32) - (
+          env_config.target_decision_dt if context is None else target)
       # one credit for the sampling envs, kept in every env's slot
       chunk_credit += jnp.sum(jnp.where(self.deterministic, 0.0, spent))
+    bin_window, next_target, context_metrics = ts.bin_window, target, {}
+    if context is not None:  # each λ bin's decisions, and a fresh Δ for each episode that ended
+      ratio = intended_dt.astype(jnp.float32) / target
+      bin_window = bin_window.at[ts.dt_window_count % cfg.dual.dual_window].set(
+          context.bin_sums(ratio, target, ~self.deterministic))
+      drawn = self.placement.split(context.draw(jax.random.fold_in(key, 1), target.shape))
+      next_target = jnp.where(next_state.done, drawn, target)
+      context_metrics = {"decision_dt_ratio": self._group_means(next_state.decision_dt / target)[0],
+                         "policy_decision_dt_ratio": self._group_means(ratio)[0]}
     ts = ts.replace(normalizer=normalizer, buffer=buffer, env_state=next_state,
                     env_steps=ts.env_steps + cfg.num_envs,
                     sim_seconds=ts.sim_seconds + jnp.sum(next_state.decision_dt).astype(jnp.float32),
                     episode_decision_dt=self._update_episode_ema(ts.episode_decision_dt, sampled),
                     dt_window=ts.dt_window.at[ts.dt_window_count % cfg.dual.dual_window].set(dual_dt),
                     dt_window_count=ts.dt_window_count + 1,
-                    chunk_credit=chunk_credit)
-    metrics = {"reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
+                    chunk_credit=chunk_credit, target_dt=next_target, bin_window=bin_window)
+    metrics = {**context_metrics, "reward": self._group_means(next_state.reward)[0], "decision_dt": decision_dt[0],
                "deterministic_decision_dt": decision_dt[1], "policy_decision_dt": dual_dt[0],
                "train_guard_share": self._group_means(lengthened)[0], **sampled}
     if cfg.deterministic_envs:
@@ -157,6 +171,14 @@ class Collector:
     filled = jnp.minimum(ts.dt_window_count, self.config.dual.dual_window)
     valid = (jnp.arange(self.config.dual.dual_window) < filled)[:, None]
     return jnp.sum(jnp.where(valid, ts.dt_window, 0.0), 0) / jnp.maximum(filled, 1).astype(jnp.float32)
+
+  def bin_penalty(self, ts: TrainState) -> tuple[jax.Array, jax.Array]:
+    """Contextual Δ: (each λ bin's mean n·δ/Δ − 1 over the sampling envs' decisions of the last
+    ``dual_window`` iterations, whether the bin had any)."""
+    filled = jnp.minimum(ts.dt_window_count, self.config.dual.dual_window)
+    valid = (jnp.arange(self.config.dual.dual_window) < filled)[:, None, None]
+    sums = jnp.sum(jnp.where(valid, ts.bin_window, 0.0), axis=0)
+    return sums[:, 0] / jnp.maximum(sums[:, 1], 1.0) - 1.0, sums[:, 1] > 0
 
   def _update_episode_ema(self, ema, sums):
     n = sums["episodes"]

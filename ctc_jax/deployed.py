@@ -44,17 +44,23 @@ def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std:
   return action, rules
 
 
-def time_credit(env_config, totals) -> jax.Array:
-  """Σ n·δ − k·Δ of ``totals`` (running ``decisions`` and ``seconds``, e.g. an episode's)."""
-  return totals.seconds - env_config.target_decision_dt * totals.decisions
+def _target(env_config, target):
+  return env_config.target_decision_dt if target is None else target
 
 
-def budget_guard(env_config, action: jax.Array, credit: jax.Array) -> tuple[jax.Array, jax.Array]:
+def time_credit(env_config, totals, target=None) -> jax.Array:
+  """Σ n·δ − k·Δ of ``totals`` (running ``decisions`` and ``seconds``, e.g. an episode's); Δ: the
+  env's, or each element's ``target`` (contextual Δ)."""
+  return totals.seconds - _target(env_config, target) * totals.decisions
+
+
+def budget_guard(env_config, action: jax.Array, credit: jax.Array, target=None) -> tuple[jax.Array, jax.Array]:
   """The budget guard: lengthens a decision just enough that the time credit Σ n·δ − k·Δ
   (``credit``, before this decision; ``time_credit`` of an episode's running totals) stays ≥ 0,
   so the mean decision time of what the credit covers is ≥ Δ. A decision the policy already
-  makes long enough passes unchanged. Returns (action, lengthened)."""
-  needed_sim_dt = (env_config.target_decision_dt - credit) / env_config.frame_skip
+  makes long enough passes unchanged. ``target``: each element's Δ (default: the env's). Returns
+  (action, lengthened)."""
+  needed_sim_dt = (_target(env_config, target) - credit) / env_config.frame_skip
   taken = env_config.sim_dt_from_action(env_config.time_action(action))
   lengthened = taken < needed_sim_dt
   return _lengthen(env_config, action, needed_sim_dt, lengthened), lengthened
@@ -69,35 +75,41 @@ def _lengthen(env_config, action: jax.Array, needed_sim_dt: jax.Array, lengthene
 
 
 def pooled_guard(env_config, action: jax.Array, credit: jax.Array,
-                 sampling: np.ndarray) -> tuple[jax.Array, jax.Array]:
+                 sampling: np.ndarray, target=None) -> tuple[jax.Array, jax.Array]:
   """The pooled budget guard: ``credit`` (a scalar, Σ n·δ − k·Δ of the decisions the ``sampling``
   envs took since the chunk began, ≥ 0) stays ≥ 0 after this step's decisions. Where the step's
   own decisions would take it below 0, the shortest are raised to one common floor f, the lowest
   with g(f) = credit + Σ_i (max(n·δ_i, f) − Δ) ≥ 0. g is the maximum of the lines
   g_k(f) = credit − mΔ + k·f + (sum of all but the k shortest), k = 1..m (equal to it where the
   k shortest lie below f), so its root is the smallest root of the lines: one sort, no search.
-  A step that keeps the credit ≥ 0 as it is passes unchanged. Returns (action, lengthened)."""
-  n, target = env_config.frame_skip, env_config.target_decision_dt
+  A step that keeps the credit ≥ 0 as it is passes unchanged. ``target``: each env's Δ
+  (contextual Δ; mΔ becomes the sampling envs' Σ Δ_i), default the env's. Returns (action,
+  lengthened)."""
+  n = env_config.frame_skip
   taken = n * env_config.sim_dt_from_action(env_config.time_action(action)).astype(jnp.float32)
   m = int(np.sum(sampling))
+  owed = m * env_config.target_decision_dt if target is None else jnp.sum(
+      target[..., np.flatnonzero(sampling)], axis=-1, keepdims=True)
   shortest = jnp.sort(taken[..., np.flatnonzero(sampling)], axis=-1)  # (..., m), ascending
   total = jnp.sum(shortest, axis=-1, keepdims=True)
   rest = total - jnp.cumsum(shortest, axis=-1)  # sum of all but the k shortest, k = 1..m
   k = np.arange(1, m + 1, dtype=np.float32)
-  floor = jnp.min((m * target - credit[..., None] - rest) / k, axis=-1, keepdims=True)
-  floor = jnp.where(credit[..., None] + total - m * target >= 0, 0.0, floor)
+  floor = jnp.min((owed - credit[..., None] - rest) / k, axis=-1, keepdims=True)
+  floor = jnp.where(credit[..., None] + total - owed >= 0, 0.0, floor)
   lengthened = sampling & (taken < floor)
   return _lengthen(env_config, action, floor / n, lengthened), lengthened
 
 
-def deployed_action(config: TrainConfig, spec, mean: jax.Array, log_std: jax.Array, episode):
+def deployed_action(config: TrainConfig, spec, mean: jax.Array, log_std: jax.Array, episode,
+                    target=None):
   """The action the deployed policy takes (evaluation and ``deterministic_envs``): the time rule of
   ``deterministic_policy_action``, then, with λ on, the budget guard on the episode's running
-  totals. Returns (action, n·δ under each time rule, lengthened by the guard)."""
+  totals (towards each element's ``target`` Δ under contextual Δ). Returns (action, n·δ under
+  each time rule, lengthened by the guard)."""
   env_config = spec.time
   action, rules = deterministic_policy_action(env_config, config.eval_time_action, mean, log_std, spec.dist)
   if spec.constrained:
-    action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode))
+    action, lengthened = budget_guard(env_config, action, time_credit(env_config, episode, target), target)
   else:
     lengthened = jnp.zeros(rules.shape[1:], bool)
   return action, rules, lengthened

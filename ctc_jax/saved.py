@@ -3,6 +3,7 @@
 
     run = saved.load("runs/hopper-constrained-s0-...")
     act = jax.jit(run.act)                       # seed 0; run.act(obs, episode, seed=i) for seed i
+                                                 # (target=Δ for a --target-decision-dt-range run)
     state = run.env.reset(key)
     state = run.env.step(state, act(state.obs, state.episode))
 
@@ -37,6 +38,16 @@ has none (no evaluations, or the last one cut by Ctrl-C or a timeout); the run's
 its decision count (``policy_env_steps``)."""
 
 
+def card_label(device_kind: str) -> str:
+  """The machine in a results file's name: ``gpu_h100`` from 'NVIDIA H100 80GB HBM3', ``cpu``
+  from 'cpu'."""
+  kind = device_kind.lower()
+  for name in ("h200", "h100", "a100", "l4", "a10g"):
+    if name in kind:
+      return f"gpu_{name}"
+  return "cpu" if kind == "cpu" else "gpu_" + "".join(c for c in kind if c.isalnum())[:12]
+
+
 def load_policy(path: str | pathlib.Path) -> dict:
   """``{"normalizer": NormalizerState, "actor_params": ...}`` from a saved policy file."""
   raw = flax.serialization.msgpack_restore(pathlib.Path(path).read_bytes())
@@ -49,10 +60,11 @@ def with_seed_axis(policy, num_seeds: int):
   return jax.tree.map(lambda x: np.asarray(x)[None], policy) if num_seeds == 1 else policy
 
 
-def policy_action(config: TrainConfig, env, policy: dict, obs: jax.Array, episode) -> jax.Array:
+def policy_action(config: TrainConfig, env, policy: dict, obs: jax.Array, episode, target=None) -> jax.Array:
   """The deployed action of one seed's ``policy`` at ``obs`` (the env's full action: torques, then
-  the time action in the CTC modes)."""
-  return make_policy(config, EnvSpec.of(config, env))(policy, obs, episode)[0]
+  the time action in the CTC modes); ``target``: the Δ (s) to hold, for a policy trained under
+  contextual Δ (``--target-decision-dt-range``; required there)."""
+  return make_policy(config, EnvSpec.of(config, env))(policy, obs, episode, target=target)[0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +76,12 @@ class SavedRun:
   policy: dict  # seeds stacked on a leading axis (one seed: length 1)
 
   @property
+  def card(self) -> str:
+    """The machine it trained on (``card_label``; ``cpu`` for a CPU run)."""
+    derived = self.record["derived"]
+    return "cpu" if derived["backend"] == "cpu" else card_label(derived["device_kind"])
+
+  @property
   def num_seeds(self) -> int:
     return int(np.shape(self.policy["normalizer"].count)[0])
 
@@ -72,9 +90,9 @@ class SavedRun:
       raise ValueError(f"seed index {seed} out of range: the run has {self.num_seeds} seed(s)")
     return jax.tree.map(lambda x: x[seed], self.policy)
 
-  def act(self, obs: jax.Array, episode, seed: int = 0) -> jax.Array:
-    """The deployed action of seed index ``seed`` (``policy_action``)."""
-    return policy_action(self.config, self.env, self.seed_policy(seed), obs, episode)
+  def act(self, obs: jax.Array, episode, seed: int = 0, target=None) -> jax.Array:
+    """The deployed action of seed index ``seed`` (``policy_action``; ``target``: Δ at run time)."""
+    return policy_action(self.config, self.env, self.seed_policy(seed), obs, episode, target)
 
 
 def load(run_dir: str | pathlib.Path, env=None) -> SavedRun:

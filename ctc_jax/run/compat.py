@@ -10,7 +10,7 @@ from typing import Any
 from ctc_jax.sac.config import TrainConfig
 
 
-FORMAT = 5
+FORMAT = 6
 """Bump when the layout of ``TrainState`` changes incompatibly; older checkpoints are refused."""
 
 RESUMABLE_FIELDS = frozenset({

@@ -71,12 +71,18 @@ def plot_run(run_dir: str | pathlib.Path, out: Optional[str | pathlib.Path] = No
   _line(ax, evals, "eval_decisions", "eval (deterministic)")
   ax.set_ylabel("decisions per episode")
   ax = axes[1, 0]
-  _line(ax, train, "decision_dt", "train (all decisions)")
-  _line(ax, evals, "eval_decision_dt", "eval (deterministic)")
-  if env_config.get("mode") == "constrained" and "target_decision_dt" in env_config:
-    ax.axhline(env_config["target_decision_dt"], color="k", linestyle="--", linewidth=1,
-               label=f"target Δ = {env_config['target_decision_dt']:g} s")
-  ax.set_ylabel("mean decision time n·δ (s)")
+  if _series(train, "decision_dt_ratio")[1]:  # contextual Δ: each decision against its episode's Δ
+    _line(ax, train, "decision_dt_ratio", "train (all decisions)")
+    _line(ax, evals, "eval_decision_dt_ratio", "eval (deterministic, Δ over the range)")
+    ax.axhline(1.0, color="k", linestyle="--", linewidth=1, label="each episode's Δ")
+    ax.set_ylabel("mean decision time n·δ / Δ")
+  else:
+    _line(ax, train, "decision_dt", "train (all decisions)")
+    _line(ax, evals, "eval_decision_dt", "eval (deterministic)")
+    if env_config.get("mode") == "constrained" and "target_decision_dt" in env_config:
+      ax.axhline(env_config["target_decision_dt"], color="k", linestyle="--", linewidth=1,
+                 label=f"target Δ = {env_config['target_decision_dt']:g} s")
+    ax.set_ylabel("mean decision time n·δ (s)")
   for ax, name, label in ((axes[1, 1], "lam", "Lagrange multiplier λ"),
                           (axes[1, 2], "alpha", "entropy temperature α")):
     _line(ax, train, name, label.split()[-1])

@@ -43,15 +43,17 @@ HELD = 0.97
 """A chunk holds the budget when its mean decision time is at least this share of Δ."""
 
 
-def budget_verdict(chunks: list[tuple[int, float]], target: float, budget: int) -> str:
+def budget_verdict(chunks: list[tuple[int, float]], target: float, budget: int, name=None) -> str:
   """One line: whether every chunk after the first quarter of the ``budget`` (env steps) held
-  ``HELD``·Δ (``chunks``: each one's env steps and lowest seed's mean decision time)."""
+  ``HELD``·Δ (``chunks``: each one's env steps and lowest seed's mean decision time; under
+  contextual Δ its mean n·δ/Δ against ``target`` 1, and ``name`` says the range)."""
+  name = name or f"Δ = {target:g} s"
   after = [dt for steps, dt in chunks if steps > budget / 4]
   if not after:
-    return f"budget Δ = {target:g} s: no chunk after the first quarter yet"
+    return f"budget {name}: no chunk after the first quarter yet"
   below = sum(dt < HELD * target for dt in after)
   verdict = "held by every chunk" if not below else f"missed by {below} of {len(after)} chunks"
-  return (f"budget Δ = {target:g} s (mean decision time ≥ {HELD}·Δ after the first quarter): {verdict}, "
+  return (f"budget {name} (mean decision time ≥ {HELD}·Δ after the first quarter): {verdict}, "
           f"lowest {min(after) / target:.3f}·Δ")
 
 
@@ -63,8 +65,10 @@ def summary(setup, runner, env_steps: int, saved, reached: dict, interrupted: bo
            f"eval return {fmt(ev.get('eval_return'), '.2f')}, decisions/episode "
            f"{fmt(ev.get('eval_decisions'), '.1f')}, mean decision time "
            f"{fmt(ev.get('eval_decision_dt'), '.4f')} s; checkpoint {saved} in {setup.run_dir}"]
+  context = setup.spec.context
   if runner.target is not None:
-    lines.append(budget_verdict(runner.chunk_decision_dt, runner.target, cfg.trained_env_steps))
+    name = None if context is None else f"of each episode, its Δ in [{context.lo:g}, {context.hi:g}] s"
+    lines.append(budget_verdict(runner.chunk_decision_dt, runner.target, cfg.trained_env_steps, name))
   if reached:
     every = "every seed's " if setup.num_seeds > 1 else ""
     lines.append(f"first {every}evaluation at or above: " + ", ".join(

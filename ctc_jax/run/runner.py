@@ -87,7 +87,9 @@ class Runner:
     self.evals: list[tuple[int, float, Any]] = []  # (env steps, policy's process seconds, returns per seed)
     self.last_record: dict[str, float] = {}
     # λ on: every chunk's (env steps, its lowest seed's mean decision time), for the budget's verdict
-    self.target = setup.spec.target
+    # (contextual Δ: its mean n·δ/Δ, against 1)
+    self.target, self.held_name = (setup.spec.target, "decision_dt") if setup.spec.context is None \
+        else (1.0, "decision_dt_ratio")
     self.chunk_decision_dt: list[tuple[int, float]] = []
     self.train_rate: Optional[float] = None  # the last training call's env steps/s, in the bar's unit
     self.pending: Optional[_Evaluation] = None  # the evaluation in progress
@@ -184,7 +186,8 @@ class Runner:
     if record is not None:
       self.last_record = {k: mean(v) for k, v in record.items()}
     pending = None if self.pending is None else (self.pending.env_steps, self.pending.done, self.evaluation.limit)
-    bar.set_postfix_str(bar_text(self.last_eval, self.last_record, self.target, self.train_rate, pending),
+    shown = self.target if self.held_name == "decision_dt" else None  # contextual Δ: no one Δ to show
+    bar.set_postfix_str(bar_text(self.last_eval, self.last_record, shown, self.train_rate, pending),
                         refresh=True)
 
   def _boundary(self, iteration: int) -> int:
@@ -222,7 +225,7 @@ class Runner:
         # the last call's metrics are the chunk's (so far): the state sums a chunk's calls into one
         record = self.log("train", _first(metrics["env_steps"]), {**metrics, **timing})
         if chunk_end:
-          self.chunk_decision_dt.append((_first(metrics["env_steps"]), float(np.min(metrics["decision_dt"]))))
+          self.chunk_decision_dt.append((_first(metrics["env_steps"]), float(np.min(metrics[self.held_name]))))
         calls, steps, seconds = 0, 0, 0.0
         self._show(bar, record)
         if not chunk_end:

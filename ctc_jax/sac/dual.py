@@ -25,12 +25,16 @@ class DualState:
 
 
 def init(config: DualConfig) -> DualState:
-  lam = jnp.asarray(config.init_lambda, jnp.float32)
-  return DualState(lam=lam, integral=lam, prev_error=jnp.zeros((), jnp.float32))
+  """λ = ``init_lambda``: one multiplier, or under contextual Δ one per bin (ctc_jax/context.py)."""
+  shape = () if config.target_decision_dt_range is None else (config.dual_bins,)
+  lam = jnp.full(shape, config.init_lambda, jnp.float32)
+  return DualState(lam=lam, integral=lam, prev_error=jnp.zeros(shape, jnp.float32))
 
 
-def update(config: DualConfig, dual: DualState, mean_penalty: jax.Array) -> DualState:
-  """One step of λ on the measured mean penalty n·δ̄/Δ − 1 (below ``dual_margin`` = violated)."""
+def update(config: DualConfig, dual: DualState, mean_penalty: jax.Array, measured=None) -> DualState:
+  """One step of λ on the measured mean penalty n·δ̄/Δ − 1 (below ``dual_margin`` = violated).
+  Per bin under contextual Δ; ``measured`` marks the bins that have decisions to measure (the
+  others keep their state)."""
   mean_penalty = jax.lax.stop_gradient(mean_penalty).astype(jnp.float32)
   error = config.dual_margin - mean_penalty  # > 0: below (1 + margin)·Δ
   integral = jnp.maximum(0.0, dual.integral + config.dual_lr * error)
@@ -38,9 +42,13 @@ def update(config: DualConfig, dual: DualState, mean_penalty: jax.Array) -> Dual
   proportional = jnp.where(error > 0, config.dual_kp, kp_slack) * error
   lam = jnp.maximum(0.0, proportional + integral
                     + config.dual_kd * jnp.maximum(0.0, error - dual.prev_error))
-  return dual.replace(lam=lam, integral=integral, prev_error=error)
+  new = dual.replace(lam=lam, integral=integral, prev_error=error)
+  if measured is None:
+    return new
+  return jax.tree.map(lambda a, b: jnp.where(measured, a, b), new, dual)
 
 
 def loss(lam: jax.Array, mean_penalty: jax.Array) -> jax.Array:
-  """Eq. 14 with the scale-free penalty, as logged: λ·stop_gradient(E[n·δ/Δ − 1])."""
-  return lam * jax.lax.stop_gradient(mean_penalty)
+  """Eq. 14 with the scale-free penalty, as logged: λ·stop_gradient(E[n·δ/Δ − 1]) (the mean over
+  bins under contextual Δ)."""
+  return jnp.mean(lam * jax.lax.stop_gradient(mean_penalty))

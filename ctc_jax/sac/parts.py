@@ -143,6 +143,10 @@ class DualConfig:
   """λ holds the mean at (1 + margin)·Δ."""
   episode_ema_rate: tyro.conf.Suppress[float] = 0.05
   """Weight of each iteration's finished episodes in the EMA of episode mean decision time (a log)."""
+  target_decision_dt_range: Annotated[Optional[tuple[float, float]], tyro.conf.arg(metavar="LO HI")] = None
+  """Contextual Δ: each episode draws Δ from [LO, HI] s (log-uniform); the networks see it."""
+  dual_bins: int = 8
+  """Contextual Δ: λ's bins over log Δ."""
 
   def lambda_on(self, env_config) -> bool:
     """Whether λ is on for ``env_config`` (see ``constrained``); ValueError if it cannot be."""
@@ -159,6 +163,15 @@ class DualConfig:
       raise ValueError(f"dual_window must be >= 1, got {self.dual_window}")
     if not (math.isfinite(self.init_lambda) and self.init_lambda >= 0):
       raise ValueError(f"init_lambda must be a finite number >= 0, got {self.init_lambda}")
+    if self.target_decision_dt_range is not None:
+      lo, hi = self.target_decision_dt_range
+      if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+        raise ValueError(f"target_decision_dt_range needs 0 < LO <= HI, got {lo} {hi}")
+      if self.dual_estimator != "collected":
+        raise ValueError("target_decision_dt_range measures each Δ's decisions as they are collected: "
+                         f"it needs dual_estimator=collected, got {self.dual_estimator!r}")
+    if self.dual_bins < 1:
+      raise ValueError(f"dual_bins must be >= 1, got {self.dual_bins}")
     if not 0 < self.episode_ema_rate <= 1:
       raise ValueError(f"episode_ema_rate must be in (0, 1], got {self.episode_ema_rate}")
     for name in ("dual_lr", "dual_kp", "dual_kd", "dual_margin", "dual_kp_slack"):

@@ -28,7 +28,9 @@ def make_sampler(config: TrainConfig, terms: Terms, placement: Placement) -> Cal
       batch = returns.one_step(replay.sample(buffer, key, draws, placement.num_devices), terms.discount)
     else:
       window, available = replay.sample_windows(buffer, key, draws, config.sac.n_step, placement.num_devices)
-      batch = returns.n_step(window, available, terms.discount, terms.decision_penalty)
+      # each decision's Δ: its own observation's under contextual Δ (one episode's: the same)
+      penalty = lambda decision_dt: terms.decision_penalty(decision_dt, terms.target(window.obs))
+      batch = returns.n_step(window, available, terms.discount, penalty)
     return replay.batches_of(batch, num_batches, config.sac.batch_size, placement.num_devices)
 
   return sample

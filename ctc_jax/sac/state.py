@@ -42,4 +42,8 @@ class TrainState:
   # the sampling envs and of the deterministic ones
   dt_window_count: jax.Array  # int32: iterations written into dt_window so far
   chunk_credit: jax.Array  # (num_envs,) float32: Σ (n·δ − Δ) of each env's decisions in this chunk
+  target_dt: jax.Array  # (num_envs,) float32: Δ (s) of each env's episode (drawn per episode
+  # under contextual Δ, else the env's)
+  bin_window: jax.Array  # contextual Δ: (dual_window, bins, 2) Σ n·δ/Δ and count of the sampling
+  # envs' decisions per λ bin in recent iterations; else (0,)
   chunk_sums: Any  # {metric: scalar}: this chunk's per-iteration metrics summed so far

@@ -23,22 +23,31 @@ class Terms:
   def normalize(self, normalizer, obs):
     return obs_norm.network_input(normalizer, obs, self.config.sac.normalize_observations)
 
-  def penalty(self, action: jax.Array) -> jax.Array:
-    """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode)."""
+  def target(self, obs: jax.Array):
+    """Each sample's Δ (s) under contextual Δ, read from its (raw) observation; else None: the
+    env's Δ for all."""
+    return None if self.spec.context is None else self.spec.context.target_of(obs)
+
+  def _target(self, target):
+    return self.spec.time.target_decision_dt if target is None else target
+
+  def penalty(self, action: jax.Array, target=None) -> jax.Array:
+    """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode); Δ: each sample's ``target``
+    (contextual Δ) or the env's."""
     if not self.spec.time.learns_dt:
       return jnp.zeros(action.shape[:-1], jnp.float32)
-    return losses.time_penalty(self.spec.time.decision_dt(action), self.spec.time.target_decision_dt)
+    return losses.time_penalty(self.spec.time.decision_dt(action), self._target(target))
 
   def discount(self, decision_dt: jax.Array) -> jax.Array:
     """γ^(n·δ/Δ_ref) of decisions of ``decision_dt`` s (γ in mdp mode)."""
     return losses.decision_discount(self.config.sac.gamma, decision_dt, self.spec.time.decision_dt_ori,
                                     self.spec.time.learns_dt)
 
-  def decision_penalty(self, decision_dt: jax.Array) -> jax.Array:
+  def decision_penalty(self, decision_dt: jax.Array, target=None) -> jax.Array:
     """penalty = n·δ/Δ − 1 of decisions of ``decision_dt`` s (zeros in mdp mode)."""
     if not self.spec.time.learns_dt:
       return jnp.zeros_like(decision_dt)
-    return losses.time_penalty(decision_dt, self.spec.time.target_decision_dt)
+    return losses.time_penalty(decision_dt, self._target(target))
 
   def window_penalty(self, batch: returns.Batch):
     """The discounted penalties inside an n-step window (None for one-step returns: no term)."""
@@ -50,5 +59,11 @@ class Terms:
       return 1.0
     return self.spec.time.decision_dt(action) / self.spec.time.decision_dt_ori
 
-  def lam(self, learner: Learner) -> jax.Array:
-    return learner.dual.lam if self.constrained else jnp.zeros((), jnp.float32)
+  def lam(self, learner: Learner, target=None) -> jax.Array:
+    """λ (0 with λ off); under contextual Δ, λ(Δ) of each sample's ``target`` (the bins' λ
+    without one)."""
+    if not self.constrained:
+      return jnp.zeros((), jnp.float32)
+    if self.spec.context is None or target is None:
+      return learner.dual.lam
+    return self.spec.context.lam(learner.dual.lam, target)

@@ -73,21 +73,34 @@ class _Trainer:
     # Strip weak types an env's reset may leave, so init's state and a chunk's output state have
     # the same types and train_chunk compiles once.
     env_state = self.placement.split(jax.tree.map(lambda x: jnp.array(x, dtype=x.dtype), env_state))
-    example = transition(env_state, jnp.zeros((cfg.num_envs, self.env.action_size)), env_state)
+    context = self.spec.context
+    if context is None:
+      target_dt = jnp.full((cfg.num_envs,), self.spec.time.target_decision_dt, jnp.float32)
+      bin_window = jnp.zeros((0,), jnp.float32)
+    else:  # each env's first episode draws its Δ (a stream of its own: the others are as without)
+      target_dt = context.draw(jax.random.fold_in(key_env, 1), (cfg.num_envs,))
+      bin_window = jnp.zeros((cfg.dual.dual_window, context.bins, 2), jnp.float32)
+    target_dt = self.placement.split(target_dt)
+    example = transition(env_state, jnp.zeros((cfg.num_envs, self.env.action_size)), env_state,
+                         lambda obs: self.spec.observe(obs, target_dt))
     buffer = self.collector.place_buffer(replay.init(cfg.buffer_slots, example))
     zero_i = jnp.zeros((), jnp.int32)
     ts = TrainState(
-        learner=learner, normalizer=obs_norm.init(self.env.observation_size), buffer=buffer,
+        learner=learner, normalizer=obs_norm.init(self.spec.observation_size), buffer=buffer,
         env_state=env_state, key=key_loop, iteration=zero_i, env_steps=zero_i, grad_steps=zero_i,
         sim_seconds=_f32(0.0), episode_decision_dt=_f32(self.spec.time.decision_dt_ori),
         dt_window=jnp.zeros((cfg.dual.dual_window, 2), jnp.float32), dt_window_count=zero_i,
-        chunk_credit=self.placement.split(jnp.zeros((cfg.num_envs,), jnp.float32)), chunk_sums={})
+        chunk_credit=self.placement.split(jnp.zeros((cfg.num_envs,), jnp.float32)), chunk_sums={},
+        target_dt=target_dt, bin_window=bin_window)
     return ts.replace(chunk_sums=self._zero_sums(ts))
 
   # -- learning ---------------------------------------------------------------------------------
 
   def measured_decision_dt(self, ts: TrainState) -> jax.Array:
-    """The mean decision time an on-policy dual estimator sees (unused by ``policy``)."""
+    """The mean decision time an on-policy dual estimator sees (unused by ``policy``); under
+    contextual Δ, each λ bin's (mean penalty, measured) (``Collector.bin_penalty``)."""
+    if self.spec.context is not None:
+      return self.collector.bin_penalty(ts)
     if self.config.dual.dual_estimator == "collected":
       return jnp.min(self.collector.pooled_decision_dt(ts))  # the budget holds for both groups
     return ts.episode_decision_dt
@@ -185,12 +198,15 @@ class _Trainer:
                 "pooled_decision_dt", "deterministic_decision_dt",
                 "pooled_deterministic_decision_dt", "critic_loss", "actor_loss", "alpha_loss",
                 "dual_loss", "entropy", "policy_penalty", "dual_penalty")}
+    if self.spec.context is not None:
+      metrics.update({name: sums[name] / iterations for name in ("decision_dt_ratio", "policy_decision_dt_ratio")})
+      metrics["lam_max"] = jnp.max(ts.learner.dual.lam)
     metrics.update(episode_summary(sums))
     if self.config.deterministic_envs:
       metrics.update(episode_summary(sums, "deterministic_"))
     metrics.update(
         episode_decision_dt_ema=ts.episode_decision_dt,
-        alpha=jnp.exp(ts.learner.log_alpha), lam=self.terms.lam(ts.learner),
+        alpha=jnp.exp(ts.learner.log_alpha), lam=jnp.mean(self.terms.lam(ts.learner)),
         blowups=jnp.sum(ts.env_state.blowups), env_steps=ts.env_steps, grad_steps=ts.grad_steps,
         sim_seconds=ts.sim_seconds)
     return metrics

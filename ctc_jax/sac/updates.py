@@ -90,7 +90,7 @@ class Losses:
   critic: Callable
   """(critic_params, learner, batch, obs, next_obs, key): Eqs. 11-12."""
   actor: Callable
-  """(actor_params, learner, obs, key): Eq. 13; aux (log-probs, penalties) of the batch."""
+  """(actor_params, learner, batch, obs, key): Eq. 13; aux (log-probs, penalties) of the batch."""
   alpha: Callable
   """(log_alpha, log_prob): the entropy temperature."""
 
@@ -103,19 +103,21 @@ def make_losses(config: TrainConfig, terms: Terms, networks: Networks, target_en
     return terms.spec.dist.sample(key, mean, log_std)
 
   def critic_loss(critic_params, learner, batch, obs, next_obs, key):
-    alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
+    budget = terms.target(batch.obs)  # each sample's Δ under contextual Δ (its next state's too)
+    alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner, budget)
     next_action, next_log_prob = policy(learner.actor_params, next_obs, key)
     next_q = networks.critic_q(learner.target_critic_params, next_obs, next_action).min(0)
     target = losses.critic_target(config.sac.reward_scale * batch.reward, batch.terminal, batch.discount,
-                                  next_q, next_log_prob, terms.penalty(next_action), alpha, lam,
+                                  next_q, next_log_prob, terms.penalty(next_action, budget), alpha, lam,
                                   terms.entropy_weight(next_action), terms.window_penalty(batch))
     return networks.head.loss(networks.critic_apply(critic_params, obs, batch.action), target), ()
 
-  def actor_loss(actor_params, learner, obs, key):
-    alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner)
+  def actor_loss(actor_params, learner, batch, obs, key):
+    budget = terms.target(batch.obs)
+    alpha, lam = jnp.exp(learner.log_alpha), terms.lam(learner, budget)
     action, log_prob = policy(actor_params, obs, key)
     q_min = networks.critic_q(learner.critic_params, obs, action).min(0)
-    penalty = terms.penalty(action)
+    penalty = terms.penalty(action, budget)
     loss = losses.actor_loss(q_min, log_prob, penalty, alpha, lam, terms.entropy_weight(action))
     return loss, (log_prob, penalty)
 
@@ -137,7 +139,8 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
 
   def joint_loss(params, learner, batch, obs, next_obs, key_next, key_actor):
     critic_params, actor_params, log_alpha = params
-    alpha, lam, b = jnp.exp(sg(log_alpha)), terms.lam(learner), obs.shape[0]
+    budget = terms.target(batch.obs)  # each sample's Δ under contextual Δ
+    alpha, lam, b = jnp.exp(sg(log_alpha)), terms.lam(learner, budget), obs.shape[0]
     mean, log_std = networks.actor_apply(actor_params, jnp.concatenate([obs, next_obs]))
     eps = jnp.concatenate([jax.random.normal(key_actor, mean[:b].shape, mean.dtype),
                            jax.random.normal(key_next, mean[b:].shape, mean.dtype)])
@@ -158,10 +161,10 @@ def make_joint_loss(config: TrainConfig, terms: Terms, networks: Networks,
                                                             for x in inputs]))
     q = networks.head.q(out)
     target = losses.critic_target(config.sac.reward_scale * batch.reward, batch.terminal, batch.discount,
-                                  q[2 * n:].min(0), next_log_prob, terms.penalty(next_action), alpha,
+                                  q[2 * n:].min(0), next_log_prob, terms.penalty(next_action, budget), alpha,
                                   lam, terms.entropy_weight(next_action), terms.window_penalty(batch))
     c_loss = networks.head.loss(out[:n], target)
-    penalty = terms.penalty(pi_action)
+    penalty = terms.penalty(pi_action, budget)
     a_loss = losses.actor_loss(q[n:2 * n].min(0), pi_log_prob, penalty, alpha, lam,
                                terms.entropy_weight(pi_action))
     t_loss = losses.temperature_loss(log_alpha, pi_log_prob, target_entropy)
@@ -183,7 +186,7 @@ def make_separate_update(opt: Optimisers, loss: Losses) -> Callable:
     updated = learner.replace(critic_params=critic_params, critic_opt_state=critic_opt)
     a_loss, (log_prob, penalty), actor_params, actor_opt = gradient_update(
         lambda p, *args: loss.actor(layout.actor(p), *args), opt.actor, learner.actor_params,
-        learner.actor_opt_state, layout.trees(learner), obs, key_actor)
+        learner.actor_opt_state, layout.trees(learner), batch, obs, key_actor)
     t_loss, _, log_alpha, alpha_opt = gradient_update(
         loss.alpha, opt.alpha, learner.log_alpha, learner.alpha_opt_state, log_prob)
     return updated.replace(actor_params=actor_params, actor_opt_state=actor_opt, log_alpha=log_alpha,
@@ -252,7 +255,10 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
         learner, batch, obs, next_obs, key_next, key_actor, layout)
     if config.sac.policy_delay > 1:  # the actor and α step only on every policy_delay-th gradient step
       learner = delayed(learner, before, index % config.sac.policy_delay == 0)
-    if config.dual.dual_estimator == "policy":
+    measured = None
+    if terms.spec.context is not None:  # per λ bin: its decisions' mean penalty, whether it had any
+      mean_penalty, measured = measured_decision_dt
+    elif config.dual.dual_estimator == "policy":
       mean_penalty = jnp.mean(penalty)
     elif config.dual.dual_estimator == "recent":
       mean_penalty = recent_penalty(layout.actor(learner.actor_params), normalizer, buffer, key_recent)
@@ -261,12 +267,14 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
     d_loss = jnp.zeros((), jnp.float32)
     if terms.constrained:  # static: λ stays put outside the constrained mode
       d_loss = dual_lib.loss(learner.dual.lam, mean_penalty)
-      learner = learner.replace(dual=dual_lib.update(config.dual, learner.dual, mean_penalty))
+      learner = learner.replace(dual=dual_lib.update(config.dual, learner.dual, mean_penalty, measured))
     learner = learner.replace(target_critic_params=optax.incremental_update(
         learner.critic_params, learner.target_critic_params, config.sac.tau))
     metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
                "dual_loss": d_loss, "entropy": -jnp.mean(log_prob),
-               "policy_penalty": jnp.mean(penalty), "dual_penalty": mean_penalty}
+               "policy_penalty": jnp.mean(penalty),
+               # the worst measured bin's under contextual Δ
+               "dual_penalty": mean_penalty if measured is None else jnp.where(jnp.any(measured), jnp.min(jnp.where(measured, mean_penalty, jnp.inf)), 0.0)}
     return learner, metrics
 
   return step

@@ -34,6 +34,7 @@ import tyro
 
 from ctc_jax.cli import RECIPES
 from ctc_jax.run.logger import read_metrics, write_json
+from ctc_jax.saved import card_label
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "experiments" / "results"
@@ -57,15 +58,6 @@ class Args:
   out: str = str(RESULTS)
   card: str = ""
   """Label of the machine in the file name and rows; empty: the GPU's device kind, e.g. h100."""
-
-
-def card_label(device_kind: str) -> str:
-  """``gpu_h100`` from 'NVIDIA H100 80GB HBM3', ``cpu`` from 'cpu'."""
-  kind = device_kind.lower()
-  for name in ("h200", "h100", "a100", "l4", "a10g"):
-    if name in kind:
-      return f"gpu_{name}"
-  return "cpu" if kind == "cpu" else "gpu_" + "".join(c for c in kind if c.isalnum())[:12]
 
 
 def rows_of(run_dir: pathlib.Path, recipe: str, options: list[str]) -> list[dict]:
