@@ -186,9 +186,9 @@ RECIPES: dict[str, dict[str, Any]] = {
     # The paper's method where we resolved it otherwise (SPEC.md): its time map, Eq. 14's estimate
     # of the mean decision time from the replay batch, and decisions taken as the policy picks them.
     "paper": {"time_map": "linear", "train": dict(dual_estimator="policy", train_budget_guard="off")},
-    # A learner that uses the card: the best of the recipes measured in experiments/results/learning_gpu_*.json;
-    # 2M env steps: the mission's command (Ant, 256 envs, 5.9k env steps/s on one H100) ends in about 8 minutes.
-    "fast": {"train": dict(num_envs=1024, total_env_steps=2_000_000, iterations_per_chunk=100, batch_size=2048,
+    # A learner that uses the card: the best of the recipes measured in experiments/results/learning_gpu_*.json
+    # (docs/benchmarks.md); 2M env steps: Ant at 5.9k env steps/s (one seed, one H100) ends in about 8 minutes.
+    "fast": {"train": dict(num_envs=256, total_env_steps=2_000_000, iterations_per_chunk=100, batch_size=2048,
                            updates_per_step=64, critic_layer_norm=True)},
 }
 def default_recipe(preset: Optional[str], backend: str) -> str:
