@@ -144,7 +144,7 @@ class DualConfig:
   episode_ema_rate: tyro.conf.Suppress[float] = 0.05
   """Weight of each iteration's finished episodes in the EMA of episode mean decision time (a log)."""
   target_decision_dt_range: Annotated[Optional[tuple[float, float]], tyro.conf.arg(metavar="LO HI")] = None
-  """Contextual Δ: each episode draws Δ from [LO, HI] s (log-uniform); the networks see it."""
+  """Contextual Δ: each episode draws Δ from [LO, HI] s; the networks see it."""
   dual_bins: int = 8
   """Contextual Δ: λ's bins over log Δ."""
 

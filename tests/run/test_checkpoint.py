@@ -88,7 +88,7 @@ def test_a_checkpoint_of_another_format_or_without_a_field_of_today_is_refused_n
   env = TrackingProbe("constrained")
   stored = resolved_config(TINY, env)
   old_format = {**stored, "format": stored["format"] - 1}
-  with pytest.raises(ValueError, match=r"written in format 4, this version reads format 5: it cannot resume"):
+  with pytest.raises(ValueError, match=r"written in format 5, this version reads format 6: it cannot resume"):
     check_compatible(old_format, resolved_config(TINY, env))
   del stored["train"]["sac"]["critic_bins"]  # written before the option existed
   with pytest.raises(ValueError, match=r"train.sac.critic_bins: '<missing>' -> 0"):

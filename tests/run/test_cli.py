@@ -295,10 +295,12 @@ def test_flowing_help_joins_lines_keeps_paragraphs_and_reaches_nested_dataclasse
     (["--chunk-seconds", "-1"], "chunk_seconds must be a finite number >= 0"),
     (["--dual-margin", "-0.1"], "dual_margin must be a finite number >= 0"),
     (["--compile-cache", "/proc/no-cache-here"], "compile_cache: cannot create /proc/no-cache-here"),
+    (["--mode", "mdp", "--target-decision-dt-range", "0.006", "0.012"], "needs λ: the constrained mode"),
+    (["--target-decision-dt-range", "0.006", "0.03"], "must lie within"),
 ], ids=["dt-and-budget", "unreachable-budget", "zero-batch", "budget-below-an-iteration",
         "no-gradient-step", "nan-learning-rate", "zero-dual-window", "target-beyond-margin",
         "zero-eval-interval", "unknown-physics", "negative-chunk-seconds", "negative-margin",
-        "unwritable-compile-cache"])
+        "unwritable-compile-cache", "context-without-lambda", "context-beyond-decisions"])
 def test_bad_option_is_refused_with_exit_code_2(cli, argv, message, tmp_path, capsys):
   assert cli.main([*argv, "--log-dir", str(tmp_path)]) == 2
   err = capsys.readouterr().err

@@ -298,3 +298,23 @@ def test_donating_the_train_state_to_each_call_changes_no_logged_number(tmp_path
   for kind in ("train", "eval"):
     assert len(records[True][kind]) == 3 + (kind == "eval")
     assert untimed(records[True][kind], WALL_CLOCK) == untimed(records[False][kind], WALL_CLOCK)
+
+
+def test_a_contextual_run_holds_each_episodes_delta_and_its_saved_policy_takes_delta(tmp_path, capsys):
+  """--target-decision-dt-range through the runner: the budget's verdict and the logs are per
+  decision against its own episode's Δ, and the saved policy acts at the Δ it is given."""
+  from ctc_jax import saved
+  from envs.state import EpisodeStats
+  config = TINY.replace(target_decision_dt_range=(0.06, 0.15), dual_bins=2)
+  assert run(_setup(tmp_path / "ctx", config)) == 0
+  assert "budget of each episode, its Δ in [0.06, 0.15] s (mean decision time ≥ 0.97·Δ" in capsys.readouterr().out
+  metrics = read_metrics(tmp_path / "ctx", kinds=("train", "eval"))
+  assert all(r["decision_dt_ratio"] > 0 and r["lam_max"] >= r["lam"] for r in metrics["train"])
+  assert all(r["eval_decision_dt_ratio"] >= 1 - 1e-4 for r in metrics["eval"])  # the deployed guard
+  env = TrackingProbe("constrained")
+  policy = saved.load(tmp_path / "ctx", env=env)
+  obs, episode = np.linspace(-1.0, 1.0, env.observation_size, dtype=np.float32), EpisodeStats.zeros()
+  short, long = (np.asarray(policy.act(obs, episode, target=t)) for t in (0.06, 0.15))
+  assert short.shape == (env.action_size,) and not np.allclose(short, long)
+  with pytest.raises(ValueError, match="give the target mean decision time"):
+    policy.act(obs, episode)
