@@ -496,3 +496,33 @@ def test_device_learning_runs_each_env_and_mode_in_turn_and_keeps_what_finished(
   assert {p.name for p in out.iterdir()} == {"gpu.txt", "learning_gpu_h100.json"} | {
       f"fast_256_{e}_{m}.log" for e in ("hopper", "ant") for m in ("mdp", "constrained")}
   assert "ant constrained rc=0" in (out / "fast_256_ant_constrained.log").read_text()
+
+
+def test_device_contextual_trains_each_part_and_brings_back_what_the_sweep_loads(tmp_path):
+  """device_contextual.sh: the contextual run over RANGE, or one specialist per Δ, each on the same
+  budget, and each run's config.json and policy.msgpack under $OUT/<run>/: stand-ins for python
+  and nvidia-smi."""
+  import os
+  import subprocess
+  stub, out, work, calls = tmp_path / "bin", tmp_path / "out", tmp_path / "work", tmp_path / "calls.txt"
+  stub.mkdir()
+  (stub / "python").write_text(
+      f"#!/bin/bash\necho \"$*\" >> {calls}\nname=$(echo \"$*\" | sed 's/.*--run-name \\([^ ]*\\).*/\\1/')\n"
+      f"mkdir -p {work}/contextual_runs/$name\necho '{{}}' > {work}/contextual_runs/$name/config.json\n"
+      f"echo p > {work}/contextual_runs/$name/policy.msgpack\n")
+  (stub / "nvidia-smi").write_text("#!/bin/bash\necho 'GPU 0: NVIDIA H100 80GB HBM3'\n")
+  for f in stub.iterdir():
+    f.chmod(0o755)
+  script = str(ROOT / "experiments" / "paper" / "device_contextual.sh")
+  base = dict(os.environ, PATH=f"{stub}:{os.environ['PATH']}", OUT=str(out), WORK=str(work), STEPS="1000")
+  subprocess.run(["bash", script], env={**base, "PART": "contextual", "RANGE": "0.004 0.016"},
+                 check=True, cwd=ROOT, timeout=60)
+  subprocess.run(["bash", script], env={**base, "PART": "specialists", "SPECIALISTS": "0.004 0.016"},
+                 check=True, cwd=ROOT, timeout=60)
+  lines = calls.read_text().splitlines()
+  assert len(lines) == 3 and all("--total-env-steps 1000" in line for line in lines)
+  assert "--target-decision-dt-range 0.004 0.016" in lines[0]
+  assert "--target-decision-dt 0.004" in lines[1] and "--target-decision-dt 0.016" in lines[2]
+  for name in ("contextual", "spec_0.004", "spec_0.016"):
+    assert {p.name for p in (out / name).iterdir()} == {"config.json", "policy.msgpack"}
+    assert f"{name} rc=0" in (out / f"{name}.log").read_text()
