@@ -168,17 +168,21 @@ class Collector:
     """Mean decision time (sampling envs, deterministic envs) of the decisions taken in the last
     ``dual_window`` iterations (each iteration has the same number of decisions per group, so
     this is the decision-weighted mean)."""
-    filled = jnp.minimum(ts.dt_window_count, self.config.dual.dual_window)
-    valid = (jnp.arange(self.config.dual.dual_window) < filled)[:, None]
-    return jnp.sum(jnp.where(valid, ts.dt_window, 0.0), 0) / jnp.maximum(filled, 1).astype(jnp.float32)
+    sums, filled = self._window_sum(ts, ts.dt_window)
+    return sums / jnp.maximum(filled, 1).astype(jnp.float32)
 
   def bin_penalty(self, ts: TrainState) -> tuple[jax.Array, jax.Array]:
     """Contextual Δ: (each λ bin's mean n·δ/Δ − 1 over the sampling envs' decisions of the last
     ``dual_window`` iterations, whether the bin had any)."""
-    filled = jnp.minimum(ts.dt_window_count, self.config.dual.dual_window)
-    valid = (jnp.arange(self.config.dual.dual_window) < filled)[:, None, None]
-    sums = jnp.sum(jnp.where(valid, ts.bin_window, 0.0), axis=0)
+    sums, _ = self._window_sum(ts, ts.bin_window)
     return sums[:, 0] / jnp.maximum(sums[:, 1], 1.0) - 1.0, sums[:, 1] > 0
+
+  def _window_sum(self, ts: TrainState, window: jax.Array):
+    """(the sum over the rows of ``window`` written so far, its ring of the last ``dual_window``
+    iterations; how many rows that is)."""
+    filled = jnp.minimum(ts.dt_window_count, self.config.dual.dual_window)
+    valid = (jnp.arange(self.config.dual.dual_window) < filled).reshape((-1,) + (1,) * (window.ndim - 1))
+    return jnp.sum(jnp.where(valid, window, 0.0), axis=0), filled
 
   def _update_episode_ema(self, ema, sums):
     n = sums["episodes"]

@@ -44,14 +44,15 @@ def deterministic_policy_action(env_config, rule: str, mean: jax.Array, log_std:
   return action, rules
 
 
-def _target(env_config, target):
+def held_target(env_config, target=None):
+  """The Δ to hold: ``target`` (each element's, under contextual Δ) or the env's."""
   return env_config.target_decision_dt if target is None else target
 
 
 def time_credit(env_config, totals, target=None) -> jax.Array:
   """Σ n·δ − k·Δ of ``totals`` (running ``decisions`` and ``seconds``, e.g. an episode's); Δ: the
   env's, or each element's ``target`` (contextual Δ)."""
-  return totals.seconds - _target(env_config, target) * totals.decisions
+  return totals.seconds - held_target(env_config, target) * totals.decisions
 
 
 def budget_guard(env_config, action: jax.Array, credit: jax.Array, target=None) -> tuple[jax.Array, jax.Array]:
@@ -60,7 +61,7 @@ def budget_guard(env_config, action: jax.Array, credit: jax.Array, target=None) 
   so the mean decision time of what the credit covers is ≥ Δ. A decision the policy already
   makes long enough passes unchanged. ``target``: each element's Δ (default: the env's). Returns
   (action, lengthened)."""
-  needed_sim_dt = (_target(env_config, target) - credit) / env_config.frame_skip
+  needed_sim_dt = (held_target(env_config, target) - credit) / env_config.frame_skip
   taken = env_config.sim_dt_from_action(env_config.time_action(action))
   lengthened = taken < needed_sim_dt
   return _lengthen(env_config, action, needed_sim_dt, lengthened), lengthened

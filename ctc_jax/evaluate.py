@@ -52,10 +52,10 @@ def make_sweep(config: TrainConfig, env, targets, devices=None) -> Callable:
   """``sweep(policy, key) -> metrics``, each with a leading axis over ``targets``: the evaluation
   of a policy trained under contextual Δ at each Δ of ``targets`` (inside the training range or
   beyond it), all in one program (one batch of ``len(targets)·eval_envs`` episodes)."""
+  if config.dual.target_decision_dt_range is None:
+    raise ValueError("a sweep over Δ needs a policy trained under contextual Δ (target_decision_dt_range)")
   targets = np.asarray(targets, np.float32)
   steps = make_evaluation_steps(config, env, devices, shortest_target=float(targets.min()))
-  if EnvSpec.of(config, env).context is None:
-    raise ValueError("a sweep over Δ needs a policy trained under contextual Δ (target_decision_dt_range)")
 
   def sweep(policy, key):
     one = lambda target: steps.finish(steps.advance(policy, steps.start(key, target), steps.limit))

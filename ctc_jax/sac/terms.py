@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from ctc_jax import normalizer as obs_norm
+from ctc_jax.deployed import held_target
 from ctc_jax.sac import losses
 from ctc_jax.sac import returns
 from ctc_jax.sac.config import TrainConfig
@@ -28,15 +29,12 @@ class Terms:
     env's Δ for all."""
     return None if self.spec.context is None else self.spec.context.target_of(obs)
 
-  def _target(self, target):
-    return self.spec.time.target_decision_dt if target is None else target
-
   def penalty(self, action: jax.Array, target=None) -> jax.Array:
     """penalty(δ) = n·δ/Δ − 1 of the time action (zeros in mdp mode); Δ: each sample's ``target``
     (contextual Δ) or the env's."""
     if not self.spec.time.learns_dt:
       return jnp.zeros(action.shape[:-1], jnp.float32)
-    return losses.time_penalty(self.spec.time.decision_dt(action), self._target(target))
+    return losses.time_penalty(self.spec.time.decision_dt(action), held_target(self.spec.time, target))
 
   def discount(self, decision_dt: jax.Array) -> jax.Array:
     """γ^(n·δ/Δ_ref) of decisions of ``decision_dt`` s (γ in mdp mode)."""
@@ -47,7 +45,7 @@ class Terms:
     """penalty = n·δ/Δ − 1 of decisions of ``decision_dt`` s (zeros in mdp mode)."""
     if not self.spec.time.learns_dt:
       return jnp.zeros_like(decision_dt)
-    return losses.time_penalty(decision_dt, self._target(target))
+    return losses.time_penalty(decision_dt, held_target(self.spec.time, target))
 
   def window_penalty(self, batch: returns.Batch):
     """The discounted penalties inside an n-step window (None for one-step returns: no term)."""

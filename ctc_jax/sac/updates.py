@@ -270,11 +270,12 @@ def make_gradient_step(config: TrainConfig, terms: Terms, networks: Networks, op
       learner = learner.replace(dual=dual_lib.update(config.dual, learner.dual, mean_penalty, measured))
     learner = learner.replace(target_critic_params=optax.incremental_update(
         learner.critic_params, learner.target_critic_params, config.sac.tau))
+    worst = mean_penalty
+    if measured is not None:  # contextual Δ: the worst measured bin's (0 before any is measured)
+      worst = jnp.where(jnp.any(measured), jnp.min(jnp.where(measured, mean_penalty, jnp.inf)), 0.0)
     metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
                "dual_loss": d_loss, "entropy": -jnp.mean(log_prob),
-               "policy_penalty": jnp.mean(penalty),
-               # the worst measured bin's under contextual Δ
-               "dual_penalty": mean_penalty if measured is None else jnp.where(jnp.any(measured), jnp.min(jnp.where(measured, mean_penalty, jnp.inf)), 0.0)}
+               "policy_penalty": jnp.mean(penalty), "dual_penalty": worst}
     return learner, metrics
 
   return step
